@@ -1,0 +1,100 @@
+"""Result files shared by every kind of run: history CSV, summary.json, PNG plots.
+
+``history.csv`` starts with ``#`` comment lines stating units and sign conventions, then a header row.
+Everything is written by MPI rank 0 only (callers pass ``rank``); numbers use ``repr`` precision.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+HISTORY_HEADER = [
+    "units: SI (Pa, m/m); stresses and strains tension positive, except p",
+    "p = -tr(sigma)/3 is the pressure, compression positive; q = sqrt(3/2)|s|",
+    "eps_v = tr(eps) (dilation positive); eps_s = sqrt(2/3)|dev eps|; stress_ratio = -I2/I1 = -|s|/tr(sigma)",
+]
+
+
+def write_csv(path: Path, columns: Mapping[str, Sequence], comments: Iterable[str] = ()) -> Path:
+    """Write equal-length columns with a header row, preceded by ``# comment`` lines."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    names = list(columns)
+    cols = [np.asarray(columns[k]) for k in names]
+    n = {len(c) for c in cols}
+    if len(n) > 1:
+        raise ValueError(f"columns of unequal length: { {k: len(c) for k, c in zip(names, cols)} }")
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        for c in comments:
+            f.write(f"# {c}\n")
+        w = csv.writer(f)
+        w.writerow(names)
+        for row in zip(*cols):
+            w.writerow([_fmt(v) for v in row])
+    os.replace(tmp, path)
+    return path
+
+
+def _fmt(v):
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    return v
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    """Read a CSV written by :func:`write_csv` (or any CSV with ``#`` comments) into float columns."""
+    with open(path) as f:
+        rows = [r for r in csv.reader(line for line in f if not line.startswith("#"))]
+    names, data = rows[0], rows[1:]
+    out = {}
+    for j, k in enumerate(names):
+        try:
+            out[k] = np.array([float(r[j]) for r in data])
+        except ValueError:
+            out[k] = np.array([r[j] for r in data])
+    return out
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _jsonable(o.tolist())
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    if isinstance(o, Path):
+        return str(o)
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
+
+
+def write_summary(path: Path, summary: Mapping) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def pyplot():
+    """matplotlib.pyplot with the non-interactive Agg backend (no display needed)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
