@@ -1,0 +1,166 @@
+"""Calibration of E, nu and the critical-state friction from one drained triaxial test.
+
+The exact procedure (every window is a parameter, stored in the calibration JSON):
+
+* **E and nu**, from the initial part of the test: the points with deviator ``q <= q_fraction * q_max``
+  (default 0.5, the E50 range), at least the first three after the origin. In a drained triaxial test
+  with the radial stress held, linear elasticity gives ``q = E |eps_zz|`` and
+  ``eps_v = (1 - 2 nu) eps_zz`` (tension positive, in compression and in extension). E is the
+  least-squares slope *through the origin* of q against |eps_zz| over the window, and
+  ``nu = (1 - s)/2`` with s the least-squares slope through the origin of eps_v against eps_zz.
+  (Through the origin because the model starts elastically from the consolidated state; it is a
+  secant-type modulus that absorbs the initial bedding of the specimen.)
+* **Critical-state friction**, from the late test, where the dilatancy is smallest: the window is the
+  last ``1 - cv_fraction`` of the axial strain range (default cv_fraction = 2/3: the last third, e.g.
+  10-15 % in a compression test to 15 %), or of the range up to ``limit`` (an extension test necks
+  beyond about 8 %). These tests still dilate a little there, so the mobilised friction is corrected to
+  zero dilatancy with the model's own stress-dilatancy relation at each point of the window:
+  Matsuoka-Nakai eq. 2.14 ``tan phi_cv = tan phi - tan psi`` (psi from the measured plastic dilatancy,
+  :mod:`multiscale.lab.dilatancy`), Drucker-Prager eq. 2.9 ``eta_cv = eta - beta``; the critical
+  value is the mean over the window. The uncorrected mobilised friction at the end of the test and the
+  zero-dilatancy intercept of a straight-line fit of tan phi against tan psi over the window are stored
+  as diagnostics.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..constitutive import invariants as inv
+from ..errors import ParameterError
+from . import dilatancy as dil
+from .data import LabTest, read_test
+
+DEFAULTS = dict(q_fraction=0.5, cv_fraction=2.0 / 3.0, limit=None, smooth=2, min_plastic=0.2)
+
+
+def elastic_constants(test: LabTest, q_fraction: float = 0.5):
+    """(E [Pa], nu, window mask) from the initial part of the test (see module doc)."""
+    if not 0 < q_fraction <= 1:
+        raise ParameterError(f"q_fraction must lie in (0, 1], got {q_fraction!r}")
+    q = test.q - test.q[0]
+    ax = test.axial
+    w = q <= q_fraction * q.max()
+    w[:4] = True                     # at least the origin and the first three points
+    # only the initial monotone stretch: stop at the first point beyond the window
+    first_out = np.nonzero(~w)[0]
+    if first_out.size:
+        w[first_out[0]:] = False
+    E = float(ax[w] @ q[w] / (ax[w] @ ax[w]))
+    ez, ev = test.eps_zz[w], test.eps_v[w]
+    s = float(ez @ ev / (ez @ ez))
+    nu = (1.0 - s) / 2.0
+    if not (E > 0 and -1.0 < nu < 0.5):
+        raise ParameterError(f"{test.path}: the initial part (q <= {q_fraction} q_max, "
+                             f"{int(w.sum())} points) gives E = {E:g} Pa, nu = {nu:g}, not an elastic "
+                             "response; change q_fraction")
+    return E, nu, w
+
+
+def cv_window(test: LabTest, cv_fraction: float = 2.0 / 3.0, limit: float | None = None):
+    """Mask of the late-test points used for the critical state."""
+    ax = test.axial
+    top = ax.max() if limit is None else min(ax.max(), float(limit))
+    w = (ax >= cv_fraction * top) & (ax <= top + 1e-12)
+    if w.sum() < 3:
+        raise ParameterError(f"{test.path}: the critical-state window [{cv_fraction * top:.4g}, {top:.4g}] "
+                             f"of axial strain holds {int(w.sum())} points; need at least 3")
+    return w
+
+
+def critical_friction(test: LabTest, model: str, E: float, nu: float, window,
+                      smooth: int = 2, min_plastic: float = 0.2):
+    """Critical-state friction of ``model`` (eta_cv, or phi_cv in rad) and diagnostics."""
+    r, _ = dil.dilatancy_ratio(test, E, nu, smooth, min_plastic)
+    f = dil.mobilised_friction(test, model)
+    if model == "drucker_prager":
+        d = r
+        cv = f - d
+        value = float(np.mean(cv[window]))
+        tf, td = f[window], d[window]
+    else:
+        d = dil.invert_psi(test.stress(), r)
+        cv = np.arctan(np.tan(f) - np.tan(d))
+        value = float(np.arctan(np.mean(np.tan(cv[window]))))
+        tf, td = np.tan(f[window]), np.tan(d[window])
+    slope, icpt = np.polyfit(td, tf, 1)
+    if model == "matsuoka_nakai":
+        icpt = math.atan(icpt)
+    diag = {"end_of_test_mobilised": float(f[-1] if not window[-1] else f[window][-1]),
+            "mean_dilatancy_in_window": float(np.mean(d[window])),
+            "std_of_estimates_in_window": float(np.std(cv[window])),
+            "linear_fit_intercept": float(icpt), "linear_fit_slope": float(slope),
+            "peak_mobilised": float(np.max(f))}
+    return value, diag
+
+
+def calibrate(test: LabTest, q_fraction=0.5, cv_fraction=2.0 / 3.0, limit=None, smooth=2,
+              min_plastic=0.2) -> dict:
+    """E, nu, phi_cv (MN) and eta_cv (DP) from one test; returns the calibration record."""
+    E, nu, we = elastic_constants(test, q_fraction)
+    wc = cv_window(test, cv_fraction, limit)
+    phi_cv, dmn = critical_friction(test, "matsuoka_nakai", E, nu, wc, smooth, min_plastic)
+    eta_cv, ddp = critical_friction(test, "drucker_prager", E, nu, wc, smooth, min_plastic)
+    ax = test.axial
+    deg = math.degrees
+    return {
+        "E": E, "nu": nu,
+        "phi_cv_deg": deg(phi_cv),
+        "eta_cv": eta_cv,
+        "eta_cv_meridian": "compression" if not test.is_extension else "extension",
+        "source": str(test.path), "path": test.path_kind, "confining": test.confining,
+        "settings": {"q_fraction": q_fraction, "cv_fraction": cv_fraction, "limit": limit,
+                     "smooth": smooth, "min_plastic": min_plastic},
+        "elastic_window": {"points": int(we.sum()), "axial_strain_max": float(ax[we].max()),
+                           "q_max_Pa": float(test.q[we].max())},
+        "critical_window": {"points": int(wc.sum()), "axial_strain": [float(ax[wc].min()),
+                                                                      float(ax[wc].max())]},
+        "diagnostics": {
+            "matsuoka_nakai": {
+                "phi_end_of_test_deg": deg(dmn["end_of_test_mobilised"]),
+                "phi_peak_deg": deg(dmn["peak_mobilised"]),
+                "mean_psi_in_window_deg": deg(dmn["mean_dilatancy_in_window"]),
+                "phi_cv_std_in_window_deg": deg(dmn["std_of_estimates_in_window"]),
+                "phi_cv_linear_fit_intercept_deg": deg(dmn["linear_fit_intercept"]),
+                "linear_fit_slope": dmn["linear_fit_slope"]},
+            "drucker_prager": {
+                "eta_end_of_test": ddp["end_of_test_mobilised"],
+                "eta_peak": ddp["peak_mobilised"],
+                "mean_beta_in_window": ddp["mean_dilatancy_in_window"],
+                "eta_cv_std_in_window": ddp["std_of_estimates_in_window"],
+                "eta_cv_linear_fit_intercept": ddp["linear_fit_intercept"],
+                "linear_fit_slope": ddp["linear_fit_slope"],
+                "phi_from_eta_cv_deg": deg(float(inv.phi_from_eta(
+                    eta_cv, "extension" if test.is_extension else "compression")))},
+        },
+        "units": "E in Pa; friction angles in degrees; eta dimensionless",
+    }
+
+
+def calibrate_file(test: str | Path, confining: float, out_json: str | Path | None = None,
+                   **settings) -> dict:
+    """Read ``test``, calibrate, write ``out_json`` (if given); returns the calibration record."""
+    opts = {**DEFAULTS, **settings}
+    rec = calibrate(read_test(test, confining), **opts)
+    if out_json is not None:
+        from ..output import write_summary
+        write_summary(Path(out_json), rec)
+    return rec
+
+
+def load_calibration(path: str | Path) -> dict:
+    """Read a calibration JSON written by :func:`calibrate_file`, checking its keys."""
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError(f"{path}: calibration file not found (write one with multiscale lab-calibrate)")
+    try:
+        rec = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ParameterError(f"{path}: not valid JSON: {e}") from None
+    for k in ("E", "nu", "phi_cv_deg", "eta_cv"):
+        if not isinstance(rec.get(k), (int, float)) or not math.isfinite(rec[k]):
+            raise ParameterError(f"{path}: key {k!r} missing or not a number")
+    return rec

@@ -1,0 +1,196 @@
+"""Prediction of a drained triaxial test with calibrated constants.
+
+The material point is driven along the test's own path (compression or extension, read from the file)
+to its final axial strain, radial stress held at the confining stress. The dilatancy evolves from the
+test's own measured volumetric strain (:mod:`multiscale.lab.dilatancy`, tabulated against the axial
+strain) and the friction follows from stress-dilatancy with the calibrated critical-state friction:
+Matsuoka-Nakai eq. 2.14 (``tan phi = tan phi_cv + tan psi``) or Drucker-Prager eq. 2.9
+(``eta = eta_cv + beta``). Parameters are frozen within a step and updated after it (semi-implicit).
+
+The errors are measured at the test's own points: the prediction is interpolated to each measured
+axial strain, and
+
+    rms_stress_ratio_error       = sqrt(mean((sr_pred - sr_meas)^2)),  sr = sigma1'/sigma3'
+    rms_volumetric_strain_error  = sqrt(mean((eps_v_pred - eps_v_meas)^2))   [m/m]
+
+A predicted state whose minor principal stress is not compressive (sigma3 >= 0: Drucker-Prager with a
+compression friction in extension can drive the axial stress to zero) has no finite sigma1/sigma3; its
+stress ratio is capped at ``SR_CAP`` = 100 for the error and the capped points are counted in the
+summary.
+"""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConvergenceError, ParameterError
+from ..output import HISTORY_HEADER, pyplot, write_csv, write_summary
+from . import dilatancy as dil
+from .calibrate import load_calibration
+from .data import LabTest, read_test
+
+MODELS = ("matsuoka_nakai", "drucker_prager")
+SR_CAP = 100.0
+#: default axial strain per load step
+STEP = 5e-4
+
+
+def make_model(model: str, E: float, nu: float):
+    if model == "drucker_prager":
+        from ..constitutive.drucker_prager import DruckerPrager
+        return DruckerPrager(E, nu)
+    if model == "matsuoka_nakai":
+        from ..constitutive.matsuoka_nakai import MatsuokaNakai
+        return MatsuokaNakai(E, nu)
+    raise ParameterError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
+
+
+def principal_ratio(sig_xx, sig_zz):
+    """sigma1/sigma3 of axisymmetric states (tension-positive input); capped at SR_CAP."""
+    a = -np.asarray(sig_xx, float)
+    z = -np.asarray(sig_zz, float)
+    hi, lo = np.maximum(a, z), np.minimum(a, z)
+    out = np.full(hi.shape, SR_CAP)
+    ok = lo > hi / SR_CAP
+    out[ok] = hi[ok] / lo[ok]
+    return out, ~ok
+
+
+def rms(a):
+    a = np.asarray(a, float)
+    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
+
+
+def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float | None = None,
+            steps: int | None = None, homogeneous_limit: float | None = None):
+    """Run the prediction; returns (history dict, comparison dict, summary dict).
+
+    ``critical_friction`` overrides the calibrated one (eta_cv, or phi_cv in **degrees** for MN).
+    ``homogeneous_limit``: axial strain beyond which the specimen is known not to deform homogeneously;
+    errors are reported over all points and, separately, over the points up to this limit.
+    """
+    from ..material_point import drive
+    if model not in MODELS:
+        raise ParameterError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
+    E, nu = float(calib["E"]), float(calib["nu"])
+    settings = calib.get("settings", {})
+    smooth, min_plastic = int(settings.get("smooth", 2)), float(settings.get("min_plastic", 0.2))
+    if model == "drucker_prager":
+        cf = float(calib["eta_cv"] if critical_friction is None else critical_friction)
+        cf_model = cf
+    else:
+        cf = float(calib["phi_cv_deg"] if critical_friction is None else critical_friction)
+        cf_model = math.radians(cf)
+    table = dil.extract(test, model, E, nu, cf_model, smooth, min_plastic)
+    law = dil.AxialTable(table, cf_model)
+    mat = make_model(model, E, nu)
+    final = float(test.eps_zz[-1])
+    nsteps = int(steps) if steps else max(50, int(math.ceil(abs(final) / STEP)))
+    t0 = time.perf_counter()
+    try:
+        h = drive(mat, law, test.path_kind, test.confining, final, nsteps)
+    except ConvergenceError as e:
+        raise ConvergenceError(f"{test.path}: {model} prediction did not converge: {e}") from None
+    wall = time.perf_counter() - t0
+    h = {k: np.asarray(v) for k, v in h.items()}
+    sr_h, capped_h = principal_ratio(h["sig_xx"], h["sig_zz"])
+    h["sr"] = sr_h
+    # interpolate the prediction at the measured axial strains (|eps_zz| increases along both paths)
+    ax_h = np.abs(h["eps_zz"])
+    ax = test.axial
+    sr_p = np.interp(ax, ax_h, sr_h)
+    ev_p = np.interp(ax, ax_h, h["eps_v"])
+    capped = np.interp(ax, ax_h, capped_h.astype(float)) > 0
+    d_sr = sr_p - test.sr
+    d_ev = ev_p - test.eps_v
+    comp = {"axial_strain": ax, "eps_zz": test.eps_zz, "sr_measured": test.sr, "sr_predicted": sr_p,
+            "eps_v_measured": test.eps_v, "eps_v_predicted": ev_p,
+            "dilatancy_ratio_measured": table.ratio}
+    comp.update({k: v for k, v in table.columns().items() if k in ("beta", "psi_deg")})
+    fname = "eta" if model == "drucker_prager" else "phi_deg"
+    fr = law._at(ax)[0]
+    comp[f"friction_{fname}"] = fr if model == "drucker_prager" else np.degrees(fr)
+    summary = {
+        "test": str(test.path), "path": test.path_kind, "confining_Pa": test.confining,
+        "model": model, "E": E, "nu": nu,
+        ("eta_cv" if model == "drucker_prager" else "phi_cv_deg"): cf,
+        "rms_stress_ratio_error": rms(d_sr),
+        "rms_volumetric_strain_error": rms(d_ev),
+        "max_abs_stress_ratio_error": float(np.max(np.abs(d_sr))),
+        "points": int(len(test)),
+        "capped_points": int(capped.sum()),
+        "peak_sr_measured": float(test.sr.max()),
+        "peak_sr_predicted": float(sr_p.max()),
+        "final_eps_v_measured": float(test.eps_v[-1]),
+        "final_eps_v_predicted": float(ev_p[-1]),
+        "steps": nsteps, "drive_wall_time_s": wall,
+    }
+    if homogeneous_limit is not None:
+        w = ax <= float(homogeneous_limit) + 1e-12
+        summary["homogeneous_limit"] = float(homogeneous_limit)
+        summary["rms_stress_ratio_error_homogeneous"] = rms(d_sr[w])
+        summary["rms_volumetric_strain_error_homogeneous"] = rms(d_ev[w])
+    return h, comp, summary
+
+
+def plot_prediction(path: Path, comps: list[tuple[str, dict, dict]], title: str = ""):
+    """Measured against predicted stress ratio (top) and volumetric strain (bottom)."""
+    plt = pyplot()
+    fig, ax = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
+    first = comps[0][1]
+    x = 100 * np.abs(first["eps_zz"])
+    ax[0].plot(x, first["sr_measured"], "ko", ms=3, label="measured")
+    ax[1].plot(x, 100 * first["eps_v_measured"], "ko", ms=3, label="measured")
+    for label, c, s in comps:
+        xx = 100 * np.abs(c["eps_zz"])
+        ax[0].plot(xx, np.minimum(c["sr_predicted"], 12), "-",
+                   label=f"{label} (RMS {s['rms_stress_ratio_error']:.3f})")
+        ax[1].plot(xx, 100 * c["eps_v_predicted"], "-",
+                   label=f"{label} (RMS {100 * s['rms_volumetric_strain_error']:.3f} %)")
+    ax[0].set_ylabel("sigma1'/sigma3'")
+    ax[1].set_ylabel("eps_v [%] (dilation positive)")
+    ax[1].set_xlabel("axial strain |eps_zz| [%] (shortening in compression, lengthening in extension)")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    if title:
+        ax[0].set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_prediction(out_dir: Path, h: dict, comp: dict, summary: dict, label: str):
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_csv(out_dir / "history.csv", h, comments=HISTORY_HEADER + [
+        "sr = sigma1'/sigma3' of the compressive principal stresses (capped at 100)",
+        f"prediction of {summary['test']} with {summary['model']}"])
+    write_csv(out_dir / "comparison.csv", comp, comments=[
+        "at the measured points; strains tension positive (eps_v > 0 is dilation), m/m",
+        "axial_strain = |eps_zz|; sr = sigma1'/sigma3'"])
+    plot_prediction(out_dir / "prediction.png", [(label, comp, summary)],
+                    title=f"{Path(summary['test']).name}: {summary['model']}")
+    summary = dict(summary)
+    summary["files"] = {"history": "history.csv", "comparison": "comparison.csv",
+                        "plot": "prediction.png"}
+    write_summary(out_dir / "summary.json", summary)
+    return summary
+
+
+def predict_file(test, confining, calibration_json, model, out_dir, *, critical_friction=None,
+                 steps=None, homogeneous_limit=None) -> dict:
+    """CLI entry: predict ``test`` with the constants of ``calibration_json``; writes ``out_dir``
+    (history.csv, comparison.csv, prediction.png, summary.json) and returns the summary."""
+    t0 = time.perf_counter()
+    calib = load_calibration(calibration_json)
+    t = read_test(test, confining)
+    h, comp, s = predict(t, calib, model, critical_friction=critical_friction, steps=steps,
+                         homogeneous_limit=homogeneous_limit)
+    s["calibration"] = str(calibration_json)
+    s["wall_time_s"] = time.perf_counter() - t0
+    return write_prediction(Path(out_dir), h, comp, s, model)

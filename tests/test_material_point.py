@@ -1,0 +1,111 @@
+"""Material-point driver against the closed forms of verification.md (drained triaxial, plane strain,
+Matsuoka-Nakai peak ratios) and the convergence of the frozen-parameter scheme."""
+import numpy as np
+import pytest
+
+from multiscale import parameters as par
+from multiscale.constitutive.drucker_prager import DruckerPrager
+from multiscale.constitutive.matsuoka_nakai import MatsuokaNakai
+from multiscale.material_point import drive
+
+E, NU, P0 = 300e6, 0.25, 860e3
+
+
+def test_triaxial_compression_dp_closed_form():
+    eta, beta = 0.9, 0.3
+    h = drive(DruckerPrager(E, NU), par.Constant(eta, beta), "triaxial_compression", P0, -0.05, 250)
+    q, e1 = h["q"], -h["eps_zz"]
+    qy = 3 * eta * P0 / (3 - eta)
+    el = q < 0.999 * qy
+    # elastic branch: q = E eps1, eps_v = -(1 - 2 nu) q / E (compression shortens: eps_v < 0)
+    assert np.allclose(q[el], E * e1[el], rtol=1e-10)
+    assert np.allclose(h["eps_v"][el], -(1 - 2 * NU) * q[el] / E, rtol=1e-10, atol=1e-16)
+    # limit state and flow: d eps_v/d eps1 = 3 beta/(3 - beta) (dilation positive per shortening)
+    assert q[-1] == pytest.approx(qy, rel=1e-10)
+    post = slice(-100, None)
+    assert np.polyfit(e1[post], h["eps_v"][post], 1)[0] == pytest.approx(3 * beta / (3 - beta), rel=1e-9)
+    # radial strain: d eps3/d eps1 = (3 + 2 beta)/(2 (3 - beta)) (extension positive)
+    assert np.polyfit(e1[post], h["eps_xx"][post], 1)[0] == pytest.approx((3 + 2 * beta) / (2 * (3 - beta)), rel=1e-9)
+    assert np.abs(h["sig_xx"] + P0).max() < 1e-6 and np.abs(h["sig_yy"] + P0).max() < 1e-6
+
+
+def test_triaxial_extension_dp_limit_state():
+    # extension meridian: sigma_zz reduced with radial stress held; DP limit q = 3 eta p0 / (3 + eta)
+    eta, beta = 0.9, 0.2
+    h = drive(DruckerPrager(E, NU), par.Constant(eta, beta), "triaxial_extension", P0, 0.03, 150)
+    assert h["sig_zz"][-1] > -P0
+    assert h["q"][-1] == pytest.approx(3 * eta * P0 / (3 + eta), rel=1e-10)
+
+
+@pytest.mark.parametrize("b,R", [(0.0, 4.3290), (0.25, 5.3987), (0.5, 5.2218), (0.75, 4.7718), (1.0, 4.3290)])
+def test_mn_peak_ratios_true_triaxial(b, R):
+    # tan phi = 0.8: sigma1/sigma3 at failure for each b (verification.md, 4 decimals given)
+    h = drive(MatsuokaNakai(E, NU), par.Constant(np.arctan(0.8), np.radians(5)), "true_triaxial",
+              P0, -0.04, 120, b=b)
+    c = -np.array([h["sig_xx"][-1], h["sig_yy"][-1], h["sig_zz"][-1]])
+    assert c.max() / c.min() == pytest.approx(R, abs=6e-5)
+    assert (c[1] - c[0]) / (c[2] - c[0]) == pytest.approx(b, abs=1e-9)
+
+
+def test_mn_phi30_compression_and_extension():
+    law = par.Constant(np.radians(30), np.radians(0))
+    for path, strain in (("triaxial_compression", -0.03), ("triaxial_extension", 0.03)):
+        h = drive(MatsuokaNakai(E, NU), law, path, P0, strain, 120)
+        c = -np.array([h["sig_xx"][-1], h["sig_yy"][-1], h["sig_zz"][-1]])
+        assert c.max() / c.min() == pytest.approx(3.0, rel=1e-9)
+        # psi = 0: isochoric plastic flow, so eps_v stops changing after yield
+        assert abs(h["eps_v"][-1] - h["eps_v"][-20]) < 1e-12
+
+
+def test_plane_strain_dp_limit_state():
+    # verification.md: sigma3 = 105 kPa, eta = 1.15, beta = 0 -> sigma1 = 519.912, sigma2 = 312.456 kPa.
+    # The limit is approached asymptotically (at 5 % strain sigma1 is still 2.6 kPa short): drive to 20 %.
+    h = drive(DruckerPrager(40e6, 0.2), par.Constant(1.15, 0.0), "plane_strain", 105e3, -0.2, 400)
+    assert -h["sig_zz"][-1] == pytest.approx(519.912e3, abs=5.0)
+    assert -h["sig_yy"][-1] == pytest.approx(312.456e3, abs=5.0)
+    assert np.abs(h["eps_yy"]).max() < 1e-15
+
+
+def test_mixed_control_newton_converges_quadratically_in_two_or_three_iterations():
+    h = drive(MatsuokaNakai(E, NU), par.Constant(np.radians(35), np.radians(10)), "true_triaxial",
+              P0, -0.05, 100, b=0.5)
+    # iteration count includes the evaluation of the predictor; quadratic convergence to 1e-12
+    assert h["newton_iterations"][1:].max() <= 6
+
+
+def _dp_evolving_closed_form(eta_of, beta_of, gam):
+    """q, eps1, eps_v of drained TXC with eta(gamma), beta(gamma) (verification.md), compression +."""
+    q = 3 * eta_of(gam) * P0 / (3 - eta_of(gam))
+    integ1 = np.concatenate([[0], np.cumsum(np.diff(gam) * 0.5 * ((1 - beta_of(gam[1:]) / 3) + (1 - beta_of(gam[:-1]) / 3)))])
+    integv = np.concatenate([[0], np.cumsum(np.diff(gam) * 0.5 * (beta_of(gam[1:]) + beta_of(gam[:-1])))])
+    return q, q / E + integ1, (1 - 2 * NU) * q / E - integv
+
+
+def test_frozen_parameter_scheme_converges_first_order():
+    # eta and beta evolve with the plastic shear strain: the semi-implicit scheme must converge to the
+    # closed form with error O(step): halving the step halves the error
+    xs = np.array([0.0, 0.01, 0.03, 0.1])
+    eta_t, beta_t = np.array([0.6, 1.0, 1.1, 1.1]), np.array([0.0, 0.3, 0.1, 0.0])
+    law = par.Table(xs, beta_t, eta_t, measure="gamma_p")
+    errs = []
+    for steps in (50, 100, 200):
+        # to -1.5 % axial strain: the parameters are still evolving (gamma_p ~ 0.01)
+        h = drive(DruckerPrager(E, NU), law, "triaxial_compression", P0, -0.015, steps)
+        g = h["gamma_p"]
+        q_ex, e1_ex, ev_ex = _dp_evolving_closed_form(lambda x: np.interp(x, xs, eta_t),
+                                                      lambda x: np.interp(x, xs, beta_t),
+                                                      np.linspace(0, g[-1], 20001))
+        # largest error of the whole q(eps1) curve past first yield
+        e1 = -h["eps_zz"]
+        past = e1 > e1_ex[0] * 1.5
+        errs.append(np.max(np.abs(h["q"][past] - np.interp(e1[past], e1_ex, q_ex))) / q_ex[-1])
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert errs[-1] < 5e-3
+    assert np.all((rates > 0.7) & (rates < 1.4))
+
+
+def test_stress_dilatancy_law_gives_friction_from_dilatancy():
+    law = par.StressDilatancy(par.Table([0.0, 0.02], [0.0, 0.2], measure="eps_s", model="drucker_prager",
+                                        critical_friction=1.0), "drucker_prager", 1.0)
+    h = drive(DruckerPrager(E, NU), law, "triaxial_compression", P0, -0.03, 60)
+    assert np.allclose(h["mu"] - h["beta"], 1.0, atol=1e-14)
