@@ -32,6 +32,7 @@ import numpy as np
 from ..constitutive import invariants as inv
 from ..errors import ParameterError
 from . import dilatancy as dil
+from ..coupling.upscaling import psi_from_ratio
 from .data import LabTest, read_test
 
 DEFAULTS = dict(q_fraction=0.5, cv_fraction=2.0 / 3.0, limit=None, smooth=2, min_plastic=0.2)
@@ -82,7 +83,7 @@ def critical_friction(test: LabTest, model: str, E: float, nu: float, window,
         value = float(np.mean(cv[window]))
         tf, td = f[window], d[window]
     else:
-        d = dil.invert_psi(test.stress(), r)
+        d = psi_from_ratio(test.stress(), r)
         cv = np.arctan(np.tan(f) - np.tan(d))
         value = float(np.arctan(np.mean(np.tan(cv[window]))))
         tf, td = np.tan(f[window]), np.tan(d[window])

@@ -32,6 +32,7 @@ import numpy as np
 from ..constitutive.elasticity import Elasticity
 from ..constitutive import invariants as inv
 from ..errors import ParameterError
+from ..coupling.upscaling import psi_from_ratio
 from .data import LabTest
 
 
@@ -78,28 +79,6 @@ def dilatancy_ratio(test: LabTest, E: float, nu: float, smooth: int = 2, min_pla
     return r, defined
 
 
-def invert_psi(stress, ratio, tol=1e-10):
-    """Matsuoka-Nakai dilatancy angle psi [rad] whose flow rule has plastic ratio ``ratio``
-    (d eps_v^p / d eps_s^p) at ``stress`` (n, 6); bisection on (-pi/2, pi/2), clipped at the ends."""
-    from ..constitutive.matsuoka_nakai import plastic_dilatancy_ratio
-    stress = np.atleast_2d(np.asarray(stress, float))
-    ratio = np.broadcast_to(np.asarray(ratio, float), (stress.shape[0],))
-    lo = np.full(ratio.shape, -np.pi / 2 + 1e-3)
-    hi = np.full(ratio.shape, np.pi / 2 - 1e-3)
-    f_lo = plastic_dilatancy_ratio(stress, lo) - ratio
-    f_hi = plastic_dilatancy_ratio(stress, hi) - ratio
-    incr = np.mean(f_hi - f_lo) > 0          # the ratio increases with psi
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        f = plastic_dilatancy_ratio(stress, mid) - ratio
-        up = (f < 0) if incr else (f > 0)
-        lo = np.where(up, mid, lo)
-        hi = np.where(up, hi, mid)
-        if np.max(hi - lo) < tol:
-            break
-    return 0.5 * (lo + hi)
-
-
 @dataclass
 class DilatancyTable:
     """Dilatancy of one test against its axial strain magnitude (model units: beta, or psi in rad)."""
@@ -130,7 +109,7 @@ def extract(test: LabTest, model: str, E: float, nu: float, critical_friction: f
     if model == "drucker_prager":
         d = np.maximum(r, max(-0.9 * critical_friction, contraction_bound(E, nu, critical_friction)))
     elif model == "matsuoka_nakai":
-        d = invert_psi(test.stress(), r)
+        d = psi_from_ratio(test.stress(), r)
         b_min = contraction_bound(E, nu, float(inv.eta_from_phi(critical_friction)))
         psi_min = np.arctan(-0.9 * np.tan(critical_friction))
         if np.isfinite(b_min) and -b_min < 3.0:

@@ -1,0 +1,67 @@
+"""From a DEM probe to the continuum's plastic parameters (pure numpy).
+
+A probe returns the cell's contact (Love-Weber) stress ``sigma`` (tension positive, Pa) and its
+dilatancy ``beta = d eps_v / d eps_s`` (dilation positive; total, or with the elastic part removed).
+Two modes (paper section 4):
+
+* ``independent``: friction from the cell stress (DP: ``eta = q/p = -3 sqrt(3/2) I2/I1``; MN: the
+  mobilised Matsuoka-Nakai angle ``phi``), dilatancy from the cell strains;
+* ``stress_dilatancy``: dilatancy from the cell strains, friction from eq. 2.9 (DP, ``eta = eta_cv + beta``)
+  or eq. 2.14 (MN, ``tan phi = tan phi_cv + tan psi``).
+
+For Matsuoka-Nakai the dilatancy angle is the psi whose flow rule reproduces the measured ratio at the
+cell stress (:func:`psi_from_ratio`); on the compression meridian that is ``sin psi = 3 beta / (6 + beta)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..constitutive import invariants as inv
+from ..errors import ParameterError
+
+MODES = ("independent", "stress_dilatancy")
+
+
+def psi_from_ratio(stress, ratio, tol=1e-10):
+    """Matsuoka-Nakai dilatancy angle psi [rad] whose flow rule has the plastic dilatancy ratio
+    ``ratio`` (d eps_v^p / d eps_s^p) at ``stress`` (n, 6); bisection on (-pi/2, pi/2), clipped."""
+    from ..constitutive.matsuoka_nakai import plastic_dilatancy_ratio
+    stress = np.atleast_2d(np.asarray(stress, float))
+    ratio = np.broadcast_to(np.asarray(ratio, float), (stress.shape[0],))
+    lo = np.full(ratio.shape, -np.pi / 2 + 1e-3)
+    hi = np.full(ratio.shape, np.pi / 2 - 1e-3)
+    f_lo = plastic_dilatancy_ratio(stress, lo) - ratio
+    f_hi = plastic_dilatancy_ratio(stress, hi) - ratio
+    incr = np.mean(f_hi - f_lo) > 0          # the ratio increases with psi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        f = plastic_dilatancy_ratio(stress, mid) - ratio
+        up = (f < 0) if incr else (f > 0)
+        lo = np.where(up, mid, lo)
+        hi = np.where(up, hi, mid)
+        if np.max(hi - lo) < tol:
+            break
+    return 0.5 * (lo + hi)
+
+
+def parameters_from_probe(model: str, stress, beta, mode: str = "independent", critical_friction=None):
+    """(friction, dilatancy) in the model's units (DP: eta, beta; MN: phi, psi in rad) from cell
+    stresses (n, 6) and dilatancies (n,)."""
+    stress = np.atleast_2d(np.asarray(stress, float))
+    beta = np.atleast_1d(np.asarray(beta, float))
+    if mode not in MODES:
+        raise ParameterError(f"coupling mode must be one of {MODES}, got {mode!r}")
+    if mode == "stress_dilatancy" and critical_friction is None:
+        raise ParameterError("stress_dilatancy mode needs the critical-state friction")
+    if model == "drucker_prager":
+        dil = beta.copy()
+        fr = inv.eta(stress) if mode == "independent" else inv.eta_from_beta(dil, critical_friction)
+    elif model == "matsuoka_nakai":
+        dil = psi_from_ratio(stress, beta)
+        fr = inv.mn_friction_angle(stress) if mode == "independent" else inv.phi_from_psi(dil, critical_friction)
+    else:
+        raise ParameterError(f"unknown model {model!r}")
+    if np.any(~np.isfinite(fr)):
+        raise ParameterError("a cell stress is not compressive in every direction: no friction can be "
+                             "upscaled from it (the cell has lost contact; check the probe)")
+    return np.asarray(fr, float), np.asarray(dil, float)
