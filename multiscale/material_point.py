@@ -73,6 +73,66 @@ def dp_equivalent(model_name, friction, dilatancy):
     return np.asarray(friction, float), np.asarray(dilatancy, float)
 
 
+class MaterialPoint:
+    """One homogeneous material point stepping along a path; the state the coupled loop checkpoints.
+
+    ``step(k, friction, dilatancy)`` solves load step k (1-based) with frozen parameters and returns the
+    converged ``(strain, stress, gamma_p)`` as (1, 6), (1, 6), (1,) arrays without committing it;
+    ``commit()`` makes it the new state. ``save()``/``load()`` give a dict of arrays (npz-friendly).
+    """
+
+    n_points = 1
+
+    def __init__(self, model, path: str, confining: float, axial_strain: float, steps: int,
+                 b: float | None = None, tol: float = 1e-12, maxit: int = 30):
+        if path not in PATHS:
+            raise ValueError(f"unknown path {path!r}; one of {PATHS}")
+        if path == "true_triaxial" and (b is None or not 0.0 <= b <= 1.0):
+            raise ValueError("true_triaxial needs 0 <= b <= 1")
+        self.model, self.path, self.confining = model, path, confining
+        self.axial_strain, self.steps, self.b, self.tol, self.maxit = axial_strain, steps, b, tol, maxit
+        self.model_name = "matsuoka_nakai" if isinstance(model, MatsuokaNakai) else "drucker_prager"
+        self.eps = np.zeros((1, 6))
+        self.sig = np.zeros((1, 6))
+        self.sig[0, :3] = -confining
+        self.gamma_p = np.zeros(1)
+        self.deps_guess = np.zeros((1, 6))
+        self.iterations = 0
+        self._trial = None
+
+    def step(self, k: int, fr, di):
+        ctl = path_control(self.path, self.confining, self.axial_strain * k / self.steps, self.b)
+        deps = self.deps_guess.copy()
+        ref = max(self.confining, 1.0)
+        w = np.where(ctl.S_eps.any(axis=1), self.model.elastic.E, 1.0)  # strain rows in stress units
+        for it in range(1, self.maxit + 1):
+            up = self.model.integrate(self.sig, deps, fr, di, tangent=True)
+            R = ctl.S_eps @ (self.eps[0] + deps[0]) + ctl.S_sig @ up.stress[0] - ctl.r
+            if np.max(np.abs(R * w)) <= self.tol * max(ref, np.abs(up.stress).max()) and it > 1:
+                break
+            J = ctl.S_eps + ctl.S_sig @ up.tangent[0]
+            deps = deps - np.linalg.solve(J, R)[None, :]
+        else:
+            raise ConvergenceError(
+                f"material-point Newton did not converge at step {k} of {self.steps} on path {self.path} "
+                f"(residual {np.max(np.abs(R * w)):.3e} Pa after {self.maxit} iterations). "
+                "Use more steps.")
+        self.iterations = it
+        self._trial = (self.eps + deps, up.stress, self.gamma_p + up.dgamma, deps)
+        return self._trial[:3]
+
+    def commit(self):
+        self.eps, self.sig, self.gamma_p, self.deps_guess = self._trial
+        self._trial = None
+
+    def save(self) -> dict:
+        return {"eps": self.eps, "sig": self.sig, "gamma_p": self.gamma_p, "deps_guess": self.deps_guess}
+
+    def load(self, d: dict):
+        self.eps, self.sig = np.array(d["eps"]), np.array(d["sig"])
+        self.gamma_p, self.deps_guess = np.array(d["gamma_p"]), np.array(d["deps_guess"])
+
+
 def drive(model, law, path: str, confining: float, axial_strain: float, steps: int, b: float | None = None,
           tol: float = 1e-12, maxit: int = 30):
     """Run a homogeneous path from the isotropic state ``-confining`` to ``eps_zz = axial_strain``.
@@ -80,55 +140,27 @@ def drive(model, law, path: str, confining: float, axial_strain: float, steps: i
     ``model``: a :class:`PlasticityModel`; ``law``: a parameter law (:mod:`multiscale.parameters`).
     Returns a dict of numpy columns (the history.csv columns, plus ``gamma_p`` and ``newton_iterations``).
     """
-    if path not in PATHS:
-        raise ValueError(f"unknown path {path!r}; one of {PATHS}")
-    if path == "true_triaxial" and (b is None or not 0.0 <= b <= 1.0):
-        raise ValueError("true_triaxial needs 0 <= b <= 1")
-    name = "matsuoka_nakai" if isinstance(model, MatsuokaNakai) else "drucker_prager"
-    eps = np.zeros((1, 6))
-    sig = np.zeros((1, 6))
-    sig[0, :3] = -confining
-    gamma_p = np.zeros(1)
+    mp = MaterialPoint(model, path, confining, axial_strain, steps, b, tol, maxit)
     fr, di = law.initial(1)
     rows = {k: [] for k in ("step", "eps", "sig", "fr", "di", "gamma_p", "its")}
 
     def record(k, its):
         rows["step"].append(k)
-        rows["eps"].append(eps[0].copy())
-        rows["sig"].append(sig[0].copy())
+        rows["eps"].append(mp.eps[0].copy())
+        rows["sig"].append(mp.sig[0].copy())
         rows["fr"].append(float(fr[0]))
         rows["di"].append(float(di[0]))
-        rows["gamma_p"].append(float(gamma_p[0]))
+        rows["gamma_p"].append(float(mp.gamma_p[0]))
         rows["its"].append(its)
 
     record(0, 0)
-    deps_guess = np.zeros((1, 6))
     for k in range(1, steps + 1):
-        ctl = path_control(path, confining, axial_strain * k / steps, b)
-        deps = deps_guess.copy()
-        ref = max(confining, 1.0)
-        for it in range(1, maxit + 1):
-            up = model.integrate(sig, deps, fr, di, tangent=True)
-            R = ctl.S_eps @ (eps[0] + deps[0]) + ctl.S_sig @ up.stress[0] - ctl.r
-            # strain rows scaled to stress units by E so one tolerance serves both
-            w = np.where(ctl.S_eps.any(axis=1), model.elastic.E, 1.0)
-            if np.max(np.abs(R * w)) <= tol * max(ref, np.abs(up.stress).max()) and it > 1:
-                break
-            J = ctl.S_eps + ctl.S_sig @ up.tangent[0]
-            deps = deps - np.linalg.solve(J, R)[None, :]
-        else:
-            raise ConvergenceError(
-                f"material-point Newton did not converge at step {k} of {steps} on path {path} "
-                f"(residual {np.max(np.abs(R * w)):.3e} Pa after {maxit} iterations). "
-                "Use more steps.")
-        eps = eps + deps
-        sig = up.stress
-        gamma_p = gamma_p + up.dgamma
-        deps_guess = deps
-        fr, di = law.update(eps, sig, gamma_p, fr, di)
+        mp.step(k, fr, di)
+        mp.commit()
+        fr, di = law.update(mp.eps, mp.sig, mp.gamma_p, fr, di)
         fr, di = np.asarray(fr, float).reshape(1), np.asarray(di, float).reshape(1)
-        record(k, it)
-    return history_columns(rows, name)
+        record(k, mp.iterations)
+    return history_columns(rows, mp.model_name)
 
 
 def history_columns(rows, model_name):

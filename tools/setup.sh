@@ -9,8 +9,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# Everything comes from Debian, including the build and test tools, so set-up needs no PyPI access.
 PKGS="python3-dolfinx python3-petsc4py python3-mpi4py python3-h5py python3-meshio python3-matplotlib
-python3-venv python3-pip python3-dev liggghts openmpi-bin make"
+python3-venv python3-pip python3-setuptools python3-wheel python3-pytest liggghts openmpi-bin make"
 
 missing=""
 for p in $PKGS; do
@@ -36,7 +37,7 @@ fi
 stamp=.venv/.multiscale-installed
 want=$(sha256sum pyproject.toml | cut -d' ' -f1)
 if [[ ! -f $stamp ]] || [[ "$(cat $stamp)" != "$want" ]] || ! .venv/bin/python -c "import multiscale" 2>/dev/null; then
-  echo "setup: pip install -e .[test]"
-  .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test]"
+  echo "setup: pip install -e .[test] (offline: dependencies are the Debian packages above)"
+  .venv/bin/python -m pip install -q --disable-pip-version-check --no-build-isolation --no-index -e ".[test]"
   echo "$want" > $stamp
 fi
