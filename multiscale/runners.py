@@ -14,6 +14,7 @@ KINDS = {
     "lab_prediction": "multiscale.lab.scenario:run_scenario",
     "fem": "multiscale.fem.scenario:run_scenario",
     "dem_triaxial": "multiscale.dem.scenario:run_scenario",
+    "dem_multiscale_triaxial": "multiscale.coupling.triaxial:run_scenario",
 }
 
 

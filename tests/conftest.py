@@ -31,3 +31,13 @@ def mpirun_cmd(n):
         pytest.skip("mpirun not installed")
     extra = ["--allow-run-as-root", "--oversubscribe"] if os.geteuid() == 0 else ["--oversubscribe"]
     return [exe, *extra, "-n", str(n)]
+
+
+@pytest.fixture(scope="session")
+def coupling_cell(tmp_path_factory):
+    """A small prepared DEM cell (300 grains, 100 kPa) for the coupling tests."""
+    if shutil.which("liggghts") is None:
+        pytest.skip("liggghts binary not installed")
+    from multiscale.dem.cell import DEMCell
+    from multiscale.dem.params import DEMParams
+    return DEMCell.prepare(tmp_path_factory.mktemp("coupling") / "cell", DEMParams(n_particles=300), seed=3)

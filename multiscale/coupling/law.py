@@ -1,0 +1,234 @@
+"""A parameter law whose friction and dilatancy come from DEM unit cells (the method's STEP 1).
+
+It plugs into the same hook as tables and stress-dilatancy (:mod:`multiscale.parameters`): after each
+converged load step, ``update(strain, stress, gamma_p, friction, dilatancy)`` receives the converged
+state at every point. For every cell:
+
+1. *precondition*: the cell is advanced with the mean converged strain increment of the points it serves,
+   expressed in the principal axes of that increment (the cell sees principal strains; LIGGGHTS 3.8.0 has
+   no working sheared periodic box, see docs). The principal axes are ordered to match the global
+   x, y, z as closely as possible, so a coaxial test keeps its axes;
+2. *probe*: from the new committed state, the strain-controlled axes follow the probe increment (by
+   default the same increment, times ``probe_scale``) while the stress-controlled axes hold the cell's
+   committed stress;
+3. *upscale*: friction and dilatancy from the probe (:mod:`multiscale.coupling.upscaling`), given to all
+   points of the cell for the next step.
+
+Cells whose points all *unloaded* elastically in the step (no plastic shear and a stress ratio -I2/I1
+that did not rise) are still advanced, so that their history follows the points, but are not probed:
+their parameters stay. Points loading elastically towards the yield surface are probed, so that a
+friction that is too high for the cell's current state cannot freeze them elastic for ever. A failed cell run is retried once
+from its committed state (a DEM failure leaves that state intact); a second failure stops the run with
+the cell's error (deck path and log tail).
+
+Strains are tension positive, the cell's increments are logarithmic principal strains; stresses in Pa.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..constitutive import invariants as inv
+from ..constitutive.tensors import from_mandel, to_mandel
+from ..errors import DEMError, ParameterError
+from .upscaling import measurable, parameters_from_probe, plastic_increments
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def principal_frame(deps6: np.ndarray):
+    """Principal values (3,) and axes (3, 3, columns) of a Mandel strain increment, the axes permuted
+    (and signed) so that column i is the one closest to global axis i."""
+    w, V = np.linalg.eigh(from_mandel(np.asarray(deps6, float)))
+    order = []
+    free = [0, 1, 2]
+    A = np.abs(V)
+    # greedy assignment: the global axis with the most dominant component picks first
+    for i in np.argsort(-A.max(axis=1)):
+        j = max(free, key=lambda c: A[i, c])
+        order.append((i, j))
+        free.remove(j)
+    perm = np.empty(3, int)
+    for i, j in order:
+        perm[i] = j
+    V = V[:, perm]
+    V *= np.sign(np.where(np.diag(V) == 0, 1.0, np.diag(V)))[None, :]
+    return w[perm], V
+
+
+@dataclass
+class CellLawConfig:
+    """Options of :class:`DEMCellLaw` (scenario keys of ``[material.dem]`` have the same names)."""
+
+    model: str                              # "drucker_prager" or "matsuoka_nakai"
+    mode: str = "independent"               # or "stress_dilatancy"
+    critical_friction: float | None = None  # stress_dilatancy: eta_cv (DP) or phi_cv [rad] (MN)
+    stress_axes: tuple = ("x", "y")         # axes held at the committed stress during a probe
+    probe_scale: float = 1.0                # probe increment = probe_scale * last converged increment
+    dilatancy: str = "plastic"              # "plastic" (elastic part removed with K, G) or "total"
+    elastic: tuple | None = None            # (K, G) [Pa] for the elastic correction
+    workers: int = 1                        # cells run concurrently (threads driving subprocesses)
+    retries: int = 1
+    min_plastic_fraction: float = 0.2       # plastic dilatancy is measured only when d eps_s^p >= this * d eps_s
+
+
+@dataclass
+class CellLog:
+    """What the law did in one update, for progress lines and histories."""
+
+    n_advanced: int = 0
+    n_probed: int = 0
+    dem_wall_s: float = 0.0
+    probes: list = field(default_factory=list)
+
+    def columns(self) -> dict:
+        """Mean probe diagnostics of the step (history columns; nan when nothing was probed)."""
+        out = {}
+        for k in ("beta_total", "plastic_fraction", "stress_ratio"):
+            v = [p[k] for p in self.probes]
+            out[f"cell_{k}"] = float(np.mean(v)) if v else float("nan")
+        return out
+
+
+class DEMCellLaw:
+    """Friction and dilatancy from DEM cells; ``groups[i]`` are the point indices served by ``cells[i]``."""
+
+    def __init__(self, cfg: CellLawConfig, cells, groups, n_points: int, initial=None):
+        if len(cells) != len(groups):
+            raise ParameterError("one group of points per cell")
+        if cfg.dilatancy == "plastic" and cfg.elastic is None:
+            raise ParameterError("dilatancy = 'plastic' needs the elastic moduli (K, G) of the continuum")
+        self.cfg, self.cells, self.groups, self.n = cfg, list(cells), [np.asarray(g) for g in groups], n_points
+        covered = np.concatenate(self.groups) if self.groups else np.zeros(0, int)
+        if np.unique(covered).size != covered.size:
+            raise ParameterError("a point is served by two cells")
+        self.prev_strain = np.zeros((n_points, 6))
+        self.prev_gamma = np.zeros(n_points)
+        self.prev_ratio = np.zeros(n_points)
+        self.last_deps = [None] * len(cells)
+        self.beta = np.zeros(len(cells))     # last measurable plastic dilatancy of each cell (0 at start)
+        self._initial = initial
+        self.log = CellLog()
+        self.records: list[list[dict]] = []
+
+    # -- the law interface --------------------------------------------------------------------------
+    def initial(self, n):
+        if self._initial is None:
+            raise ParameterError("DEMCellLaw needs initial (friction, dilatancy); use initial_from_probe()")
+        f, d = self._initial
+        return np.broadcast_to(np.asarray(f, float), (n,)).copy(), np.broadcast_to(np.asarray(d, float), (n,)).copy()
+
+    def initial_from_probe(self, deps_principal, stress_axes=None):
+        """Initial parameters of every cell from a probe of its committed state (nothing committed)."""
+        res = self._map(lambda i: self._probe(i, np.asarray(deps_principal, float), np.eye(3), stress_axes))
+        fr = np.zeros(self.n)
+        di = np.zeros(self.n)
+        for i, (f, d, rec) in enumerate(res):
+            fr[self.groups[i]], di[self.groups[i]] = f, d
+        self._initial = (fr, di)
+        return fr.copy(), di.copy()
+
+    def update(self, strain, stress, gamma_p, friction, dilatancy):
+        strain = np.asarray(strain, float)
+        deps = strain - self.prev_strain
+        dgam = np.asarray(gamma_p, float) - self.prev_gamma
+        ratio = inv.stress_ratio(np.asarray(stress, float))
+        unloading = (dgam <= 0.0) & (ratio <= self.prev_ratio + 1e-12)
+        fr, di = np.array(friction, float, copy=True), np.array(dilatancy, float, copy=True)
+        t0 = time.perf_counter()
+
+        def job(i):
+            g = self.groups[i]
+            d6 = deps[g].mean(axis=0)
+            vals, V = principal_frame(d6)
+            self._retry(i, lambda: self.cells[i].advance(vals))
+            self.last_deps[i] = vals
+            if np.all(unloading[g]):
+                return None  # elastic unloading: keeps its parameters, costs no probe
+            return self._probe(i, self.cfg.probe_scale * vals, V, None)
+
+        res = self._map(job)
+        recs = []
+        for i, r in enumerate(res):
+            if r is None:
+                continue
+            f, d, rec = r
+            fr[self.groups[i]], di[self.groups[i]] = f, d
+            recs.append({"cell": i, "beta": rec["beta_used"], "friction": f, "dilatancy": d,
+                         "stress": rec["stress"], "beta_total": float(rec["beta"]),
+                         "plastic_fraction": float(rec.get("plastic_fraction", np.nan)),
+                         "stress_ratio": float(inv.stress_ratio(to_mandel(np.asarray(rec["stress"]))[None])[0])})
+        self.log = CellLog(len(self.cells), len(recs), time.perf_counter() - t0, recs)
+        self.records.append(recs)
+        self.prev_strain = strain.copy()
+        self.prev_gamma = np.asarray(gamma_p, float).copy()
+        self.prev_ratio = ratio
+        return fr, di
+
+    # -- internals ----------------------------------------------------------------------------------
+    def _map(self, fn):
+        idx = range(len(self.cells))
+        if self.cfg.workers > 1 and len(self.cells) > 1:
+            with ThreadPoolExecutor(max_workers=self.cfg.workers) as ex:
+                return list(ex.map(fn, idx))
+        return [fn(i) for i in idx]
+
+    def _retry(self, i, call):
+        for attempt in range(self.cfg.retries + 1):
+            try:
+                return call()
+            except DEMError as e:
+                if attempt == self.cfg.retries:
+                    raise DEMError(f"cell {i} ({self.cells[i].workdir}) failed {attempt + 1} times; the run "
+                                   f"stops at its last committed step. Last error:\n{e}") from None
+
+    def _probe(self, i, deps_principal, V, stress_axes):
+        axes = self.cfg.stress_axes if stress_axes is None else stress_axes
+        ctl = [False, False, False]
+        for a in axes:
+            ctl[AXES[a]] = True
+        rec = self._retry(i, lambda: self.cells[i].probe(deps_principal, tuple(ctl)))
+        if self.cfg.dilatancy == "plastic":
+            K, G = self.cfg.elastic
+            evp, esp, es = plastic_increments(rec["deps"], rec["dsigma"], K, G)
+            rec["plastic_fraction"] = esp / es if es > 0 else 0.0
+            if measurable(esp, es, self.cfg.min_plastic_fraction):
+                self.beta[i] = evp / esp
+            # else: a nearly elastic probe; its plastic dilatancy is noise and the last value is kept
+        else:
+            self.beta[i] = rec["beta"]
+        beta = self.beta[i]
+        rec["beta_used"] = float(beta)
+        s6 = to_mandel(np.asarray(rec["stress"], float))[None]
+        f, d = parameters_from_probe(self.cfg.model, s6, [beta], self.cfg.mode, self.cfg.critical_friction)
+        return float(f[0]), float(d[0]), rec
+
+    # -- checkpoint ---------------------------------------------------------------------------------
+    def save(self, folder: Path):
+        """Snapshot the law and every cell's committed state into ``folder``."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        np.savez(folder / "law.npz", prev_strain=self.prev_strain, prev_gamma=self.prev_gamma, beta=self.beta,
+                 prev_ratio=self.prev_ratio)
+        for i, c in enumerate(self.cells):
+            c.clone(folder / f"cell{i}")
+        (folder / "law.json").write_text(json.dumps({"n_cells": len(self.cells),
+                                                     "workdirs": [str(c.workdir) for c in self.cells]}))
+
+    def load(self, folder: Path):
+        """Restore a snapshot written by :meth:`save`: cells go back to their workdirs."""
+        from ..dem.cell import DEMCell
+        folder = Path(folder)
+        d = np.load(folder / "law.npz")
+        self.prev_strain, self.prev_gamma, self.beta = d["prev_strain"], d["prev_gamma"], d["beta"]
+        self.prev_ratio = d["prev_ratio"]
+        for i, c in enumerate(self.cells):
+            wd = Path(c.workdir)
+            shutil.rmtree(wd, ignore_errors=True)
+            self.cells[i] = DEMCell.load(folder / f"cell{i}").clone(wd)

@@ -1,0 +1,140 @@
+"""The coupled load-step loop, with checkpoints that let a killed run resume from its last committed step.
+
+Per load step k: the continuum (a :class:`multiscale.material_point.MaterialPoint` or the FE problem,
+anything with ``step(k, friction, dilatancy) -> (strain, stress, gamma_p)``, ``commit()``,
+``save() -> dict`` and ``load(dict)``) solves with the current friction and dilatancy frozen; once it has
+converged the law (:class:`multiscale.coupling.law.DEMCellLaw`, or any parameter law) updates them from
+the converged state. The step is then committed to ``OUT/checkpoint/step_NNNNN/`` (continuum state,
+parameters, history rows and, for DEM laws, a snapshot of every cell), and only then is
+``OUT/checkpoint/latest.json`` replaced, atomically: a run killed at any moment resumes from the last
+step whose ``latest.json`` was written, and re-runs the same DEM decks from the same restart files.
+The two newest checkpoints are kept.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..output import write_csv
+
+
+class ProgressLine:
+    """One line per step; on a terminal also a bar that is redrawn in place."""
+
+    def __init__(self, total: int, label: str, stream=None, enabled=True):
+        self.total, self.label, self.enabled = total, label, enabled
+        self.stream = stream or sys.stdout
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def step(self, k: int, text: str):
+        if not self.enabled:
+            return
+        if self.tty:
+            n = int(30 * k / max(self.total, 1))
+            self.stream.write("\r\033[K")
+        self.stream.write(f"[{self.label}] step {k}/{self.total} {text}\n")
+        if self.tty:
+            self.stream.write(f"[{'#' * n}{'.' * (30 - n)}] {k}/{self.total}")
+        self.stream.flush()
+
+    def close(self):
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+
+
+def _atomic_json(path: Path, obj):
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj))
+    os.replace(tmp, path)
+
+
+def run_steps(stepper, law, steps: int, out: Path, row: Callable[[int, object, np.ndarray, np.ndarray], dict],
+              *, label: str = "run", resume: bool = False, comments=(), progress=True,
+              stop_after: int | None = None):
+    """Run load steps 1..steps; returns the history as a dict of columns (also ``out/history.csv``).
+
+    ``row(k, stepper, friction, dilatancy)`` gives the history columns of the committed step k (k = 0 is
+    the initial state). ``stop_after`` stops (as if killed) after that step has been committed: used
+    by the resume tests.
+    """
+    out = Path(out)
+    ck = out / "checkpoint"
+    ck.mkdir(parents=True, exist_ok=True)
+    latest = ck / "latest.json"
+    if resume and latest.exists():
+        info = json.loads(latest.read_text())
+        d = ck / info["dir"]
+        start = info["step"] + 1
+        state = np.load(d / "stepper.npz")
+        stepper.load({k: state[k] for k in state.files})
+        par = np.load(d / "params.npz")
+        fr, di = par["friction"], par["dilatancy"]
+        if hasattr(law, "load"):
+            law.load(d / "law")
+        rows = json.loads((d / "rows.json").read_text())
+    else:
+        if resume:
+            raise FileNotFoundError(f"--resume: no checkpoint in {ck} (nothing was committed yet); "
+                                    "start the run without --resume")
+        fr, di = law.initial(stepper.n_points)
+        start = 1
+        rows = [_floats(row(0, stepper, fr, di))]
+    pl = ProgressLine(steps, label, enabled=progress)
+    for k in range(start, steps + 1):
+        t0 = time.perf_counter()
+        strain, stress, gamma_p = stepper.step(k, fr, di)
+        stepper.commit()
+        t1 = time.perf_counter()
+        fr, di = law.update(strain, stress, gamma_p, fr, di)
+        fr, di = np.asarray(fr, float), np.asarray(di, float)
+        t2 = time.perf_counter()
+        r = row(k, stepper, fr, di)
+        log = getattr(law, "log", None)
+        if hasattr(log, "columns"):
+            r.update(log.columns())
+        r.update({"continuum_wall_s": t1 - t0, "law_wall_s": t2 - t1,
+                  "n_probes": getattr(log, "n_probed", 0), "newton_iterations": getattr(stepper, "iterations", 0)})
+        rows.append(_floats(r))
+        _commit(ck, k, stepper, law, fr, di, rows)
+        write_csv(out / "history.csv", _columns(rows), comments)
+        pl.step(k, f"eps_zz {r.get('eps_zz', float('nan')):+.4e} stress_ratio {r.get('stress_ratio', float('nan')):.4f} "
+                   f"newton {r['newton_iterations']} dem {t2 - t1:.2f}s probes {r['n_probes']}")
+        if stop_after is not None and k >= stop_after:
+            break
+    pl.close()
+    return _columns(rows)
+
+
+def _commit(ck: Path, k: int, stepper, law, fr, di, rows):
+    name = f"step_{k:05d}"
+    d = ck / name
+    shutil.rmtree(d, ignore_errors=True)
+    d.mkdir(parents=True)
+    np.savez(d / "stepper.npz", **stepper.save())
+    np.savez(d / "params.npz", friction=fr, dilatancy=di)
+    if hasattr(law, "save"):
+        law.save(d / "law")
+    (d / "rows.json").write_text(json.dumps(rows))
+    _atomic_json(ck / "latest.json", {"step": k, "dir": name})
+    for old in sorted(p for p in ck.glob("step_*") if p.name != name)[:-1]:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _floats(r: dict) -> dict:
+    return {k: float(v) for k, v in r.items()}
+
+
+def _columns(rows):
+    keys = list(rows[-1])
+    for r in rows:
+        for kk in r:
+            if kk not in keys:
+                keys.append(kk)
+    return {k: np.array([r.get(k, np.nan) for r in rows], dtype=float) for k in keys}

@@ -1,0 +1,238 @@
+"""Scenario kind ``dem_multiscale_triaxial``: the paper's section 5.2 (drained triaxial compression).
+
+One DEM cell is prepared (or reused); a clone of it runs the direct numerical simulation (DNS) of the
+whole test; other clones couple to the continuum, one per mode, and the runs are compared.
+
+TOML layout (SI units, compression magnitudes for ``confining`` and ``axial_strain``)::
+
+    kind = "dem_multiscale_triaxial"
+    seed = 1
+    [cell]                      # any DEMParams field (multiscale.dem.params)
+    n_particles = 300
+    [test]
+    confining = 1e5             # Pa (default: the cell's consolidation stress)
+    axial_strain = 0.1          # final axial shortening (log strain)
+    steps = 50                  # coupled load steps
+    [continuum]
+    model = "drucker_prager"    # or "matsuoka_nakai"
+    element = "brick"           # "brick": one 8-node hexahedron (FE); "point": the material-point driver
+    [coupling]
+    modes = ["independent", "stress_dilatancy"]
+    probe_scale = 1.0           # probe increment = probe_scale x the converged increment
+    dilatancy = "plastic"       # or "total"
+    workers = 2                 # the modes run concurrently
+
+The continuum's elastic constants come from an elastic probe of the prepared cell (an all-strain-controlled
+axial increment of 1e-5: ``K = (ds_zz + 2 ds_xx)/(3 de)``, ``G = (ds_zz - ds_xx)/(2 de)``), and the
+critical-state friction of the stress-dilatancy mode from the DNS (the mean of ``eta - beta``, eq. 2.9,
+over the last third of the test; for Matsuoka-Nakai the same in ``tan phi - tan psi``).
+
+Writes ``dns/``, ``independent/``, ``stress_dilatancy/`` (each with ``history.csv``), the comparison
+``comparison.csv`` and ``stress_ratio.png`` (paper Fig. 15), ``volumetric_strain.png`` (Fig. 16),
+``dilatancy.png`` (Fig. 14), and ``summary.json`` with one object per run.
+"""
+from __future__ import annotations
+
+import json
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from ..constitutive import invariants as inv
+from ..constitutive.drucker_prager import DruckerPrager
+from ..constitutive.matsuoka_nakai import MatsuokaNakai
+from ..errors import ScenarioError
+from ..material_point import MaterialPoint, dp_equivalent
+from ..output import HISTORY_HEADER, pyplot, read_csv, write_csv, write_summary
+from ..scenario import Table
+from .law import CellLawConfig, DEMCellLaw
+from .run import run_steps
+
+MODELS = {"drucker_prager": DruckerPrager, "matsuoka_nakai": MatsuokaNakai}
+ERROR_LIMIT = 0.10  # errors are measured up to 10 % axial strain
+
+
+def elastic_probe(cell, de: float = 1e-5):
+    """Bulk and shear moduli [Pa] of the cell from an uncommitted all-strain-controlled axial probe."""
+    rec = cell.probe([0.0, 0.0, -de], (False, False, False))
+    ds = np.asarray(rec["dsigma"], float)
+    d = float(rec["deps"][2])
+    sxx = 0.5 * (ds[0, 0] + ds[1, 1])
+    K = (ds[2, 2] + 2 * sxx) / (3 * d)
+    G = (ds[2, 2] - sxx) / (2 * d)
+    return K, G
+
+
+def critical_friction_from(h: dict, model: str, start_fraction=2.0 / 3.0):
+    """Critical-state friction implied by a triaxial history through stress-dilatancy (see module doc)."""
+    ea = -h["eps_zz"]
+    late = ea >= start_fraction * ea.max()
+    beta = h["beta"][late]
+    if model == "drucker_prager":
+        return float(np.mean(h["mu"][late] - beta))
+    sig = np.stack([h["sig_xx"], h["sig_yy"], h["sig_zz"], 0 * h["sig_xx"], 0 * h["sig_xx"], 0 * h["sig_xx"]], 1)
+    from .upscaling import psi_from_ratio
+    phi = inv.mn_friction_angle(sig[late])
+    psi = psi_from_ratio(sig[late], beta)
+    return float(np.arctan(np.mean(np.tan(phi) - np.tan(psi))))
+
+
+def _history_row(k, mp, fr, di, model_name):
+    e, s = mp.eps, mp.sig
+    mu, beta = dp_equivalent(model_name, fr, di)
+    return {"step": k, "eps_xx": e[0, 0], "eps_yy": e[0, 1], "eps_zz": e[0, 2],
+            "sig_xx": s[0, 0], "sig_yy": s[0, 1], "sig_zz": s[0, 2],
+            "p": inv.pressure(s)[0], "q": inv.q_invariant(s)[0],
+            "eps_v": inv.volumetric_strain(e)[0], "eps_s": inv.deviatoric_strain(e)[0],
+            "stress_ratio": inv.stress_ratio(s)[0], "mu": float(np.mean(mu)), "beta": float(np.mean(beta))}
+
+
+def run_mode(mode, base_cell, out: Path, model_name, K, G, confining, axial, steps, crit, cfg_kw,
+             element="point", resume=False):
+    """One coupled run in ``out``; returns (history columns, wall time)."""
+    from ..dem.cell import DEMCell
+    t0 = time.perf_counter()
+    cell_dir = out / "cell"
+    cell = DEMCell.load(cell_dir) if (resume and (cell_dir / "cell.json").exists()) else base_cell.clone(cell_dir)
+    E = 9 * K * G / (3 * K + G)
+    nu = (3 * K - 2 * G) / (2 * (3 * K + G))
+    model = MODELS[model_name](E, nu, allow_dilatancy_above_friction=True)
+    cfg = CellLawConfig(model=model_name, mode=mode, critical_friction=crit, elastic=(K, G), **cfg_kw)
+    if element == "brick":
+        from ..fem.element import TriaxialBrick
+        stepper = TriaxialBrick(model, confining, -axial, steps)
+    else:
+        stepper = MaterialPoint(model, "triaxial_compression", confining, -axial, steps)
+    law = DEMCellLaw(cfg, [cell], [np.arange(stepper.n_points)], stepper.n_points)
+    law.initial_from_probe([0.0, 0.0, -axial / steps])
+    h = run_steps(stepper, law, steps, out, lambda k, st, fr, di: _history_row(k, st, fr, di, model_name),
+                  label=mode, resume=resume,
+                  comments=HISTORY_HEADER + [f"multiscale triaxial, mode {mode}, model {model_name}"])
+    return h, time.perf_counter() - t0
+
+
+def compare(h, dns, limit=ERROR_LIMIT):
+    """Largest |stress-ratio| difference and relative eps_v difference up to ``limit`` axial strain."""
+    ea_d, ea = -dns["eps_zz"], -h["eps_zz"]
+    m = ea <= limit + 1e-12
+    sr = np.interp(ea[m], ea_d, dns["stress_ratio"])
+    ev = np.interp(ea[m], ea_d, dns["eps_v"])
+    dm = ea_d <= limit + 1e-12
+    return (float(np.max(np.abs(h["stress_ratio"][m] - sr))),
+            float(np.max(np.abs(h["eps_v"][m] - ev)) / np.max(np.abs(dns["eps_v"][dm]))))
+
+
+def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
+    from ..dem.cell import DEMCell
+    from ..dem.params import DEMParams
+    out = Path(out)
+    seed = root.integer("seed", 0, lo=0)
+    params = DEMParams.from_table(root.table("cell", {}))
+    test = root.table("test", {})
+    confining = test.number("confining", params.confining, positive=True)
+    axial = test.number("axial_strain", 0.1, positive=True, hi=0.5)
+    steps = test.integer("steps", 50, lo=1)
+    test.finish()
+    cont = root.table("continuum", {})
+    model_name = cont.string("model", "drucker_prager", choices=sorted(MODELS))
+    element = cont.string("element", "brick", choices=("brick", "point"))
+    cont.finish()
+    cp = root.table("coupling", {})
+    modes = cp.raw("modes", ["independent", "stress_dilatancy"], list)
+    for m in modes:
+        if m not in ("independent", "stress_dilatancy"):
+            raise cp.error("modes", f"unknown mode {m!r}")
+    cfg_kw = {"probe_scale": cp.number("probe_scale", 1.0, positive=True),
+              "dilatancy": cp.string("dilatancy", "plastic", choices=("plastic", "total")),
+              "stress_axes": tuple(cp.raw("stress_axes", ["x", "y"], list))}
+    for a in cfg_kw["stress_axes"]:
+        if a not in ("x", "y", "z"):
+            raise cp.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
+    workers = cp.integer("workers", 2, lo=1)
+    cp.finish()
+    root.raw("title", None)
+    root.finish()
+
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    base_dir = out / "prepared"
+    if (base_dir / "cell.json").exists():
+        base = DEMCell.load(base_dir)
+        t_prep = 0.0
+    else:
+        base = DEMCell.prepare(base_dir, params, seed=seed)
+        t_prep = time.perf_counter() - t0
+    print(f"[prepare] {params.n_particles} grains at {confining:g} Pa in {t_prep:.1f} s", flush=True)
+    K, G = elastic_probe(base)
+    print(f"[elastic] K = {K:.4g} Pa, G = {G:.4g} Pa from a 1e-5 probe", flush=True)
+
+    # the DNS (reused on resume when it finished)
+    dns_dir = out / "dns"
+    if (dns_dir / "history.csv").exists() and (dns_dir / "done.json").exists():
+        dns = read_csv(dns_dir / "history.csv")
+        t_dns = json.loads((dns_dir / "done.json").read_text())["wall_time_s"]
+    else:
+        td = time.perf_counter()
+        c = base.clone(dns_dir / "cell") if not (dns_dir / "cell" / "cell.json").exists() else DEMCell.load(dns_dir / "cell")
+        c.triaxial(axial, confining=confining, n_records=max(steps, 50), history=dns_dir / "history.csv")
+        t_dns = time.perf_counter() - td
+        (dns_dir / "done.json").write_text(json.dumps({"wall_time_s": t_dns}))
+        dns = read_csv(dns_dir / "history.csv")
+    print(f"[dns] done in {t_dns:.1f} s", flush=True)
+    crit = critical_friction_from(dns, model_name)
+
+    def one(mode):
+        return mode, run_mode(mode, base, out / mode, model_name, K, G, confining, axial, steps, crit,
+                              cfg_kw, element, resume=resume is not None)
+
+    if workers > 1 and len(modes) > 1:
+        with ThreadPoolExecutor(max_workers=workers) as ex:
+            results = dict(ex.map(one, modes))
+    else:
+        results = dict(map(one, modes))
+
+    summary = {"kind": "dem_multiscale_triaxial", "model": model_name, "element": element,
+               "n_particles": params.n_particles, "confining": confining, "steps": steps,
+               "elastic": {"K": K, "G": G, "E": 9 * K * G / (3 * K + G),
+                           "nu": (3 * K - 2 * G) / (2 * (3 * K + G))},
+               "critical_friction": crit if model_name == "drucker_prager" else np.degrees(crit),
+               "prepare_wall_time_s": t_prep,
+               "dns": {"wall_time_s": t_dns, "peak_stress_ratio": float(dns["stress_ratio"].max())}}
+    cmp_cols = {"axial_strain": -dns["eps_zz"], "dns_stress_ratio": dns["stress_ratio"], "dns_eps_v": dns["eps_v"],
+                "dns_beta": dns["beta"]}
+    for mode, (h, wall) in results.items():
+        e_sr, e_ev = compare(h, dns)
+        summary[mode] = {"wall_time_s": wall, "max_stress_ratio_error": e_sr,
+                         "max_volumetric_strain_error_relative": e_ev,
+                         "cost_relative_to_dns": wall / t_dns if t_dns > 0 else None,
+                         "peak_stress_ratio": float(h["stress_ratio"].max())}
+        ea = -dns["eps_zz"]
+        cmp_cols[f"{mode}_stress_ratio"] = np.interp(ea, -h["eps_zz"], h["stress_ratio"], right=np.nan)
+        cmp_cols[f"{mode}_eps_v"] = np.interp(ea, -h["eps_zz"], h["eps_v"], right=np.nan)
+        cmp_cols[f"{mode}_beta"] = np.interp(ea, -h["eps_zz"], h["beta"], right=np.nan)
+    summary["wall_time_s"] = time.perf_counter() - t0
+    write_csv(out / "comparison.csv", cmp_cols, ["DNS and multiscale runs interpolated at the DNS axial strains "
+                                                 "(axial_strain = -eps_zz, shortening positive); SI, tension positive"])
+    _plots(out, dns, results)
+    write_summary(out / "summary.json", summary)
+    return summary
+
+
+def _plots(out, dns, results):
+    plt = pyplot()
+    for key, ylabel, fname, scale in (("stress_ratio", "stress ratio -I2/I1", "stress_ratio.png", 1.0),
+                                      ("eps_v", "volumetric strain eps_v [%] (dilation +)", "volumetric_strain.png", 100.0),
+                                      ("beta", "dilatancy beta = d eps_v / d eps_s", "dilatancy.png", 1.0)):
+        fig, ax = plt.subplots(figsize=(6, 4.2))
+        ax.plot(-100 * dns["eps_zz"], scale * dns[key], "k.", ms=3, label="DEM DNS")
+        for mode, (h, _) in results.items():
+            ax.plot(-100 * h["eps_zz"], scale * h[key], "-", label=f"multiscale, {mode.replace('_', '-')}")
+        ax.set_xlabel("axial strain -eps_zz [%]")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=120)
+        plt.close(fig)

@@ -1,0 +1,103 @@
+"""Coupled FEM-DEM runs on a small cell (300 grains): both modes, upscaled parameters equal to what the
+cell reports, resume after an interruption, and the cell pool against a serial run.
+
+DEM runs are deterministic for a given restart file and deck (same binary, one process each), so
+"the same" below is exact equality of the parameters, and of the stresses to round-off of the CSV.
+"""
+import numpy as np
+import pytest
+
+from multiscale.constitutive import invariants as inv
+from multiscale.constitutive.drucker_prager import DruckerPrager
+from multiscale.constitutive.tensors import to_mandel
+from multiscale.coupling.law import CellLawConfig, DEMCellLaw, principal_frame
+from multiscale.coupling.run import run_steps
+from multiscale.coupling.upscaling import plastic_increments
+from multiscale.material_point import MaterialPoint
+
+pytestmark = pytest.mark.dem
+
+K, G = 2.3e6, 2.4e6
+E = 9 * K * G / (3 * K + G)
+NU = (3 * K - 2 * G) / (2 * (3 * K + G))
+STEPS, AXIAL = 4, -0.008
+
+
+def row(k, mp, fr, di):
+    return {"step": k, "eps_zz": mp.eps[0, 2], "eps_v": mp.eps[0, :3].sum(),
+            "stress_ratio": inv.stress_ratio(mp.sig)[0], "mu": fr[0], "beta": di[0]}
+
+
+def coupled(cell, out, mode, steps=STEPS, stop_after=None, resume=False, crit=1.0):
+    model = DruckerPrager(E, NU, allow_dilatancy_above_friction=True)
+    cfg = CellLawConfig(model="drucker_prager", mode=mode, critical_friction=crit, elastic=(K, G))
+    law = DEMCellLaw(cfg, [cell], [np.array([0])], 1)
+    if not resume:
+        law.initial_from_probe([0.0, 0.0, AXIAL / steps])
+    mp = MaterialPoint(model, "triaxial_compression", 1e5, AXIAL, steps)
+    h = run_steps(mp, law, steps, out, row, resume=resume, stop_after=stop_after, progress=False)
+    return h, law
+
+
+def test_principal_frame_keeps_coaxial_axes_and_diagonalises():
+    v, V = principal_frame(np.array([1e-4, 2e-4, -1e-3, 0, 0, 0]))
+    assert np.allclose(v, [1e-4, 2e-4, -1e-3]) and np.allclose(V, np.eye(3))
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=6) * 1e-3
+    v, V = principal_frame(d)
+    from multiscale.constitutive.tensors import from_mandel
+    assert np.allclose(V.T @ from_mandel(d) @ V, np.diag(v), atol=1e-15)
+
+
+@pytest.mark.parametrize("mode", ["independent", "stress_dilatancy"])
+def test_both_modes_run_and_parameters_are_what_the_cell_reports(coupling_cell, tmp_path, mode):
+    cell = coupling_cell.clone(tmp_path / "cell")
+    h, law = coupled(cell, tmp_path / "out", mode)
+    assert len(h["step"]) == STEPS + 1 and np.all(np.isfinite(h["stress_ratio"]))
+    probed = [(k, r) for k, recs in enumerate(law.records, start=1) for r in recs]
+    assert probed, "the loading point must be probed"
+    for k, r in probed:
+        s6 = to_mandel(np.asarray(r["stress"]))[None]
+        if mode == "independent":
+            # friction is the eta of the cell's Love-Weber stress, exactly
+            assert h["mu"][k] == pytest.approx(inv.eta(s6)[0], rel=1e-12)
+        else:
+            assert h["mu"][k] == pytest.approx(1.0 + r["beta"], rel=1e-12)
+        assert h["beta"][k] == pytest.approx(r["beta"], rel=1e-12)
+    # the cell was advanced by exactly the continuum's converged strain increments
+    assert cell.meta["state"] >= STEPS
+
+
+def test_plastic_dilatancy_split_closed_form():
+    # an increment that is exactly elastic has no plastic part
+    de = np.array([1e-4, 1e-4, -1e-3])
+    m = (K + 4 * G / 3) * de[2] + (K - 2 * G / 3) * 2e-4
+    sxx = (K - 2 * G / 3) * (de[2] + 1e-4) + (K + 4 * G / 3) * 1e-4
+    ds = np.diag([sxx, sxx, m])
+    evp, esp, es = plastic_increments(de, ds, K, G)
+    assert abs(evp) < 1e-15 and esp < 1e-15 and es > 0
+
+
+def test_resume_after_interruption_gives_the_same_run(coupling_cell, tmp_path):
+    full, _ = coupled(coupling_cell.clone(tmp_path / "a" / "cell"), tmp_path / "a", "independent")
+    cb = coupling_cell.clone(tmp_path / "b" / "cell")
+    coupled(cb, tmp_path / "b", "independent", stop_after=2)          # "killed" after step 2
+    from multiscale.dem.cell import DEMCell
+    cb2 = DEMCell.load(tmp_path / "b" / "cell")
+    resumed, _ = coupled(cb2, tmp_path / "b", "independent", resume=True)
+    for k in ("stress_ratio", "eps_v", "mu", "beta"):
+        assert np.array_equal(full[k], resumed[k]), k
+
+
+def test_pool_and_serial_agree(coupling_cell, tmp_path):
+    # two points with different strain histories, each with its own cell
+    strain = np.zeros((2, 6)); strain[:, 2] = [-2e-3, -1e-3]; strain[:, :2] = [[3e-4], [1.5e-4]]
+    stress = np.zeros((2, 6)); stress[:, :3] = -1e5; stress[:, 2] = [-1.1e5, -1.05e5]
+    res = []
+    for w, name in ((1, "serial"), (2, "pool")):
+        cells = [coupling_cell.clone(tmp_path / name / f"c{i}") for i in range(2)]
+        cfg = CellLawConfig(model="drucker_prager", elastic=(K, G), workers=w)
+        law = DEMCellLaw(cfg, cells, [np.array([0]), np.array([1])], 2, initial=(0.5, 0.0))
+        res.append(law.update(strain, stress, np.array([1e-4, 1e-4]), np.full(2, 0.5), np.zeros(2)))
+    assert np.array_equal(res[0][0], res[1][0]) and np.array_equal(res[0][1], res[1][1])
+    assert res[0][0][0] != res[0][0][1]  # the two cells really differ
