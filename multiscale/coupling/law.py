@@ -75,7 +75,7 @@ class CellLawConfig:
     elastic: tuple | None = None            # (K, G) [Pa] for the elastic correction
     workers: int = 1                        # cells run concurrently (threads driving subprocesses)
     retries: int = 1
-    min_plastic_fraction: float = 0.2       # plastic dilatancy is measured only when d eps_s^p >= this * d eps_s
+    min_plastic_fraction: float = 0.1       # plastic dilatancy is measured only when d eps_s^p >= this * d eps_s
 
 
 @dataclass

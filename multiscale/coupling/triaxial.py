@@ -20,6 +20,7 @@ TOML layout (SI units, compression magnitudes for ``confining`` and ``axial_stra
     modes = ["independent", "stress_dilatancy"]
     probe_scale = 1.0           # probe increment = probe_scale x the converged increment
     dilatancy = "plastic"       # or "total"
+    min_plastic_fraction = 0.1  # plastic dilatancy is measured only where d eps_s^p >= this * d eps_s
     workers = 2                 # the modes run concurrently
 
 The continuum's elastic constants come from an elastic probe of the prepared cell (an all-strain-controlled
@@ -146,6 +147,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
             raise cp.error("modes", f"unknown mode {m!r}")
     cfg_kw = {"probe_scale": cp.number("probe_scale", 1.0, positive=True),
               "dilatancy": cp.string("dilatancy", "plastic", choices=("plastic", "total")),
+              "min_plastic_fraction": cp.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0),
               "stress_axes": tuple(cp.raw("stress_axes", ["x", "y"], list))}
     for a in cfg_kw["stress_axes"]:
         if a not in ("x", "y", "z"):
