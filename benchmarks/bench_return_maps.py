@@ -8,7 +8,11 @@ about half are plastic and half unload elastically. A second, all-plastic batch 
 continuation) is also timed. Figures are printed; nothing is asserted. Throughput is given per CPU second of this process
 (time.process_time) as well as wall time, so that a loaded machine inflates it less.
 
-Run: .venv/bin/python benchmarks/bench_return_maps.py [--n 100000] [--repeat 5]
+Each batch is timed ``--repeat`` times and the best CPU and the best wall time are reported (the first
+call pays for page faults and caches; on a shared machine the best is the least perturbed figure). The
+target column compares the CPU throughput with the issue's target for the model.
+
+Run: .venv/bin/python benchmarks/bench_return_maps.py [--n 100000] [--repeat 5] [--model dp|mn|both]
 """
 import argparse
 import os
@@ -33,6 +37,9 @@ def batches(model, n, fr, di, rng):
     return on_cone, {"mixed (about half plastic)": mixed, "monotonic (all plastic)": monotonic}
 
 
+TARGETS = {"drucker_prager": 3e6, "matsuoka_nakai": 2e5}
+
+
 def bench(name, model, fr, di, n, repeat, rng):
     on_cone, incs = batches(model, n, fr, di, rng)
     for label, de in incs.items():
@@ -44,7 +51,8 @@ def bench(name, model, fr, di, n, repeat, rng):
             cs.append(time.process_time() - c)
         t, c = min(ts), min(cs)
         line = (f"{name:16s} {label:28s} plastic {r.plastic.mean():5.1%}  wall {t * 1e3:7.1f} ms  "
-                f"cpu {c * 1e3:7.1f} ms  {n / c:9.3g} points/s (cpu)")
+                f"cpu {c * 1e3:7.1f} ms  {n / c:9.3g} points/s (cpu) "
+                f"[{'meets' if n / c >= TARGETS[name] else 'BELOW'} {TARGETS[name]:.0e}]")
         if r.iterations:
             line += f"  local Newton {r.iterations} it, {t / r.iterations * 1e3:.1f} ms/it"
         print(line, flush=True)
@@ -54,13 +62,16 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=100_000)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--model", choices=("dp", "mn", "both"), default="both")
     a = ap.parse_args()
     rng = np.random.default_rng(0)
     n = a.n
     print(f"return-map throughput, {n} points, stress + tangent, best of {a.repeat}, 1 thread")
-    bench("drucker_prager", DruckerPrager(100e6, 0.25), np.full(n, 1.2), np.full(n, 0.3), n, a.repeat, rng)
-    fr = np.radians(rng.uniform(25, 40, n))
-    bench("matsuoka_nakai", MatsuokaNakai(100e6, 0.25), fr, fr * rng.uniform(0, 0.5, n), n, a.repeat, rng)
+    if a.model in ("dp", "both"):
+        bench("drucker_prager", DruckerPrager(100e6, 0.25), np.full(n, 1.2), np.full(n, 0.3), n, a.repeat, rng)
+    if a.model in ("mn", "both"):  # (with --model mn alone the random sample differs from the default run)
+        fr = np.radians(rng.uniform(25, 40, n))
+        bench("matsuoka_nakai", MatsuokaNakai(100e6, 0.25), fr, fr * rng.uniform(0, 0.5, n), n, a.repeat, rng)
     print("targets: drucker_prager >= 3e6 points/s, matsuoka_nakai >= 2e5 points/s (one core)")
 
 
