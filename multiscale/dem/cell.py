@@ -1,0 +1,422 @@
+"""A DEM unit cell: polydisperse spheres in six rigid walls, driven by principal strain increments.
+
+Conventions: SI units; **tension-positive** stresses and strains (a compressive stress is negative);
+cell tensors are 3x3 arrays in the cell axes, which are the principal axes of the imposed strain
+increments (the Debian LIGGGHTS 3.8.0 cannot shear a periodic box, so the cell only sees principal
+strains). ``confining`` and servo targets are compression magnitudes (> 0).
+
+Working directory layout (kept for inspection; see ``docs/dem.md``)::
+
+    workdir/
+      cell.json              parameters, seed, time step, index of the committed state
+      data.txt               the seeded loose packing (read_data)
+      states/NNNN.restart    one LIGGGHTS restart per committed state
+      states/NNNN.json       wall positions, stress and record of that state
+      runs/KKKK_<op>/        one directory per LIGGGHTS run: in.lmp, *.stl, log.lammps,
+                             screen.txt, out.restart (probe and failed runs are never committed)
+
+Every deck re-issues what a restart does not keep (material properties, walls, fixes, time step,
+neighbour settings). A committed state changes only when a run succeeded: the new restart is moved
+into ``states/`` and ``cell.json`` is rewritten atomically last.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DEMError
+from ..output import write_csv, HISTORY_HEADER
+from . import deck, measures as M
+from .params import DEMParams
+from .runner import LiggghtsRunner, log_tail
+from .stl import write_plates
+
+QUASI_STATIC_I = 1.0e-3
+
+
+def _write_json(path: Path, obj) -> None:
+    from ..output import _jsonable
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_jsonable(obj), indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def make_packing(n: int, d_min: float, d_max: float, seed: int):
+    """Seeded loose packing: grains on a jittered cubic lattice of spacing 1.1 d_max.
+
+    Returns (positions (n, 3), radii (n,), lo (3,), hi (3,)) with the cell centred at the origin.
+    Diameters are uniform in [d_min, d_max]; lattice sites are picked at random.
+    """
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(d_min, d_max, n)
+    a = 1.1 * d_max
+    m = int(math.ceil(n ** (1.0 / 3.0)))
+    sites = np.array([(i, j, k) for i in range(m) for j in range(m) for k in range(m)], float)
+    sites = sites[np.sort(rng.choice(len(sites), n, replace=False))]
+    L = m * a
+    jitter = 0.5 * (a - d[:, None]) * rng.uniform(-0.9, 0.9, (n, 3))
+    x = (sites + 0.5) * a - 0.5 * L + jitter
+    return x, 0.5 * d, -0.5 * L * np.ones(3), 0.5 * L * np.ones(3)
+
+
+class DEMCell:
+    """A unit cell living in ``workdir``; see the module docstring for the layout.
+
+    >>> cell = DEMCell.prepare(workdir, DEMParams(), seed=1)        # doctest: +SKIP
+    >>> cell.advance([0, 0, -1e-3])                                 # commits a new state
+    >>> rec = cell.probe([0, 0, -1e-3], stress_controlled=(True, True, False))
+    >>> rec["beta"], rec["eta"], rec["mn_phi"], rec["stress"]       # stress: 3x3, Pa, tension +
+    """
+
+    def __init__(self, workdir: Path, params: DEMParams, meta: dict):
+        self.workdir = Path(workdir)
+        self.params = params
+        self.meta = meta
+        self.runner = LiggghtsRunner(params.binary, params.timeout)
+
+    # -- construction ------------------------------------------------------------------------------
+    @classmethod
+    def prepare(cls, workdir, params: DEMParams | None = None, *, seed: int = 0) -> "DEMCell":
+        """Seeded packing, isotropic servo consolidation to ``params.confining`` with friction
+        ``mu_prep``, then friction restored to ``mu`` and equilibrium again; commits state 0.
+
+        With ``params.target_solid_fraction > 0``, ``mu_prep`` is bisected in [0, mu] (lower compaction
+        friction gives a denser packing) over at most ``max_trials`` preparations kept in
+        ``workdir/calibration/trial_K``; the closest one becomes the cell."""
+        params = params or DEMParams()
+        workdir = Path(workdir)
+        if (workdir / "cell.json").exists():
+            raise DEMError(f"{workdir} already holds a DEM cell; use DEMCell.load")
+        if params.target_solid_fraction > 0:
+            return cls._prepare_to_density(workdir, params, seed)
+        return cls._prepare_once(workdir, params, seed)
+
+    @classmethod
+    def _prepare_to_density(cls, workdir: Path, params: DEMParams, seed: int) -> "DEMCell":
+        target = params.target_solid_fraction
+        lo_mu, hi_mu = 0.0, params.mu          # solid fraction decreases with mu_prep
+        trials = []
+        mu_try = min(max(params.mu_prep, 0.0), params.mu)
+        for k in range(params.max_trials):
+            p = DEMParams.from_dict(dict(params.to_dict(), target_solid_fraction=0.0, mu_prep=mu_try))
+            c = cls._prepare_once(workdir / "calibration" / f"trial_{k}", p, seed)
+            phi = c.state["record"]["solid_fraction"]
+            trials.append((abs(phi - target), mu_try, phi, c))
+            if abs(phi - target) <= params.solid_fraction_tol:
+                break
+            if phi > target:
+                lo_mu = mu_try
+            else:
+                hi_mu = mu_try
+            mu_try = 0.5 * (lo_mu + hi_mu)
+        err, mu_best, phi, best = min(trials, key=lambda t: t[0])
+        for name in ("data.txt", "states", "runs"):
+            src = best.workdir / name
+            (shutil.copytree if src.is_dir() else shutil.copy2)(src, workdir / name)
+        meta = dict(best.meta, calibration=[{"mu_prep": t[1], "solid_fraction": t[2]} for t in trials])
+        cell = cls(workdir, DEMParams.from_dict(dict(params.to_dict(), mu_prep=mu_best)), meta)
+        cell._save_meta()
+        if err > params.solid_fraction_tol:
+            import warnings
+            warnings.warn(f"target solid fraction {target} not reached within {params.solid_fraction_tol} "
+                          f"in {len(trials)} trials; using {phi:.4f} (mu_prep = {mu_best:.4g})")
+        return cell
+
+    @classmethod
+    def _prepare_once(cls, workdir: Path, params: DEMParams, seed: int) -> "DEMCell":
+        (workdir / "states").mkdir(parents=True, exist_ok=True)
+        (workdir / "runs").mkdir(exist_ok=True)
+        x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed)
+        dt = params.dt_factor * M.rayleigh_time(r.min(), params.density, params.E, params.nu)
+        skin = 0.3 * params.d_min
+        meta = {"seed": int(seed), "dt": dt, "skin": skin, "r_mean": float(r.mean()), "r_min": float(r.min()),
+                "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": 1.6 * float(hi[0])}
+        box = meta["box"]
+        deck.write_data(workdir / "data.txt", x, r, params.density, -box * np.ones(3), box * np.ones(3))
+        cell = cls(workdir, params, meta)
+        c = params.confining
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, c], kp=params.kp,
+                             vel_max=min(5.0 * float(hi[0] - lo[0]), 0.4 * skin / (2 * dt)))
+        run = "\n".join([
+            deck.converge("A", params.chunk, params.max_chunks),
+            deck.friction(params.mu),
+            deck.converge("B", params.chunk, params.max_chunks),
+            deck.write_restart_cmd("out.restart"),
+        ])
+        res, rundir = cell._run("prepare", plan, deck.read_data_cmd(str((workdir / "data.txt").resolve())),
+                                params.mu_prep, run)
+        for tag in ("A", "B"):
+            if res.converged.get(tag) != 1:
+                raise DEMError(f"consolidation stage {tag} did not reach equilibrium in "
+                               f"{params.max_chunks} x {params.chunk} steps (servo/ufr/ke criteria)\n"
+                               f"deck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
+        rec = cell._record(res.thermo, None)
+        cell._commit(rundir, rec, "prepare")
+        return cell
+
+    @classmethod
+    def load(cls, workdir) -> "DEMCell":
+        workdir = Path(workdir)
+        f = workdir / "cell.json"
+        if not f.exists():
+            raise DEMError(f"{workdir}: no cell.json (not a DEM cell working directory)")
+        d = json.loads(f.read_text())
+        return cls(workdir, DEMParams.from_dict(d["params"]), d["meta"])
+
+    def clone(self, new_workdir) -> "DEMCell":
+        """Copy the committed state (only) into a new working directory and return that cell."""
+        new = Path(new_workdir)
+        if (new / "cell.json").exists():
+            raise DEMError(f"{new} already holds a DEM cell")
+        (new / "states").mkdir(parents=True, exist_ok=True)
+        (new / "runs").mkdir(exist_ok=True)
+        shutil.copy2(self.workdir / "data.txt", new / "data.txt")
+        k = self.meta["state"]
+        for ext in ("restart", "json"):
+            shutil.copy2(self.workdir / "states" / f"{k:04d}.{ext}", new / "states" / f"{k:04d}.{ext}")
+        meta = dict(self.meta, cloned_from=str(self.workdir.resolve()))
+        cell = DEMCell(new, DEMParams.from_dict(self.params.to_dict()), meta)
+        cell._save_meta()
+        return cell
+
+    # -- state ---------------------------------------------------------------------------------------
+    @property
+    def state(self) -> dict:
+        return json.loads((self.workdir / "states" / f"{self.meta['state']:04d}.json").read_text())
+
+    @property
+    def restart_path(self) -> Path:
+        return self.workdir / "states" / f"{self.meta['state']:04d}.restart"
+
+    @property
+    def stress(self) -> np.ndarray:
+        """Love-Weber stress of the committed state (3x3, Pa, tension positive)."""
+        return np.array(self.state["stress"])
+
+    @property
+    def lengths(self) -> np.ndarray:
+        s = self.state
+        return np.array(s["hi"]) - np.array(s["lo"])
+
+    def _save_meta(self):
+        _write_json(self.workdir / "cell.json", {"params": self.params.to_dict(), "meta": self.meta})
+
+    def _commit(self, rundir: Path, rec: dict, op: str):
+        k = 0 if self.meta["state"] is None else self.meta["state"] + 1
+        st = self.workdir / "states"
+        os.replace(rundir / "out.restart", st / f"{k:04d}.restart")
+        state = {"index": k, "op": op, "run": str(rundir.name), "lo": rec["lo"], "hi": rec["hi"],
+                 "stress": rec["stress"], "wall_stress": rec["wall_stress"],
+                 "record": {kk: v for kk, v in rec.items() if kk != "series"}}
+        _write_json(st / f"{k:04d}.json", state)
+        self.meta["state"] = k
+        self._save_meta()
+
+    # -- running -------------------------------------------------------------------------------------
+    def _next_rundir(self, op: str) -> Path:
+        runs = self.workdir / "runs"
+        runs.mkdir(exist_ok=True)
+        ks = [int(p.name[:4]) for p in runs.iterdir() if p.name[:4].isdigit()]
+        d = runs / f"{(max(ks) + 1 if ks else 0):04d}_{op}"
+        d.mkdir()
+        return d
+
+    def _run(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str, thermo_every=None):
+        p = self.params
+        rundir = self._next_rundir(op)
+        write_plates(rundir, plan.lo, plan.hi)
+        text = deck.cell_deck(
+            title=f"{op} ({self.workdir.name})", start=start, skin=self.meta["skin"],
+            materials_block=deck.materials(p.E, p.nu, p.restitution, mu, p.rolling, p.rolling_model,
+                                           p.rolling_damping), dt=self.meta["dt"],
+            rolling_model=p.rolling_model,
+            walls_block=deck.walls(plan),
+            measures_block=deck.measures(plan, box_volume=(2 * self.meta['box']) ** 3, r_mean=self.meta["r_mean"], E_star=M.hertz_estar(p.E, p.nu),
+                                         stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol,
+                                         thermo_every=thermo_every or p.chunk),
+            run_block=run_block)
+        res = self.runner.calculate(rundir, text)
+        return res, rundir
+
+    def _record(self, th: dict, L_ref, rates_imposed=None, ref_state=None) -> dict:
+        """Per-row series and the final-row summary of one run.
+
+        A run started from a restart prints zero mesh forces in its first row (the walls have not
+        been evaluated yet): those are replaced by the committed state's wall stresses."""
+        p = self.params
+        L = M.lengths(th)
+        L_ref = L[0] if L_ref is None else np.asarray(L_ref, float)
+        eps = M.log_strain(L, L_ref)
+        sig = M.love_weber(th)
+        sig_int = M.love_weber(th, boundary=False)
+        ws = M.wall_stresses(th)
+        f0 = [th[k][0] for k in ("f_xlo", "f_xhi", "f_ylo", "f_yhi", "f_zlo", "f_zhi")]
+        if ref_state is not None and not any(f0):
+            r = ref_state["record"]
+            ws["hi"][0], ws["lo"][0], ws["mean"][0] = r["wall_stress_hi"], r["wall_stress_lo"], r["wall_stress"]
+        pres = -np.trace(sig, axis1=1, axis2=2) / 3.0
+        rates = M.strain_rates(th, self.meta["dt"])
+        I = M.inertial_number(rates, p.d_mean, p.density, pres)
+        fr = M.friction(sig)
+        series = {"step": th["step"], "time": th["step"] * self.meta["dt"],
+                  "eps_xx": eps[:, 0], "eps_yy": eps[:, 1], "eps_zz": eps[:, 2],
+                  "sig_xx": sig[:, 0, 0], "sig_yy": sig[:, 1, 1], "sig_zz": sig[:, 2, 2],
+                  "sig_xy": sig[:, 0, 1], "sig_xz": sig[:, 0, 2], "sig_yz": sig[:, 1, 2],
+                  "sig_int_xx": sig_int[:, 0, 0], "sig_int_yy": sig_int[:, 1, 1], "sig_int_zz": sig_int[:, 2, 2],
+                  "wall_xx": ws["mean"][:, 0], "wall_yy": ws["mean"][:, 1], "wall_zz": ws["mean"][:, 2],
+                  "wall_xhi": ws["hi"][:, 0], "wall_yhi": ws["hi"][:, 1], "wall_zhi": ws["hi"][:, 2],
+                  "wall_xlo": ws["lo"][:, 0], "wall_ylo": ws["lo"][:, 1], "wall_zlo": ws["lo"][:, 2],
+                  "p": fr["p"], "q": fr["q"], "stress_ratio": fr["stress_ratio"], "mu": fr["eta"],
+                  "coordination": M.coordination(th), "ufr": th["ufr"], "ke": th["ke"] + th["erot"],
+                  "ke_ratio": th["ke_ratio"], "inertial_number": I, "n_particles": th["atoms"],
+                  "solid_fraction": (4.0 / 3.0) * np.pi * self.meta["radii_sum3"] / L.prod(-1)}
+        last = -1
+        rec = {"lo": [float(th[f][last]) for f in ("xlo", "ylo", "zlo")],
+               "hi": [float(th[f][last]) for f in ("xhi", "yhi", "zhi")],
+               "lengths": L[last], "eps": eps[last], "stress": sig[last], "stress_internal": sig_int[last],
+               "wall_stress": ws["mean"][last], "wall_stress_hi": ws["hi"][last], "wall_stress_lo": ws["lo"][last],
+               "p": float(fr["p"][last]), "q": float(fr["q"][last]), "eta": float(fr["eta"][last]),
+               "stress_ratio": float(fr["stress_ratio"][last]), "mn_phi": float(fr["mn_phi"][last]),
+               "mn_phi_deg": float(np.degrees(fr["mn_phi"][last])),
+               "coordination": float(series["coordination"][last]), "ufr": float(th["ufr"][last]),
+               "ke": float(series["ke"][last]), "ke_ratio": float(th["ke_ratio"][last]),
+               "inertial_number": float(np.max(I)), "quasi_static": bool(np.max(I) <= QUASI_STATIC_I),
+               "n_particles": int(th["atoms"][last]), "solid_fraction": float(series["solid_fraction"][last]),
+               "steps": int(th["step"][last] - th["step"][0]), "series": series}
+        if rates_imposed is not None:
+            rec["rate_imposed"] = np.asarray(rates_imposed, float)
+        return rec
+
+    def strain_rate(self, pressure: float | None = None) -> float:
+        """Strain rate [1/s] giving ``inertial_target`` at ``pressure`` (default: the state's p)."""
+        p = self.params
+        pr = pressure if pressure is not None else max(-np.trace(self.stress) / 3.0, 1.0)
+        return p.inertial_target / (p.d_mean * math.sqrt(p.density / pr))
+
+    def _increment_run(self, op: str, deps, stress_controlled, rate=None):
+        """Impose the log strain increment ``deps`` (3,) on the strain-controlled axes, then relax."""
+        p = self.params
+        deps = np.asarray(deps, float).reshape(3)
+        sc = [bool(b) for b in stress_controlled]
+        st = self.state
+        lo, hi = np.array(st["lo"]), np.array(st["hi"])
+        L0 = hi - lo
+        ws = np.array(st["wall_stress"])
+        servo = [None, None, None]
+        for i in range(3):
+            if sc[i]:
+                if ws[i] >= 0:
+                    raise DEMError(f"axis {'xyz'[i]} cannot hold a non-compressive stress ({ws[i]:g} Pa)")
+                servo[i] = float(-ws[i])
+        rate = rate or self.strain_rate()
+        emax = max([abs(deps[i]) for i in range(3) if not sc[i]] + [0.0])
+        dt = self.meta["dt"]
+        n_move = max(int(math.ceil(emax / rate / dt)), 1) if emax > 0 else 0
+        rates = [0.0 if sc[i] or n_move == 0 else deps[i] / (n_move * dt) for i in range(3)]
+        vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, rate=rates, vel_max=vmax, kp=p.kp)
+        start, stop = deck.moves(plan)
+        every = max(min(p.thermo_every, n_move // 10 if n_move >= 10 else 1), 1)
+        chunk = max(min(p.chunk, max(n_move, 200)), 100)
+        blocks = []
+        if n_move:
+            blocks += [start, deck.run_cmd(n_move), stop]
+        blocks += [deck.converge("R", chunk, p.relax_chunks), deck.write_restart_cmd("out.restart")]
+        res, rundir = self._run(op, plan, deck.read_restart_cmd(str(self.restart_path.resolve())), p.mu,
+                                "\n".join(blocks), thermo_every=every)
+        rec = self._record(res.thermo, L0, rates, ref_state=st)
+        rec.update(deps_imposed=deps, stress_controlled=sc, converged=res.converged.get("R") == 1,
+                   rundir=rundir, stress0=np.array(st["stress"]), wall_stress0=ws, n_move=n_move)
+        # a stress-controlled axis must hold its stress
+        for i in range(3):
+            if servo[i] is not None:
+                err = abs(-rec["wall_stress"][i] / servo[i] - 1.0)
+                rec.setdefault("servo_error", [0.0, 0.0, 0.0])[i] = err
+                if err > max(5 * p.stress_tol, 0.02):
+                    raise DEMError(f"servo on axis {'xyz'[i]} did not converge: wall stress "
+                                   f"{-rec['wall_stress'][i]:.6g} Pa vs target {servo[i]:.6g} Pa "
+                                   f"(error {err:.2%})\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
+        return rec, rundir
+
+    # -- operations ----------------------------------------------------------------------------------
+    def advance(self, deps_principal, *, rate: float | None = None) -> dict:
+        """Impose a principal log strain increment on all three axes and commit the new state."""
+        rec, rundir = self._increment_run("advance", deps_principal, (False, False, False), rate)
+        self._finish_probe(rec, None)
+        self._commit(rundir, rec, "advance")
+        return rec
+
+    def probe(self, deps_principal, stress_controlled=(False, False, False), *, elastic=None,
+              rate: float | None = None) -> dict:
+        """From the committed state: strain increment on the strain-controlled axes, the others hold
+        the committed wall stress. The committed state is untouched.
+
+        Returns a record with ``beta`` (d eps_v/d eps_s of the measured increment), ``beta_plastic``
+        (if ``elastic=(K, G)`` [Pa] is given: elastic part removed), ``eta``, ``mn_phi`` [rad],
+        ``stress`` (3x3 Pa, tension positive), ``deps`` (measured), the DEM diagnostics and ``series``.
+        """
+        rec, _ = self._increment_run("probe", deps_principal, stress_controlled, rate)
+        self._finish_probe(rec, elastic)
+        return rec
+
+    @staticmethod
+    def _finish_probe(rec, elastic):
+        rec["deps"] = rec["eps"]
+        rec["dsigma"] = rec["stress"] - rec["stress0"]
+        rec["beta"] = M.dilatancy(rec["deps"])
+        if elastic is not None:
+            K, G = elastic
+            rec["beta_plastic"] = M.dilatancy(rec["deps"], rec["dsigma"], K, G)
+
+    def triaxial(self, axial_strain: float = 0.1, *, confining: float | None = None, n_records: int = 100,
+                 rate: float | None = None, history: Path | None = None) -> dict:
+        """Drained triaxial DNS from the committed state: x and y walls servo at ``confining``
+        (default: the committed lateral wall stress), z compressed at a constant log strain rate to
+        ``axial_strain`` (> 0, compression). Not committed. Returns history columns (and writes them
+        as ``history`` CSV if given)."""
+        p = self.params
+        st = self.state
+        lo, hi = np.array(st["lo"]), np.array(st["hi"])
+        ws = np.array(st["wall_stress"])
+        c = float(confining) if confining is not None else float(-0.5 * (ws[0] + ws[1]))
+        rate = rate or self.strain_rate(c)
+        dt = self.meta["dt"]
+        n = max(int(math.ceil(axial_strain / rate / dt)), n_records)
+        every = max(n // n_records, 1)
+        L0 = hi - lo
+        vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, -rate], vel_max=vmax, kp=p.kp)
+        start, stop = deck.moves(plan)
+        res, rundir = self._run("triaxial", plan, deck.read_restart_cmd(str(self.restart_path.resolve())),
+                                p.mu, "\n".join([start, deck.run_cmd(n), deck.write_restart_cmd("out.restart")]),
+                                thermo_every=every)
+        rec = self._record(res.thermo, L0, ref_state=st)
+        s = rec["series"]
+        eps = np.stack([s["eps_xx"], s["eps_yy"], s["eps_zz"]], -1)
+        ev, es = M.vol_dev(eps)
+        cols = {"step": np.arange(len(ev)), "eps_xx": s["eps_xx"], "eps_yy": s["eps_yy"], "eps_zz": s["eps_zz"],
+                "sig_xx": s["sig_xx"], "sig_yy": s["sig_yy"], "sig_zz": s["sig_zz"], "p": s["p"], "q": s["q"],
+                "eps_v": ev, "eps_s": es, "stress_ratio": s["stress_ratio"], "mu": s["mu"],
+                "beta": M.incremental_beta(eps)}
+        extra = ["coordination", "ufr", "ke", "ke_ratio", "inertial_number", "n_particles", "solid_fraction",
+                 "wall_xx", "wall_yy", "wall_zz", "wall_xhi", "wall_yhi", "wall_zhi", "sig_int_xx",
+                 "sig_int_yy", "sig_int_zz", "time"]
+        for k in extra:
+            cols[k] = s[k]
+        cols["dem_step"] = s["step"]
+        cols["servo_error_x"] = np.abs(-s["wall_xx"] / c - 1.0)
+        cols["servo_error_y"] = np.abs(-s["wall_yy"] / c - 1.0)
+        cols["quasi_static"] = (s["inertial_number"] <= QUASI_STATIC_I).astype(int)
+        if history is not None:
+            write_csv(history, cols, HISTORY_HEADER + [
+                "DEM triaxial DNS: sig_* = Love-Weber contact stress incl. wall contacts; wall_* = wall stresses",
+                f"confining = {c!r} Pa, axial log strain rate = {rate!r} 1/s, dt = {dt!r} s",
+                "beta = d eps_v / d eps_s between rows; quasi_static = inertial number <= 1e-3"])
+        cols["_meta"] = {"confining": c, "rate": rate, "dt": dt, "rundir": str(rundir), "steps": n,
+                         "wall_time": res.wall_time}
+        return cols

@@ -1,0 +1,274 @@
+"""LIGGGHTS deck syntax: the only module of multiscale that knows it.
+
+Decks are rendered from the skeletons in ``liggghts_templates/`` (placeholders ``{{name}}``); this
+module fills them with blocks (materials, walls, measurements, run control), writes the ``read_data``
+file of a fresh packing, and parses the thermo table back from a log.
+
+Conventions: SI units. Atom type 1 = grains, type 2 = walls (frictionless, no rolling resistance).
+Wall faces are ``xlo, xhi, ylo, yhi, zlo, zhi``; a stress-controlled axis moves its ``hi`` face with a
+proportional controller on the force, whose target ``sigma * area`` is re-evaluated each step from the
+current wall positions (see :func:`walls`). The thermo columns are
+:data:`THERMO`; pressures printed by LIGGGHTS are compression positive (minus the stress).
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+TEMPLATES = Path(__file__).resolve().parents[2] / "liggghts_templates"
+FACES = ("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")
+
+#: (column name, thermo expression), in print order.
+THERMO = [
+    ("step", "step"), ("atoms", "atoms"), ("ke", "c_ket"), ("erot", "c_erot"),
+    ("xlo", "f_xlo[7]"), ("xhi", "f_xhi[7]"), ("ylo", "f_ylo[8]"), ("yhi", "f_yhi[8]"),
+    ("zlo", "f_zlo[9]"), ("zhi", "f_zhi[9]"),
+    ("f_xlo", "f_xlo[1]"), ("f_xhi", "f_xhi[1]"), ("f_ylo", "f_ylo[2]"), ("f_yhi", "f_yhi[2]"),
+    ("f_zlo", "f_zlo[3]"), ("f_zhi", "f_zhi[3]"),
+    ("pxx", "c_pp[1]"), ("pyy", "c_pp[2]"), ("pzz", "c_pp[3]"),
+    ("pxy", "c_pp[4]"), ("pxz", "c_pp[5]"), ("pyz", "c_pp[6]"),
+    ("wbx", "c_wb[1]"), ("wby", "c_wb[2]"), ("wbz", "c_wb[3]"),
+    ("ncontact2", "c_ncs"), ("fnet_mean", "c_fnm"), ("vol_box", "v_vbox"),
+    ("ufr", "v_ufr"), ("ke_ratio", "v_ker"), ("conv", "v_conv"), ("cpu", "cpu"),
+]
+
+
+def template(name: str) -> str:
+    return (TEMPLATES / name).read_text()
+
+
+def render(text: str, **values) -> str:
+    """Replace every ``{{key}}``; an unfilled placeholder is a bug and raises KeyError."""
+    def sub(m):
+        k = m.group(1)
+        if k not in values:
+            raise KeyError(f"deck placeholder {{{{{k}}}}} not filled")
+        return str(values[k])
+    return re.sub(r"\{\{(\w+)\}\}", sub, text)
+
+
+def g(x: float) -> str:
+    """A float literal for a deck (full precision)."""
+    return repr(float(x))
+
+
+# -- data file -------------------------------------------------------------------------------------
+
+def write_data(path: Path, positions, radii, density: float, box_lo, box_hi) -> Path:
+    """``read_data`` file (atom_style sphere: id type diameter density x y z)."""
+    positions, radii = np.asarray(positions, float), np.asarray(radii, float)
+    lines = ["multiscale DEM packing", "", f"{len(radii)} atoms", "2 atom types", ""]
+    for k, ax in enumerate("xyz"):
+        lines.append(f"{g(box_lo[k])} {g(box_hi[k])} {ax}lo {ax}hi")
+    lines += ["", "Atoms", ""]
+    for i, (x, r) in enumerate(zip(positions, radii)):
+        lines.append(f"{i + 1} 1 {g(2 * r)} {g(density)} {g(x[0])} {g(x[1])} {g(x[2])}")
+    Path(path).write_text("\n".join(lines) + "\n")
+    return Path(path)
+
+
+# -- blocks ----------------------------------------------------------------------------------------
+
+ROLLING_MODELS = ("epsd", "epsd2", "cdt")
+
+
+def materials(E: float, nu: float, restitution: float, mu: float, rolling: float,
+              rolling_model: str = "epsd", rolling_damping: float = 0.3) -> str:
+    """Every ``fix property/global`` (fixed IDs, so re-issuing one replaces it, e.g. the friction)."""
+    e = g(restitution)
+    extra = []
+    if rolling_model == "epsd":
+        extra.append(f"fix m_rvd all property/global coefficientRollingViscousDamping peratomtypepair 2 "
+                     f"{g(rolling_damping)} 0.0 0.0 0.0")
+    return "\n".join(extra + [
+        f"fix m_E all property/global youngsModulus peratomtype {g(E)} {g(E)}",
+        f"fix m_nu all property/global poissonsRatio peratomtype {g(nu)} {g(nu)}",
+        f"fix m_e all property/global coefficientRestitution peratomtypepair 2 {e} {e} {e} {e}",
+        friction(mu),
+        f"fix m_rmu all property/global coefficientRollingFriction peratomtypepair 2 {g(rolling)} 0.0 0.0 0.0",
+    ])
+
+
+def friction(mu: float) -> str:
+    return f"fix m_mu all property/global coefficientFriction peratomtypepair 2 {g(mu)} 0.0 0.0 0.0"
+
+
+@dataclass
+class WallPlan:
+    """How each axis is driven in one run.
+
+    ``lo``, ``hi``: current wall coordinates (3,). For axis i, ``servo[i]`` set means stress control with
+    target compressive stress ``servo[i]`` [Pa] (hi wall moved by the controller, lo wall fixed);
+    otherwise both walls move with true strain rate ``rate[i]`` [1/s] (tension positive), symmetric
+    about the centre. ``vel_max`` [m/s] and ``kp`` (on the relative force error) tune the controller.
+    """
+    lo: np.ndarray
+    hi: np.ndarray
+    servo: list = field(default_factory=lambda: [None, None, None])
+    rate: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    vel_max: float = 0.05
+    kp: float = 10.0
+
+
+def walls(plan: WallPlan) -> str:
+    """Mesh fixes for the six faces, the length/area variables and the stress controllers.
+
+    A stress-controlled axis moves its hi face with ``fix move/mesh ... linear/variable`` at
+    ``v = vel_max * clamp(kp * (F - F_target) / F_target, -1, 1)`` where ``F`` is the mean normal force
+    of the two faces of that axis and ``F_target = sigma * A`` with the current area. This replaces
+    LIGGGHTS' ``mesh/surface/stress/servo``, whose reported force was seen to jump by about 10 % (one
+    contact) while the controller kept using another value (docs/dem.md). The controller is off for the
+    first step of every run (``elapsed > 1``): that step sees a double-counted mesh force.
+    """
+    out = ["variable zero equal 0.0",
+           "variable Lx equal f_xhi[7]-f_xlo[7]",
+           "variable Ly equal f_yhi[8]-f_ylo[8]",
+           "variable Lz equal f_zhi[9]-f_zlo[9]",
+           "variable Ax equal v_Ly*v_Lz",
+           "variable Ay equal v_Lx*v_Lz",
+           "variable Az equal v_Lx*v_Ly"]
+    c = 0.5 * (np.asarray(plan.lo) + np.asarray(plan.hi))
+    ctrl = []
+    for i, ax in enumerate("xyz"):
+        for side, pos in (("lo", plan.lo[i]), ("hi", plan.hi[i])):
+            face = ax + side
+            ref = c.copy()
+            ref[i] = pos
+            refs = " ".join(g(v) for v in ref)
+            out.append(f"fix {face} all mesh/surface/stress file {face}.stl type 2 reference_point {refs}")
+        if plan.servo[i] is not None:
+            k = i + 1
+            comp = ["v_zero", "v_zero", "v_zero"]
+            comp[i] = f"v_c{ax}"
+            ctrl += [f"variable F{ax} equal {g(plan.servo[i])}*v_A{ax}",
+                     f"variable e{ax} equal {g(plan.kp)}*(0.5*(f_{ax}hi[{k}]-f_{ax}lo[{k}])-v_F{ax})/v_F{ax}",
+                     f"variable c{ax} equal (elapsed>1)*{g(plan.vel_max)}*((v_e{ax}>1)-(v_e{ax}<-1)"
+                     f"+(abs(v_e{ax})<=1)*v_e{ax})",
+                     f"fix sv_{ax}hi all move/mesh mesh {ax}hi linear/variable {' '.join(comp)}"]
+    return "\n".join(out + ctrl)
+
+
+def moves(plan: WallPlan) -> tuple[str, str]:
+    """(commands starting the wall motions, commands stopping them) for the strain-controlled axes."""
+    start, stop = [], []
+    for i, ax in enumerate("xyz"):
+        if plan.servo[i] is not None or plan.rate[i] == 0.0:
+            continue
+        for side, sgn in (("lo", -0.5), ("hi", 0.5)):
+            face = ax + side
+            comp = ["v_zero", "v_zero", "v_zero"]
+            comp[i] = f"v_v{face}"
+            start.append(f"variable v{face} equal {g(sgn * plan.rate[i])}*v_L{ax}")
+            start.append(f"fix mv_{face} all move/mesh mesh {face} linear/variable {' '.join(comp)}")
+            stop.append(f"unfix mv_{face}")
+    return "\n".join(start), "\n".join(stop)
+
+
+def measures(plan: WallPlan, *, box_volume: float, r_mean: float, E_star: float, stress_tol: float, ufr_tol: float,
+             ke_tol: float, thermo_every: int) -> str:
+    """Computes and variables behind :data:`THERMO`, and the convergence flag ``v_conv``.
+
+    ``conv`` is 1 when every servo face (and the fixed face opposite) is within ``stress_tol`` of its
+    target, the unbalanced-force ratio is below ``ufr_tol`` and the kinetic/elastic energy ratio below
+    ``ke_tol``. The mean contact force is estimated from the contact virial, ``tr(W) / (2 N_c r_mean)``,
+    and the elastic energy as ``N_c (2/5) F delta(F)`` with the Hertz overlap of that mean force.
+    """
+    out = [
+        "compute pp all pressure thermo_temp pair",
+        "compute erot all erotate/sphere",
+        "compute ket all ke",
+        f"variable vbox equal {g(box_volume)}",
+        "compute cn all contact/atom",
+        "compute ncs all reduce sum c_cn",
+        "variable fnet atom sqrt(fx*fx+fy*fy+fz*fz)",
+        "compute fnm all reduce ave v_fnet",
+        "compute rad all property/atom radius",
+        "variable wbx atom abs(f_force_walls[1])*c_rad",
+        "variable wby atom abs(f_force_walls[2])*c_rad",
+        "variable wbz atom abs(f_force_walls[3])*c_rad",
+        "compute wb all reduce sum v_wbx v_wby v_wbz",
+        f"variable fc equal (c_pp[1]+c_pp[2]+c_pp[3])*v_vbox/(c_ncs*{g(r_mean)}+1e-300)",
+        "variable ufr equal c_fnm/(v_fc+1e-300)",
+        f"variable eel equal 0.2*c_ncs*v_fc*(3*v_fc/(4*{g(E_star)}*sqrt(0.5*{g(r_mean)})))^(2.0/3.0)",
+        "variable ker equal (c_ket+c_erot)/(v_eel+1e-300)",
+    ]
+    terms = [f"(v_ufr<{g(ufr_tol)})", f"(v_ker<{g(ke_tol)})"]
+    for i, ax in enumerate("xyz"):
+        if plan.servo[i] is not None:
+            s = g(plan.servo[i])
+            terms.append(f"(abs(f_{ax}hi[{i + 1}]/v_A{ax}/{s}-1)<{g(stress_tol)})")
+            terms.append(f"(abs(-f_{ax}lo[{i + 1}]/v_A{ax}/{s}-1)<{g(stress_tol)})")
+    out.append("variable conv equal " + "*".join(terms))
+    out.append("thermo_style custom " + " ".join(e for _, e in THERMO))
+    out.append("thermo_modify lost error norm no format float %.15g")
+    out.append(f"thermo {int(thermo_every)}")
+    return "\n".join(out)
+
+
+def converge(tag: str, chunk: int, max_chunks: int) -> str:
+    """Run in chunks until ``v_conv`` is 1; prints ``MULTISCALE converged<tag> = 0|1``."""
+    return render(template("converge.in"), tag=tag, chunk=int(chunk), max_chunks=int(max_chunks))
+
+
+def cell_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,
+              walls_block: str, measures_block: str, run_block: str, rolling_model: str = "epsd") -> str:
+    if rolling_model not in ROLLING_MODELS:
+        raise ValueError(f"rolling_model must be one of {ROLLING_MODELS}, got {rolling_model!r}")
+    return render(template("cell.in"), title=title, start=start, skin=g(skin), materials=materials_block,
+                  dt=g(dt), walls=walls_block, measures=measures_block, run=run_block, rolling=rolling_model)
+
+
+def read_data_cmd(path: str) -> str:
+    return f"read_data {path}"
+
+
+def read_restart_cmd(path: str) -> str:
+    return f"read_restart {path}"
+
+
+def run_cmd(n: int) -> str:
+    return f"run {int(n)}"
+
+
+def write_restart_cmd(path: str) -> str:
+    return f"write_restart {path}"
+
+
+# -- parsing ---------------------------------------------------------------------------------------
+
+def parse_thermo(log_text: str) -> dict[str, np.ndarray]:
+    """All thermo rows of a log (every ``run``), duplicate step rows dropped, as float columns."""
+    names = [n for n, _ in THERMO]
+    rows, seen = [], set()
+    in_table = False
+    for line in log_text.splitlines():
+        s = line.split()
+        if s[:1] == ["Step"]:
+            in_table = True
+            continue
+        if in_table:
+            if line.startswith("Loop time") or len(s) != len(names):
+                in_table = False
+                continue
+            try:
+                vals = [float(v) for v in s]
+            except ValueError:
+                in_table = False
+                continue
+            if vals[0] in seen:   # a new run repeats the last row of the previous one
+                continue
+            seen.add(vals[0])
+            rows.append(vals)
+    arr = np.array(rows, float).reshape(-1, len(names))
+    return {n: arr[:, k] for k, n in enumerate(names)}
+
+
+def converged_flags(log_text: str) -> dict[str, int]:
+    """``{tag: 0|1}`` from the ``MULTISCALE converged<tag> = x`` lines of a log."""
+    out = {}
+    for m in re.finditer(r"^MULTISCALE converged(\w*) = ([0-9.eE+-]+)", log_text, re.M):
+        out[m.group(1)] = int(round(float(m.group(2))))
+    return out

@@ -1,0 +1,149 @@
+"""DEM cell measurements from the parsed thermo table (pure numpy, no LIGGGHTS syntax).
+
+Conventions: SI units, **tension positive** stresses and strains (LIGGGHTS pressures are minus the
+stress). Cell tensors are 3x3 arrays in the cell (principal) axes; where a batch is passed to
+:mod:`multiscale.constitutive.invariants` it is converted to Mandel 6-vectors
+``(xx, yy, zz, sqrt2 yz, sqrt2 xz, sqrt2 xy)``.
+
+* strains: logarithmic, from wall positions, ``eps_i = ln(L_i / L_i0)``;
+* wall stress: ``sigma_ii = -(F_hi - F_lo) / (2 A_i)`` (mean of both faces; ``A_i`` the current
+  cross-section between the other walls);
+* Love-Weber stress over the cell volume ``V = Lx Ly Lz``: particle-particle contacts from the contact
+  virial of ``compute pressure ... pair`` (``-P V_box / V``) plus the particle-wall contacts with their
+  branch vector centre->contact (``-sum |f_w,i| r / V`` on the diagonal; walls are frictionless). With
+  that boundary term the contact stress equals the wall stress at static equilibrium;
+* dilatancy ``beta = d eps_v / d eps_s`` (dilation positive), optionally with the elastic part removed
+  (``d eps^e = tr(dsigma)/(9K) 1 + dev(dsigma)/(2G)``, isotropic K, G); friction ``eta = -3 sqrt(3/2) I2/I1`` and the
+  Matsuoka-Nakai friction angle of the cell stress.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..constitutive import invariants as inv
+from ..constitutive.tensors import to_mandel
+
+SQ23 = np.sqrt(2.0 / 3.0)
+
+
+def lengths(th: dict) -> np.ndarray:
+    """Cell edge lengths (n, 3) [m] from the wall positions."""
+    return np.stack([th["xhi"] - th["xlo"], th["yhi"] - th["ylo"], th["zhi"] - th["zlo"]], axis=-1)
+
+
+def log_strain(L, L0) -> np.ndarray:
+    """Logarithmic strains ln(L/L0), tension positive (n, 3)."""
+    return np.log(np.asarray(L, float) / np.asarray(L0, float))
+
+
+def areas(L) -> np.ndarray:
+    L = np.asarray(L, float)
+    return np.stack([L[..., 1] * L[..., 2], L[..., 0] * L[..., 2], L[..., 0] * L[..., 1]], axis=-1)
+
+
+def wall_stresses(th: dict) -> dict[str, np.ndarray]:
+    """Tension-positive normal wall stresses [Pa]: ``lo``, ``hi`` (n, 3) and their ``mean``."""
+    A = areas(lengths(th))
+    hi = -np.stack([th["f_xhi"], th["f_yhi"], th["f_zhi"]], -1) / A
+    lo = np.stack([th["f_xlo"], th["f_ylo"], th["f_zlo"]], -1) / A
+    return {"lo": lo, "hi": hi, "mean": 0.5 * (lo + hi)}
+
+
+def love_weber(th: dict, boundary: bool = True) -> np.ndarray:
+    """Love-Weber contact stress (n, 3, 3), tension positive, over the wall-bounded volume [Pa]."""
+    L = lengths(th)
+    V = L.prod(-1)
+    s = (th["vol_box"] / V)[:, None]
+    P = np.zeros((len(V), 3, 3))
+    P[:, 0, 0], P[:, 1, 1], P[:, 2, 2] = th["pxx"], th["pyy"], th["pzz"]
+    P[:, 0, 1] = P[:, 1, 0] = th["pxy"]
+    P[:, 0, 2] = P[:, 2, 0] = th["pxz"]
+    P[:, 1, 2] = P[:, 2, 1] = th["pyz"]
+    sig = -P * s[:, :, None]
+    if boundary:
+        for i, k in enumerate(("wbx", "wby", "wbz")):
+            sig[:, i, i] -= th[k] / V
+    return sig
+
+
+def coordination(th: dict) -> np.ndarray:
+    """Mean coordination 2 N_c / N over all grains (rattlers included)."""
+    return th["ncontact2"] / np.maximum(th["atoms"], 1)
+
+
+def strain_rates(th: dict, dt: float) -> np.ndarray:
+    """Logarithmic strain rates (n, 3) [1/s] between consecutive rows (first row repeats the second)."""
+    e = np.log(lengths(th))
+    t = th["step"] * dt
+    if len(t) < 2:
+        return np.zeros_like(e)
+    r = np.diff(e, axis=0) / np.maximum(np.diff(t), 1e-300)[:, None]
+    return np.vstack([r[:1], r])
+
+
+def inertial_number(rate, d_mean: float, density: float, pressure) -> np.ndarray:
+    """I = |rate|_max d sqrt(rho / p) (quasi-static for I <= 1e-3)."""
+    rate = np.atleast_2d(np.abs(np.asarray(rate, float))).max(-1)
+    p = np.maximum(np.asarray(pressure, float), 1e-300)
+    return rate * d_mean * np.sqrt(density / p)
+
+
+def mandel(sig33) -> np.ndarray:
+    return to_mandel(np.asarray(sig33, float))
+
+
+def vol_dev(eps3) -> tuple[np.ndarray, np.ndarray]:
+    """eps_v = tr eps and eps_s = sqrt(2/3)|dev eps| of principal strains (..., 3)."""
+    e = np.asarray(eps3, float)
+    ev = e.sum(-1)
+    d = e - ev[..., None] / 3.0
+    return ev, SQ23 * np.linalg.norm(d, axis=-1)
+
+
+def dilatancy(deps3, dsig33=None, K: float | None = None, G: float | None = None) -> float:
+    """beta = d eps_v / d eps_s of a principal strain increment (dilation positive).
+
+    With ``dsig33`` and isotropic moduli ``K``, ``G`` the elastic part ``dsig_v/(3K)`` (volumetric) and
+    ``dev(dsig)/(2G)`` (deviatoric) is removed first (principal/cell axes: only the diagonal is used).
+    """
+    de = np.asarray(deps3, float).copy()
+    if dsig33 is not None and K is not None and G is not None:
+        ds = np.diag(np.asarray(dsig33, float))
+        m = ds.mean()
+        de = de - (m / (3.0 * K) + (ds - m) / (2.0 * G))
+    ev, es = vol_dev(de)
+    return float(ev / es) if es > 0 else float("nan")
+
+
+def friction(sig33) -> dict[str, np.ndarray]:
+    """eta, stress ratio -I2/I1, MN friction angle [rad], p and q of (n, 3, 3) stresses."""
+    m = np.atleast_2d(mandel(sig33))
+    return {"eta": inv.eta(m), "stress_ratio": inv.stress_ratio(m), "mn_phi": inv.mn_friction_angle(m),
+            "p": inv.pressure(m), "q": inv.q_invariant(m)}
+
+
+def incremental_beta(eps3) -> np.ndarray:
+    """Row-wise beta of a strain path (n, 3): tr(d eps) / (sqrt(2/3)|dev d eps|) of the increment since
+    the previous row; nan for row 0 and where the deviatoric increment vanishes."""
+    e = np.asarray(eps3, float)
+    d = np.diff(e, axis=0, prepend=e[:1])
+    dv, ds = vol_dev(d)
+    out = np.full(len(e), np.nan)
+    ok = ds > 1e-14
+    out[ok] = dv[ok] / ds[ok]
+    return out
+
+
+def hertz_estar(E: float, nu: float) -> float:
+    """Effective modulus of two identical spheres, E* = E / (2 (1 - nu^2))."""
+    return E / (2.0 * (1.0 - nu * nu))
+
+
+def rayleigh_time(r_min: float, density: float, E: float, nu: float) -> float:
+    """dt_R = pi r sqrt(rho/G) / (0.1631 nu + 0.8766) [s]."""
+    G = E / (2.0 * (1.0 + nu))
+    return np.pi * r_min * np.sqrt(density / G) / (0.1631 * nu + 0.8766)
+
+
+def solid_fraction(radii, L) -> float:
+    return float((4.0 / 3.0) * np.pi * np.sum(np.asarray(radii) ** 3) / np.prod(L))

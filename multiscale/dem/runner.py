@@ -1,0 +1,111 @@
+"""Running the LIGGGHTS binary, ASE-calculator style: write the input, run, read the results.
+
+:class:`LiggghtsRunner` owns nothing but the binary path and a timeout; each step is its own method
+so tests and benchmarks can time or replace them. Every failure raises
+:class:`multiscale.errors.DEMError` with the deck path and the tail of the log: a missing binary
+(with the install command), a non-zero exit, an ``ERROR`` line, lost atoms, or a timeout.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import DEMError
+from . import deck
+
+#: Open MPI settings for a single-rank run: the default point-to-point layer probing costs ~0.2 s
+#: of the ~0.4 s start-up of every LIGGGHTS process (measured); callers' environment wins.
+MPI_ENV = {"OMPI_MCA_pml": "ob1", "OMPI_MCA_btl": "self"}
+
+INSTALL_HINT = ("install it with: apt-get update && DEBIAN_FRONTEND=noninteractive "
+                "apt-get install -y --no-install-recommends liggghts")
+
+
+def log_tail(path: Path, n: int = 25) -> str:
+    try:
+        lines = Path(path).read_text(errors="replace").splitlines()
+    except OSError:
+        return "(no log)"
+    return "\n".join(lines[-n:])
+
+
+@dataclass
+class RunResult:
+    deck: Path
+    log: Path
+    thermo: dict
+    converged: dict
+    wall_time: float
+    text: str
+
+
+class LiggghtsRunner:
+    """Runs one deck in its own directory: ``in.lmp`` -> ``log.lammps`` (+ ``screen.txt``)."""
+
+    def __init__(self, binary: str | os.PathLike = "liggghts", timeout: float = 3600.0):
+        self.binary = str(binary)
+        self.timeout = float(timeout)
+
+    def executable(self) -> str:
+        exe = shutil.which(self.binary)
+        if exe is None:
+            raise DEMError(f"LIGGGHTS binary {self.binary!r} not found; {INSTALL_HINT}")
+        return exe
+
+    def write_input(self, directory: Path, text: str, name: str = "in.lmp") -> Path:
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        path = directory / name
+        path.write_text(text)
+        return path
+
+    def run(self, deck_path: Path, timeout: float | None = None) -> tuple[Path, float]:
+        """Run the binary on ``deck_path`` inside its directory; returns (log path, wall seconds)."""
+        exe = self.executable()
+        deck_path = Path(deck_path)
+        wd = deck_path.parent
+        log = wd / "log.lammps"
+        screen = wd / "screen.txt"
+        t0 = time.perf_counter()
+        # The Debian build crashes with '-screen none' (mesh reader prints to the screen), so the
+        # screen goes to a file.
+        env = dict(os.environ)
+        for k, v in MPI_ENV.items():
+            env.setdefault(k, v)
+        with open(screen, "w") as out:
+            try:
+                proc = subprocess.run([exe, "-in", deck_path.name, "-log", log.name, "-echo", "none"],
+                                      cwd=wd, stdout=out, stderr=subprocess.STDOUT, env=env,
+                                      timeout=timeout or self.timeout)
+            except subprocess.TimeoutExpired:
+                raise DEMError(f"LIGGGHTS timed out after {timeout or self.timeout:g} s\n"
+                               f"deck: {deck_path}\nlog tail:\n{log_tail(log)}") from None
+        dt = time.perf_counter() - t0
+        text = log.read_text(errors="replace") if log.exists() else ""
+        bad = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
+        if not bad:
+            bad = [ln for ln in screen.read_text(errors="replace").splitlines() if "ERROR" in ln]
+        if proc.returncode != 0 or bad:
+            what = bad[0] if bad else f"exit code {proc.returncode}"
+            if "Lost atoms" in what:
+                what = "lost particles: " + what
+            tail = log_tail(log) if text else log_tail(screen)
+            raise DEMError(f"LIGGGHTS failed: {what}\ndeck: {deck_path}\nlog tail:\n{tail}")
+        return log, dt
+
+    def read_results(self, log: Path) -> tuple[dict, dict, str]:
+        text = Path(log).read_text(errors="replace")
+        return deck.parse_thermo(text), deck.converged_flags(text), text
+
+    def calculate(self, directory: Path, text: str, timeout: float | None = None) -> RunResult:
+        """write_input + run + read_results."""
+        p = self.write_input(directory, text)
+        log, dt = self.run(p, timeout)
+        thermo, conv, txt = self.read_results(log)
+        if len(thermo["step"]) == 0:
+            raise DEMError(f"LIGGGHTS printed no thermo rows\ndeck: {p}\nlog tail:\n{log_tail(log)}")
+        return RunResult(p, log, thermo, conv, dt, txt)

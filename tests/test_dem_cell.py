@@ -1,0 +1,202 @@
+"""DEM unit cell on LIGGGHTS: consolidation, stress measures, probes, restarts and error paths.
+
+One small cell (300 grains, E = 1e8 Pa, 100 kPa) is prepared once per session and reused; every run
+is short (a few thousand steps). Tolerances are justified next to each assertion.
+"""
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from multiscale.dem import DEMCell, DEMParams
+from multiscale.dem import deck as deckmod
+from multiscale.errors import DEMError
+
+pytestmark = pytest.mark.dem
+
+HAVE_LIGGGHTS = shutil.which("liggghts") is not None
+needs_liggghts = pytest.mark.skipif(not HAVE_LIGGGHTS, reason="liggghts binary not installed")
+
+CONFINING = 1e5
+DEPS_Z = -1e-3
+
+
+def _digest(cell):
+    h = hashlib.sha256()
+    for p in sorted((cell.workdir / "states").iterdir()):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    h.update((cell.workdir / "cell.json").read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="session")
+def cell(tmp_path_factory):
+    if not HAVE_LIGGGHTS:
+        pytest.skip("liggghts binary not installed")
+    return DEMCell.prepare(tmp_path_factory.mktemp("dem") / "cell", DEMParams(n_particles=300,
+                           confining=CONFINING), seed=7)
+
+
+@pytest.fixture
+def fresh(cell, tmp_path):
+    """A clone of the session cell, free to be modified or broken."""
+    return cell.clone(tmp_path / "clone")
+
+
+@needs_liggghts
+def test_consolidation_reaches_target(cell):
+    st = cell.state
+    rec = st["record"]
+    # each of the six walls within 2 % of the target (the servo stops at stress_tol = 0.5 %)
+    for key in ("wall_stress_hi", "wall_stress_lo"):
+        err = np.abs(np.array(rec[key]) / -CONFINING - 1.0)
+        assert np.max(err) < 0.02, (key, err)
+    assert rec["n_particles"] == 300
+    # equilibrium criteria used to stop: unbalanced-force ratio and KE / elastic energy
+    assert rec["ufr"] < cell.params.ufr_tol
+    assert rec["ke_ratio"] < cell.params.ke_tol
+
+
+@needs_liggghts
+def test_love_weber_matches_wall_stress_at_equilibrium(cell):
+    rec = cell.state["record"]
+    lw = np.diag(np.array(rec["stress"]))
+    wall = np.array(rec["wall_stress"])
+    # static equilibrium: contact stress (with the particle-wall branch vectors) = boundary stress, 5 %
+    assert np.max(np.abs(lw / wall - 1.0)) < 0.05
+    # without the particle-wall term the internal virial is short by about d_mean / L (15-20 % here),
+    # which is why the boundary term is needed in such a small cell
+    internal = np.diag(np.array(rec["stress_internal"]))
+    d_over_L = cell.params.d_mean / np.array(cell.lengths)
+    assert np.max(np.abs((1 - internal / wall) / d_over_L - 1.0)) < 0.35
+
+
+@needs_liggghts
+def test_strain_probe_returns_imposed_strains(cell):
+    deps = np.array([2e-4, -1e-4, DEPS_Z])
+    rec = cell.probe(deps)
+    # walls move with v = rate L / 2 each, integrated step by step: the log strain is exact to
+    # O(rate dt) ~ 1e-6 relative; positions are printed with 15 digits
+    assert rec["deps"] == pytest.approx(deps, rel=1e-4, abs=1e-9)
+    assert rec["quasi_static"] and rec["inertial_number"] <= 1e-3
+    # isochoric-ish compression of a dense packing: the record is consistent with its own strains
+    ev = deps.sum()
+    es = np.sqrt(2 / 3) * np.linalg.norm(deps - ev / 3)
+    assert rec["beta"] == pytest.approx(ev / es, rel=1e-3)
+    # axial compression raises the axial compressive stress
+    assert rec["stress"][2, 2] < cell.stress[2, 2]
+
+
+@needs_liggghts
+def test_mixed_probe_holds_stress(cell):
+    target = np.array(cell.state["wall_stress"])
+    rec = cell.probe([0.0, 0.0, DEPS_Z], stress_controlled=(True, True, False))
+    # the servo (hi) walls converge to stress_tol = 0.5 %; the mean with the fixed opposite walls to 1 %
+    assert np.abs(rec["wall_stress_hi"][:2] / target[:2] - 1.0).max() < 0.005 + 1e-12
+    assert np.abs(rec["wall_stress"][:2] / target[:2] - 1.0).max() < 0.01
+    assert rec["deps"][2] == pytest.approx(DEPS_Z, rel=1e-4)
+    # the lateral axes are free: compression of a dense packing makes them expand or contract, but
+    # never by more than the axial strain
+    assert np.all(np.abs(rec["deps"][:2]) < abs(DEPS_Z))
+    assert np.isfinite(rec["eta"]) and rec["eta"] > 0 and np.isfinite(rec["mn_phi"])
+
+
+@needs_liggghts
+def test_repeated_probe_reproduces_and_leaves_state(cell):
+    before = _digest(cell)
+    a = cell.probe([0.0, 0.0, DEPS_Z], stress_controlled=(True, True, False))
+    b = cell.probe([0.0, 0.0, DEPS_Z], stress_controlled=(True, True, False))
+    # same restart, same deck, one process each: LIGGGHTS is deterministic, so bit-identical
+    assert np.array_equal(a["stress"], b["stress"])
+    assert np.array_equal(a["deps"], b["deps"])
+    assert _digest(cell) == before
+
+
+@needs_liggghts
+def test_advance_commits_and_reload_in_new_process(fresh):
+    k0 = fresh.meta["state"]
+    rec = fresh.advance([0.0, 0.0, 2 * DEPS_Z])
+    assert fresh.meta["state"] == k0 + 1
+    assert rec["deps"] == pytest.approx([0, 0, 2 * DEPS_Z], abs=1e-9, rel=1e-4)
+    # the committed state starts the next run where it ended: first row of a probe = committed lengths
+    p_here = fresh.probe([0.0, 0.0, DEPS_Z])
+    assert p_here["series"]["eps_zz"][0] == 0.0
+    # restart non-bit-exactness: the stress recomputed from the restart vs the committed one
+    s0 = np.array([p_here["series"][k][0] for k in ("sig_xx", "sig_yy", "sig_zz")])
+    assert np.abs(s0 / np.diag(fresh.stress) - 1).max() < 1e-3
+    code = textwrap.dedent(f"""
+        import json, numpy as np
+        from multiscale.dem import DEMCell
+        c = DEMCell.load({str(fresh.workdir)!r})
+        r = c.probe([0.0, 0.0, {DEPS_Z!r}])
+        print(json.dumps({{"stress": np.asarray(r["stress"]).tolist(), "deps": list(map(float, r["deps"]))}}))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    other = json.loads(out.stdout.strip().splitlines()[-1])
+    # a new process reading the same restart runs the same deck: identical to 1e-12 relative
+    assert np.allclose(other["stress"], p_here["stress"], rtol=1e-12, atol=0)
+    assert np.allclose(other["deps"], p_here["deps"], rtol=1e-12, atol=0)
+
+
+@needs_liggghts
+def test_error_missing_binary(fresh):
+    fresh.params.binary = "/nonexistent/liggghts"
+    fresh.runner.binary = fresh.params.binary
+    with pytest.raises(DEMError, match="apt-get install -y --no-install-recommends liggghts"):
+        fresh.probe([0, 0, DEPS_Z])
+
+
+def test_error_missing_binary_at_prepare(tmp_path):
+    with pytest.raises(DEMError, match="not found"):
+        DEMCell.prepare(tmp_path / "c", DEMParams(binary="/nonexistent/liggghts"))
+
+
+@needs_liggghts
+def test_error_lost_particles_keeps_state(fresh):
+    before = _digest(fresh)
+    # a time step 100x too large blows the packing apart: grains leave the box -> 'Lost atoms'
+    fresh.meta["dt"] *= 100
+    with pytest.raises(DEMError, match="(?i)lost") as e:
+        fresh.probe([0, 0, -0.05], rate=50.0)
+    assert "in.lmp" in str(e.value) and "log tail" in str(e.value)
+    assert _digest(fresh) == before
+
+
+@needs_liggghts
+def test_error_liggghts_syntax(fresh, tmp_path, monkeypatch):
+    bad = tmp_path / "templates"
+    shutil.copytree(deckmod.TEMPLATES, bad)
+    text = (bad / "cell.in").read_text().replace("neigh_modify    delay 0", "neigh_modify    delay 0\nbogus_command 1")
+    (bad / "cell.in").write_text(text)
+    monkeypatch.setattr(deckmod, "TEMPLATES", bad)
+    before = _digest(fresh)
+    with pytest.raises(DEMError, match="Unknown command") as e:
+        fresh.probe([0, 0, DEPS_Z])
+    assert str(fresh.workdir) in str(e.value)
+    assert _digest(fresh) == before
+
+
+@needs_liggghts
+def test_error_timeout(fresh):
+    before = _digest(fresh)
+    fresh.runner.timeout = 0.3   # s; the triaxial below needs ~10 s
+    with pytest.raises(DEMError, match="timed out"):
+        fresh.triaxial(0.05, n_records=5)
+    assert _digest(fresh) == before
+
+
+@needs_liggghts
+def test_error_nonconverged_servo(fresh):
+    before = _digest(fresh)
+    # a servo that may move only 1e-9 m/s cannot follow a 1e-3 axial strain: stress drifts -> DEMError
+    fresh.params.relax_chunks = 1
+    fresh.params.kp = 1e-6
+    with pytest.raises(DEMError, match="did not converge"):
+        fresh.probe([0.0, 0.0, 5 * DEPS_Z], stress_controlled=(True, True, False))
+    assert _digest(fresh) == before
