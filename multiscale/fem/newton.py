@@ -1,0 +1,169 @@
+"""Global Newton iteration with a true relative residual and load stepping with cut-back / re-growth.
+
+One load step (:func:`newton_step`): put the prescribed displacements of the new time into ``u``, then
+iterate ``J du = -R`` with homogeneous conditions on the constrained dofs. Convergence is measured on
+the *residual* of the free dofs, relative to the residual at the start of the step (after the new loads
+and prescribed displacements are applied):
+
+    |R_k| <= rtol |R_0|     or     |R_k| <= atol + ftol |F|
+
+where ``|F|`` is the norm of the full force vector (including reactions) and ``ftol`` a round-off floor.
+This differs from dolfinx's ``NewtonSolver``, which divides by the first correction.
+
+:class:`LoadStepper` advances the pseudo-time from 0 to ``t_end``: a step that fails (too many
+iterations, divergence, non-finite numbers, a local return-map failure, a failed linear solve) is undone
+and retried with ``dt * cutback``; after ``grow_after`` consecutive easy steps the step grows by ``grow``
+up to ``dt_max``. Below ``dt_min`` it raises :class:`multiscale.errors.ConvergenceError`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..errors import ConvergenceError
+from .problem import LinearSolveFailure, MechanicsProblem
+
+
+@dataclass
+class NewtonOptions:
+    rtol: float = 1e-10
+    atol: float = 0.0
+    ftol: float = 1e-13
+    max_iterations: int = 20
+    divergence: float = 1e6     # |R_k| > divergence |R_0| counts as failure
+
+
+@dataclass
+class NewtonResult:
+    converged: bool
+    iterations: int
+    residuals: list = field(default_factory=list)   # |R_free| at iterations 0..k
+    reason: str = ""
+
+
+class StepFailure(Exception):
+    pass
+
+
+def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions(),
+                log: Callable[[str], None] | None = None) -> NewtonResult:
+    """Solve the current load step from the committed state. Returns the residual history; failure is
+    reported as ``converged=False`` with a reason (the caller cuts back)."""
+    problem.apply_dirichlet()
+    res = []
+    err = problem.update_state()
+    if err:
+        return NewtonResult(False, 0, res, f"return map: {err}")
+    r, full = problem.assemble_residual()
+    r0 = r
+    res.append(r)
+    for it in range(opts.max_iterations + 1):
+        if not math.isfinite(r):
+            return NewtonResult(False, it, res, "non-finite residual")
+        tol = max(opts.rtol * r0, opts.atol + opts.ftol * full)
+        if log:
+            log(f"    newton {it:2d}: |R| = {r:.3e}  (|R|/|R0| = {r / r0 if r0 > 0 else 0.0:.3e})")
+        if r <= tol:
+            return NewtonResult(True, it, res, "converged")
+        if it == opts.max_iterations:
+            break
+        if r > opts.divergence * max(r0, 1e-300):
+            return NewtonResult(False, it, res, "diverging")
+        problem.assemble_jacobian()
+        try:
+            problem.solve_increment()
+        except LinearSolveFailure as e:
+            return NewtonResult(False, it, res, str(e))
+        err = problem.update_state()
+        if err:
+            return NewtonResult(False, it + 1, res, f"return map: {err}")
+        r, full = problem.assemble_residual()
+        res.append(r)
+    return NewtonResult(False, opts.max_iterations, res, f"no convergence in {opts.max_iterations} iterations")
+
+
+@dataclass
+class StepperOptions:
+    dt: float = 0.01          # initial step (fraction of the loading history)
+    dt_min: float = 1e-6
+    dt_max: float | None = None   # default: the initial dt
+    cutback: float = 0.5
+    grow: float = 1.5
+    grow_after: int = 3       # consecutive converged steps with <= easy_iterations before growing
+    easy_iterations: int = 6
+
+
+class LoadStepper:
+    """Advance a :class:`MechanicsProblem` through its load history with automatic step control.
+
+    ``on_step(step, t, result)`` is called after every converged and committed step; it may write output.
+    """
+
+    def __init__(self, problem: MechanicsProblem, newton: NewtonOptions = NewtonOptions(),
+                 stepping: StepperOptions = StepperOptions(), log: Callable[[str], None] | None = None):
+        self.problem, self.newton, self.opts, self.log = problem, newton, stepping, log
+        self.dt = stepping.dt
+        self.dt_max = stepping.dt_max or stepping.dt
+        self.cutbacks = 0
+        self.iterations = 0
+        self.step = 0
+        self._easy = 0
+        self.timers = {"newton": 0.0}
+
+    def advance(self, t_target: float, hook=True) -> NewtonResult:
+        """One converged step ending exactly at ``t_target`` if it converges; cuts back (sub-steps)
+        as needed, so several committed steps may be made. Returns the last Newton result."""
+        pb = self.problem
+        while pb.t < t_target - 1e-14 * max(1.0, abs(t_target)):
+            dt = min(self.dt, t_target - pb.t)
+            if t_target - (pb.t + dt) < 1e-9 * dt:    # avoid a sliver at the end
+                dt = t_target - pb.t
+            ck = pb.checkpoint()
+            t_new = t_target if dt == t_target - pb.t else pb.t + dt
+            pb.set_time(t_new)
+            t0 = time.perf_counter()
+            res = newton_step(pb, self.newton, self.log)
+            self.timers["newton"] += time.perf_counter() - t0
+            self.iterations += res.iterations
+            if not res.converged:
+                pb.restore(ck)
+                self.cutbacks += 1
+                self._easy = 0
+                new = dt * self.opts.cutback
+                if self.log:
+                    self.log(f"  step at t = {t_new:.6g} failed ({res.reason}); cut back dt {dt:.3g} -> {new:.3g}")
+                if new < self.opts.dt_min:
+                    raise ConvergenceError(
+                        f"FE Newton failed at t = {t_new:.6g} ({res.reason}) and the step {new:.3g} would be "
+                        f"below the minimum step {self.opts.dt_min:.3g}. The load may exceed the limit load "
+                        "(a collapse mechanism), or the mesh/parameters are ill-posed; reduce the load, refine "
+                        "the stepping ([stepping] steps) or lower [stepping] min_step.")
+                self.dt = new
+                continue
+            pb.commit(hook=hook)
+            self.step += 1
+            if res.iterations <= self.opts.easy_iterations:
+                self._easy += 1
+            else:
+                self._easy = 0
+            if self._easy >= self.opts.grow_after and self.dt < self.dt_max:
+                self.dt = min(self.dt * self.opts.grow, self.dt_max)
+                self._easy = 0
+            self.last = res
+            self.on_step(self.step, pb.t, res)
+        return getattr(self, "last", None)
+
+    def on_step(self, step, t, res):   # overridden or replaced by callers
+        pass
+
+    def run(self, t_end: float = 1.0, targets=None):
+        """Advance to ``t_end`` through the ``targets`` times (default: multiples of the initial dt)."""
+        if targets is None:
+            n = max(1, int(round(t_end / self.opts.dt)))
+            targets = [t_end * (i + 1) / n for i in range(n)]
+        for tt in targets:
+            self.advance(tt)

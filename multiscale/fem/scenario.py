@@ -1,0 +1,424 @@
+"""Scenario kind ``fem``: a boundary value problem read from TOML (see ``docs/fem.md`` for every key).
+
+    kind = "fem"
+    [mesh]            type = "box" | "rectangle" | "file"; lower, upper, cells, cell; file; degree
+    [regions.NAME]    box = [[lo...], [hi...]]  or  tag = N          (optional; default one region "all")
+    [material]        one material for all cells (keys of kind material_point), or
+    [material.NAME]   one table per region
+    [initial_stress]  type = "isotropic" (pressure) | "geostatic" (unit_weight, K0, surface, surcharge)
+    [[dirichlet]]     boundary, component = "x"|"y"|"z"|"all", value (number or {times, values}); omitted = 0
+    [[traction]]      boundary, pressure (number or {times, values}) or vector = [...];
+                      or follow = {b, minor} (pressure of a true-triaxial intermediate face)
+    [body_force]      value = [bx, by(, bz)] [N/m^3]
+    [stepping]        steps, min_step, max_iterations, rtol, cutback, grow
+    [solver]          linear = "direct" | "cg" | "gmres"
+    [output]          xdmf, every, axis
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from ..errors import ScenarioError
+from ..output import HISTORY_HEADER, write_csv, write_summary
+from ..scenario import Table
+
+COMPONENTS = {"x": 0, "y": 1, "z": 2}
+
+
+def _history(t: Table, key: str, ramp: bool, default=...):
+    from .problem import History
+    if not t.has(key):
+        if default is ...:
+            t.raw(key)  # raises "missing"
+        t.raw(key, None)
+        return None if default is None else History(default)
+    v = t.raw(key)
+    if isinstance(v, dict):
+        h = t.table(key)
+        times = h.numbers("times")
+        values = h.numbers("values", length=len(times))
+        h.finish()
+        if len(times) < 1 or np.any(np.diff(times) <= 0):
+            raise h.error("times", "must be a non-empty, strictly increasing list")
+        return History(times=times, values=values)
+    v = t.number(key)
+    return History(v, ramp=ramp)
+
+
+def build_mesh(root: Table, comm):
+    from . import mesh as M
+    base = Path(root.source).parent
+    m = root.table("mesh")
+    typ = m.string("type", choices=("box", "rectangle", "file"))
+    ctags = ftags = None
+    if typ in ("box", "rectangle"):
+        dim = 3 if typ == "box" else 2
+        lo = m.numbers("lower", [0.0] * dim, length=dim)
+        hi = m.numbers("upper", length=dim)
+        if any(h <= l for l, h in zip(lo, hi)):
+            raise m.error("upper", f"must exceed lower {lo} in every coordinate, got {hi}")
+        n = m.raw("cells", kind=list)
+        if len(n) != dim or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 1 for k in n):
+            raise m.error("cells", f"must be a list of {dim} positive integers, got {n!r}")
+        if typ == "box":
+            cell = m.string("cell", "hexahedron", choices=("hexahedron", "tetrahedron"))
+            mesh = M.box(comm, lo, hi, n, cell)
+        else:
+            cell = m.string("cell", "quadrilateral", choices=("quadrilateral", "triangle"))
+            mesh = M.rectangle(comm, lo, hi, n, cell)
+    else:
+        f = m.path_value("file", base)
+        try:
+            mesh, ctags, ftags = M.read_mesh(comm, f)
+        except (ValueError, KeyError, RuntimeError) as e:
+            raise m.error("file", f"cannot read mesh: {e}") from None
+    degree = m.integer("degree", 1, lo=1, hi=2)
+    qdeg = m.integer("quadrature_degree", None, lo=1, hi=8)
+    m.finish()
+    return mesh, ctags, ftags, degree, qdeg
+
+
+def build_regions(root: Table, mesh, ctags):
+    """[regions] and [material]: a list of quadrature.Region plus model names per region."""
+    from ..material_point import build_law, build_model
+    from . import compat
+    from . import mesh as M
+    from .quadrature import Region
+    base = Path(root.source).parent
+    nloc = compat.num_owned_cells(mesh)
+    mat = root.table("material")
+    regs = root.table("regions", None)
+    specs = {}
+    if regs is None:
+        specs["all"] = np.arange(nloc)
+    else:
+        for name in list(regs.data):
+            r = regs.table(name)
+            if r.has("box"):
+                b = r.raw("box", kind=list)
+                if len(b) != 2 or not all(isinstance(x, list) and len(x) == compat.gdim(mesh) for x in b):
+                    raise r.error("box", f"must be [[lower...], [upper...]] with {compat.gdim(mesh)} coordinates")
+                cells = M.cells_in_box(mesh, b[0], b[1])
+            elif r.has("tag"):
+                tag = r.integer("tag")
+                if ctags is None:
+                    raise r.error("tag", "the mesh has no cell tags (use box = ... or a tagged mesh file)")
+                cells = np.nonzero(ctags == tag)[0]
+            else:
+                raise r.error("box", "missing: give box = [[lo], [hi]] or tag = N")
+            r.finish()
+            specs[name] = cells[cells < nloc]
+        # earlier regions win where boxes overlap; cells in no region are an error
+        owner = np.full(nloc, -1)
+        for k, (name, cells) in enumerate(specs.items()):
+            free = cells[owner[cells] < 0]
+            owner[free] = k
+            specs[name] = free
+        missing = mesh.comm.allreduce(int(np.sum(owner < 0)))
+        if missing:
+            raise regs.error(next(iter(specs)), f"{missing} cells lie in no region; add a region covering them")
+        regs.finish()
+    single = mat.has("model")
+    regions, names = [], {}
+    for name, cells in specs.items():
+        if single:
+            t = mat
+        else:
+            if not mat.has(name):
+                raise mat.error(name, f"missing: region {name!r} needs a [material.{name}] table")
+            t = mat.table(name)
+        mname, model = build_model(t)
+        law = build_law(t, mname, base)
+        try:
+            model.check_parameters(*law.initial(1))
+        except ValueError as e:
+            raise ScenarioError(f"{t.where('friction')}: {e}") from None
+        t.finish()
+        regions.append(Region(name, np.asarray(cells, np.int64), model, law))
+        names[name] = mname
+    if not single:
+        mat.finish()
+    return regions, names
+
+
+def build_loads(root: Table, mesh, ftags):
+    from . import compat
+    from . import mesh as M
+    from .problem import Dirichlet, History, Traction
+    gd = compat.gdim(mesh)
+    valid = M.boundary_names(mesh)
+
+    def check_boundary(t):
+        b = t.string("boundary")
+        if not (b in valid or b.startswith("tag:")):
+            raise t.error("boundary", f"unknown boundary {b!r}; one of {', '.join(valid)} or tag:N")
+        if b.startswith("tag:"):
+            if ftags is None:
+                raise t.error("boundary", "tag:N needs a mesh file with facet tags")
+            try:
+                int(b[4:])
+            except ValueError:
+                raise t.error("boundary", f"tag:N needs an integer N, got {b!r}") from None
+        return b
+
+    dirichlet = []
+    for k, d in enumerate(root.raw("dirichlet", [], kind=list)):
+        t = Table(d, f"dirichlet.{k}", root.source)
+        b = check_boundary(t)
+        comp = t.string("component", choices=["all"] + list("xyz"[:gd]))
+        h = _history(t, "value", ramp=True, default=0.0)
+        t.finish()
+        comps = range(gd) if comp == "all" else [COMPONENTS[comp]]
+        dirichlet += [Dirichlet(b, c, h) for c in comps]
+    tractions, follow = [], []
+    for k, d in enumerate(root.raw("traction", [], kind=list)):
+        t = Table(d, f"traction.{k}", root.source)
+        b = check_boundary(t)
+        if t.has("follow"):
+            f = t.table("follow")
+            bval = f.number("b", lo=0.0, hi=1.0)
+            f.finish()
+            follow.append((b, bval))
+            t.finish()
+            continue
+        p = _history(t, "pressure", ramp=False, default=None)
+        vec = t.numbers("vector", None, length=gd)
+        if p is None and vec is None:
+            raise t.error("pressure", "missing: give pressure (compression positive) or vector")
+        t.finish()
+        tractions.append(Traction(b, pressure=p,
+                                  vector=None if vec is None else [History(v) for v in vec]))
+    bf = root.table("body_force", None)
+    body = None
+    if bf is not None:
+        body = [History(v) for v in bf.numbers("value", length=gd)]
+        bf.finish()
+    if not dirichlet:
+        raise root.error("dirichlet", "missing: at least one [[dirichlet]] support is needed")
+    return dirichlet, tractions, body, follow
+
+
+def initial_stress(root: Table, qmap, gd: int):
+    t = root.table("initial_stress", None)
+    if t is None:
+        return None
+    typ = t.string("type", choices=("isotropic", "geostatic"))
+    s = np.zeros((qmap.n, 6))
+    if typ == "isotropic":
+        p = t.number("pressure", nonnegative=True)
+        s[:, :3] = -p
+        info = {"type": typ, "pressure": p}
+    else:
+        gamma = t.number("unit_weight", nonnegative=True)
+        K0 = t.number("K0", positive=True)
+        surf = t.number("surface")
+        q0 = t.number("surcharge", 0.0, nonnegative=True)
+        z = qmap.coordinates()[:, gd - 1]
+        sv = -(q0 + gamma * np.maximum(surf - z, 0.0))
+        vert = gd - 1
+        for i in range(3):
+            s[:, i] = sv if i == vert else K0 * sv
+        info = {"type": typ, "unit_weight": gamma, "K0": K0, "surface": surf, "surcharge": q0}
+    t.finish()
+    qmap.set_initial_stress(s)
+    return info
+
+
+def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
+    """Kind ``fem``: writes history.csv, summary.json and results.xdmf (+ .h5) into ``out``.
+
+    Under MPI an unexpected exception on one rank aborts the whole job (instead of leaving the other
+    ranks waiting in a collective); expected errors (:class:`MultiscaleError`) are raised on every rank.
+    """
+    from ..errors import MultiscaleError
+    try:
+        if root.has("sweep"):
+            return _sweep(root, Path(out), resume)
+        return _run(root, out, resume)
+    except MultiscaleError:
+        raise
+    except Exception:
+        if MPI.COMM_WORLD.size > 1:
+            import sys
+            import traceback
+            traceback.print_exc()
+            sys.stderr.flush()
+            MPI.COMM_WORLD.Abort(3)
+        raise
+
+
+def _sweep(root: Table, out: Path, resume) -> dict:
+    """``[sweep] b = [...]``: one run per value of the follower-face b (true triaxial), in ``out/b_<b>``,
+    then deviatoric- and meridian-plane plots of all paths."""
+    import copy
+    sw = root.table("sweep")
+    bs = sw.numbers("b")
+    if not bs or any(not 0.0 <= b <= 1.0 for b in bs):
+        raise sw.error("b", f"must be a non-empty list of values in [0, 1], got {bs}")
+    plot = sw.boolean("plot", True)
+    sw.finish()
+    trs = root.data.get("traction", [])
+    k = [i for i, t in enumerate(trs) if isinstance(t, dict) and "follow" in t]
+    if not k:
+        raise sw.error("b", "needs a [[traction]] with follow = {b = ...} (the intermediate face)")
+    subs = {}
+    for b in bs:
+        data = copy.deepcopy(root.data)
+        del data["sweep"]
+        data["traction"][k[0]]["follow"]["b"] = float(b)
+        sub = Table(data, "", root.source)
+        sub.string("kind")
+        name = f"b_{b:g}"
+        subs[name] = _run(sub, out / name, None if resume is None else out / name)
+    rank = MPI.COMM_WORLD.rank
+    summary = {"kind": "fem", "sweep_b": bs, "runs": subs,
+               "peak_stress_ratio": {n: s["peak_stress_ratio"] for n, s in subs.items()}}
+    if rank == 0:
+        if plot:
+            from .plots import true_triaxial_plots
+            summary["plots"] = true_triaxial_plots(out, list(subs), bs)
+        write_summary(out / "summary.json", summary)
+    MPI.COMM_WORLD.barrier()
+    return summary
+
+
+def _run(root: Table, out: Path, resume) -> dict:
+    from . import compat
+    from .newton import LoadStepper, NewtonOptions, StepperOptions
+    from .output import XDMFWriter, history_row
+    from .problem import MechanicsProblem
+    from ..material_point import dp_equivalent
+    comm = MPI.COMM_WORLD
+    rank = comm.rank
+    out = Path(out)
+    t_start = time.perf_counter()
+    root.raw("title", None)
+    root.raw("description", None)
+
+    mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
+    regions, model_names = build_regions(root, mesh, ctags)
+    dirichlet, tractions, body, follow = build_loads(root, mesh, ftags)
+    st = root.table("stepping")
+    steps = st.integer("steps", lo=1)
+    nopt = NewtonOptions(rtol=st.number("rtol", 1e-10, positive=True),
+                         max_iterations=st.integer("max_iterations", 20, lo=1))
+    sopt = StepperOptions(dt=1.0 / steps, dt_min=st.number("min_step", 1e-4 / steps, positive=True),
+                          cutback=st.number("cutback", 0.5, lo=0.05, hi=0.9),
+                          grow=st.number("grow", 1.5, lo=1.0, hi=4.0))
+    st.finish()
+    so = root.table("solver", None)
+    linear = "direct"
+    if so is not None:
+        linear = so.string("linear", "direct", choices=("direct", "cg", "gmres"))
+        so.finish()
+    oo = root.table("output", None)
+    xdmf, every, axis = True, 1, compat.gdim(mesh) - 1
+    verbose = False
+    if oo is not None:
+        xdmf = oo.boolean("xdmf", True)
+        every = oo.integer("every", 1, lo=1)
+        axis = COMPONENTS[oo.string("axis", "xyz"[axis], choices=list("xyz"[:compat.gdim(mesh)]))]
+        verbose = oo.boolean("verbose", False)
+    if oo is not None:
+        oo.finish()
+    try:
+        pb = MechanicsProblem(mesh, regions, degree=degree, quadrature_degree=qdeg, dirichlet=dirichlet,
+                              tractions=tractions, body_force=body, facet_tags=ftags, linear_solver=linear,
+                              follow=follow, axis=axis)
+    except ValueError as e:
+        raise ScenarioError(f"{root.source}: {e}") from None
+    init = initial_stress(root, pb.qmap, compat.gdim(mesh))
+    root.finish()
+
+    kinds = set(model_names.values())
+    mname = kinds.pop() if len(kinds) == 1 else "mixed"
+
+    def dp_eq(fr, di):
+        return dp_equivalent(mname, fr, di) if mname != "mixed" else (fr, di)
+
+    def log(msg):
+        if rank == 0:
+            print(msg, flush=True)
+
+    stepper = LoadStepper(pb, nopt, sopt, log=log if verbose else None)
+    rows = []
+    ck_path = out / f"checkpoint_{comm.size}ranks_rank{rank}.npz"
+    out.mkdir(parents=True, exist_ok=True) if rank == 0 else None
+    comm.barrier()
+    if resume is not None:
+        rows = _load_checkpoint(pb, stepper, ck_path, out)
+        log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step})")
+    writer = XDMFWriter(pb, out / "results.xdmf", angles_in_degrees=(mname == "matsuoka_nakai")) if xdmf else None
+    if not rows:
+        rows.append(history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq))
+    if writer is not None:
+        writer.write(pb.t)
+
+    def on_step(step, t, res):
+        rows.append(history_row(pb, step, t, res.iterations, axis, model_names, dp_eq))
+        if writer is not None and step % every == 0:
+            writer.write(t)
+        if step % every == 0 or t >= 1.0 - 1e-12:
+            _save_checkpoint(pb, stepper, ck_path, out, rows)
+        if verbose or step % max(1, steps // 10) == 0:
+            log(f"fem: step {step} t = {t:.4f} newton {res.iterations} |R| {res.residuals[-1]:.2e}")
+
+    stepper.on_step = on_step
+    t0 = time.perf_counter()
+    try:
+        targets = [(i + 1) / steps for i in range(steps) if (i + 1) / steps > pb.t + 1e-12]
+        for tt in targets:
+            stepper.advance(tt)
+    finally:
+        if writer is not None:
+            writer.close()
+    wall = time.perf_counter() - t0
+    cols = {k: [r[k] for r in rows] for k in rows[0]}
+    npts = pb.qmap.global_counts()["points"]
+    if rank == 0:
+        write_csv(out / "history.csv", cols, HISTORY_HEADER + [
+            f"fem: {compat.num_global_cells(mesh)} cells, degree {degree}, {npts} "
+            f"Gauss points, {comm.size} MPI ranks; averages over the volume; F<c>_<boundary> = int sigma n ds [N]"])
+    summary = {
+        "kind": "fem", "model": mname, "cells": compat.num_global_cells(mesh),
+        "gauss_points": npts, "degree": degree, "quadrature_degree": pb.qdeg,
+        "dofs": pb.V.dofmap.index_map.size_global * pb.V.dofmap.index_map_bs, "mpi_ranks": comm.size,
+        "steps": stepper.step, "cutbacks": stepper.cutbacks, "newton_iterations": stepper.iterations,
+        "final_t": pb.t, "final_stress_ratio": cols["stress_ratio"][-1],
+        "peak_stress_ratio": float(np.max(cols["stress_ratio"])), "final_eps_v": cols["eps_v"][-1],
+        "initial_stress": init, "linear_solver": linear, "wall_time_s": wall,
+        "dolfinx": ".".join(map(str, compat.VERSION)),
+    }
+    if rank == 0:
+        write_summary(out / "summary.json", summary)
+    comm.barrier()
+    return summary
+
+
+def _save_checkpoint(pb, stepper, path, out, rows):
+    ck = pb.checkpoint()
+    np.savez(path.with_suffix(".tmp.npz"), u=ck["u"], t=ck["t"], step=stepper.step, dt=stepper.dt,
+             cutbacks=stepper.cutbacks, iterations=stepper.iterations, **{f"q_{k}": v for k, v in ck["q"].items()})
+    Path(path.with_suffix(".tmp.npz")).replace(path)
+    if pb.comm.rank == 0:
+        (out / "checkpoint_history.json").write_text(json.dumps(rows))
+
+
+def _load_checkpoint(pb, stepper, path, out):
+    if not path.exists():
+        raise ScenarioError(f"--resume {out}: no checkpoint for {pb.comm.size} MPI ranks ({path.name}); "
+                            "resume with the number of ranks of the interrupted run")
+    d = np.load(path)
+    q = {k[2:]: d[k] for k in d.files if k.startswith("q_")}
+    if d["u"].shape != pb.u.x.array.shape or q["stress"].shape != pb.qmap.committed["stress"].shape:
+        raise ScenarioError(f"--resume {out}: the checkpoint does not match this mesh")
+    pb.restore({"u": d["u"], "t": float(d["t"]), "q": q})
+    stepper.step, stepper.dt = int(d["step"]), float(d["dt"])
+    stepper.cutbacks, stepper.iterations = int(d["cutbacks"]), int(d["iterations"])
+    rows = pb.comm.bcast(json.loads((out / "checkpoint_history.json").read_text()) if pb.comm.rank == 0 else None)
+    return [r for r in rows if r["step"] <= stepper.step]

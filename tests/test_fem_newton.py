@@ -1,0 +1,124 @@
+"""Newton and load stepping: quadratic convergence, cut-back/re-growth, the minimum-step error, and the
+plane-strain Drucker-Prager limit state of verification.md."""
+import numpy as np
+import pytest
+
+pytest.importorskip("dolfinx")
+from mpi4py import MPI
+
+from multiscale import parameters as par
+from multiscale.constitutive.drucker_prager import DruckerPrager
+from multiscale.errors import ConvergenceError
+from multiscale.fem import compat
+from multiscale.fem.drivers import element_drive, specimen
+from multiscale.fem.mesh import cells_in_box, rectangle
+from multiscale.fem.newton import LoadStepper, NewtonOptions, StepperOptions
+from multiscale.fem.problem import Dirichlet, History, MechanicsProblem, Traction
+from multiscale.fem.quadrature import Region
+
+
+def biaxial(n=8, top=-0.02):
+    """Plane-strain specimen 1 x 2 with a weak square: heterogeneous plastic zones, a real BVP."""
+    mesh = rectangle(MPI.COMM_WORLD, [0, 0], [1, 2], [n, 2 * n], "quadrilateral")
+    nc = compat.num_owned_cells(mesh)
+    weak = cells_in_box(mesh, [0, 0.75], [0.25, 1.0])
+    weak = weak[weak < nc]
+    m = DruckerPrager(40e6, 0.2)
+    regs = [Region("weak", weak, m, par.Constant(0.8, 0.2)),
+            Region("sand", np.setdiff1d(np.arange(nc), weak), m, par.Constant(1.1, 0.3))]
+    bcs = [Dirichlet("ymin", 0), Dirichlet("ymin", 1), Dirichlet("ymax", 0),
+           Dirichlet("ymax", 1, History(top, ramp=True))]
+    tr = [Traction("xmin", pressure=History(100e3)), Traction("xmax", pressure=History(100e3))]
+    pb = MechanicsProblem(mesh, regs, dirichlet=bcs, tractions=tr)
+    pb.qmap.set_initial_stress(np.array([-1e5, -1e5, -1e5, 0, 0, 0]))
+    return pb
+
+
+def convergence_orders(r, floor):
+    """Observed orders p_k = log(r_{k+1}/r_k) / log(r_k/r_{k-1}) while r_{k+1} is above the floor."""
+    r = np.asarray(r)
+    return [np.log(r[k + 1] / r[k]) / np.log(r[k] / r[k - 1])
+            for k in range(1, len(r) - 1) if r[k + 1] > floor]
+
+
+def test_newton_converges_quadratically():
+    """With the consistent tangent the residual sequence of a plastic step must show order ~2 once in
+    the asymptotic range. The last iterate is excluded when within 1e3 of round-off (|R| ~ 1e-15 |F|).
+    Order >= 1.8 rejects any linear (elastic- or secant-tangent) scheme, whose order is 1."""
+    pb = biaxial()
+    st = LoadStepper(pb, NewtonOptions(), StepperOptions(dt=0.25))
+    res = []
+    st.on_step = lambda s, t, r: res.append(r.residuals)
+    st.run(1.0)
+    plastic_steps = [r for r in res if len(r) >= 5]
+    assert plastic_steps, f"expected plastic steps needing several iterations, got {[len(r) for r in res]}"
+    for r in plastic_steps:
+        orders = convergence_orders(r, floor=1e-12 * r[0])
+        assert orders and orders[-1] >= 1.8, f"residuals {r}: orders {orders}"
+        assert r[-1] <= 1e-10 * r[0]
+    assert pb.qmap.global_counts()["plastic_points"] > 100
+
+
+def test_cutback_recovers_and_regrows():
+    """One step for the whole history with at most 4 iterations fails; the stepper halves the step until
+    Newton converges, grows it again after easy steps, and ends at t = 1 in equilibrium."""
+    pb = biaxial()
+    st = LoadStepper(pb, NewtonOptions(max_iterations=4), StepperOptions(dt=1.0, grow_after=2))
+    dts, last = [], [0.0]
+
+    def on(step, t, r):
+        dts.append(t - last[0])
+        last[0] = t
+        assert r.converged
+    st.on_step = on
+    st.run(1.0)
+    assert st.cutbacks >= 2
+    assert abs(pb.t - 1.0) < 1e-14
+    assert min(dts) < 0.5 and any(b > a * 1.01 for a, b in zip(dts, dts[1:])), dts   # grew again
+    # equilibrium of the final state: relative residual below the Newton tolerance
+    pb.update_state()
+    r, full = pb.assemble_residual()
+    assert r <= 1e-9 * full
+
+
+def test_minimum_step_raises_clear_convergence_error():
+    """Axial pressure above the DP limit load (q_y = 3 eta p0/(3 - eta) = 173.7 kPa at eta = 1.1, so
+    sigma_1 <= 273.7 kPa) has no equilibrium: cut-backs must end in ConvergenceError naming the cause."""
+    m = DruckerPrager(40e6, 0.2)
+    pb = specimen(m, par.Constant(1.1, 0.3), "triaxial_compression", 100e3, -1e-3)
+    # replace the prescribed top displacement by a pressure ramp 100 -> 400 kPa
+    mesh = pb.mesh
+    bcs = [Dirichlet("xmin", 0), Dirichlet("ymin", 1), Dirichlet("zmin", 2)]
+    tr = [Traction("xmax", pressure=History(1e5)), Traction("ymax", pressure=History(1e5)),
+          Traction("zmax", pressure=History(times=[0, 1], values=[1e5, 4e5]))]
+    pb = MechanicsProblem(mesh, [Region("all", np.arange(1), m, par.Constant(1.1, 0.3))],
+                          dirichlet=bcs, tractions=tr)
+    pb.qmap.set_initial_stress(np.array([-1e5, -1e5, -1e5, 0, 0, 0]))
+    st = LoadStepper(pb, NewtonOptions(max_iterations=8), StepperOptions(dt=0.1, dt_min=1e-3))
+    with pytest.raises(ConvergenceError, match="minimum step"):
+        st.run(1.0)
+    # the failure happens where the limit load is reached: 100 + 300 t = 273.7 kPa at t = 0.579
+    assert 0.5 < pb.t < 0.5791
+
+
+def _limit_state(s3, eta, beta):
+    a = 2 * beta / 9
+    r = np.sqrt(4 / 3 - 3 * a * a)
+    q = s3 / (1 / eta - a / 2 - r / 2)
+    return s3 + r * q, q / eta + a * q
+
+
+@pytest.mark.parametrize("dim", [3, 2], ids=["brick", "quads_3x3"])
+def test_plane_strain_dp_limit_state(dim):
+    """verification.md: sigma3 = 105 kPa, eta = 1.15, beta = 0 -> sigma1 = 519.912, sigma2 = 312.456 kPa.
+    The stress approaches the limit exponentially with the plastic strain; at 30 % axial strain the gap
+    is below 1e-7 relative (measured: 1e-4 at 10 %, 6e-8 at 20 %), so we assert 1e-6."""
+    s1, s2 = _limit_state(105e3, 1.15, 0.0)
+    assert abs(s1 - 519.912e3) < 0.5 and abs(s2 - 312.456e3) < 0.5     # the published rounding
+    kw = dict(dim=3) if dim == 3 else dict(dim=2, cells=(3, 3, 1), cell="quadrilateral")
+    fe = element_drive(DruckerPrager(40e6, 0.2), par.Constant(1.15, 0.0), "plane_strain", 105e3, -0.3, 60, **kw)
+    S = -fe["stress_full"][-1]
+    ax, mid = (2, 1) if dim == 3 else (1, 2)
+    assert abs(S[0] - 105e3) / 105e3 < 1e-9
+    assert abs(S[ax] - s1) / s1 < 1e-6, (S, s1)
+    assert abs(S[mid] - s2) / s2 < 1e-6, (S, s2)
