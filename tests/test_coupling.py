@@ -101,3 +101,20 @@ def test_pool_and_serial_agree(coupling_cell, tmp_path):
         res.append(law.update(strain, stress, np.array([1e-4, 1e-4]), np.full(2, 0.5), np.zeros(2)))
     assert np.array_equal(res[0][0], res[1][0]) and np.array_equal(res[0][1], res[1][1])
     assert res[0][0][0] != res[0][0][1]  # the two cells really differ
+
+
+def test_brick_equals_material_point_when_coupled(coupling_cell, tmp_path):
+    # one 8-node brick served by one shared cell: the same coupled history as the material point
+    from multiscale.coupling.steppers import triaxial_brick
+    res = {}
+    for name in ("point", "brick"):
+        cell = coupling_cell.clone(tmp_path / name / "cell")
+        model = DruckerPrager(E, NU, allow_dilatancy_above_friction=True)
+        cfg = CellLawConfig(model="drucker_prager", elastic=(K, G))
+        st = (MaterialPoint(model, "triaxial_compression", 1e5, AXIAL, 3) if name == "point"
+              else triaxial_brick(model, 1e5, AXIAL, 3))
+        law = DEMCellLaw(cfg, [cell], [np.arange(st.n_points)], st.n_points)
+        law.initial_from_probe([0.0, 0.0, AXIAL / 3])
+        res[name] = run_steps(st, law, 3, tmp_path / name, row, progress=False)
+    for k in ("stress_ratio", "eps_v", "mu", "beta"):
+        assert np.allclose(res["brick"][k], res["point"][k], rtol=1e-9, atol=1e-12), k

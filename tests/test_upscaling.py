@@ -46,3 +46,13 @@ def test_bad_probe_inputs():
         parameters_from_probe("drucker_prager", TXC, [0.1], "stress_dilatancy")
     with pytest.raises(ParameterError, match="not compressive"):
         parameters_from_probe("matsuoka_nakai", np.array([[1e3, -1e5, -1e5, 0, 0, 0]]), [0.1])
+
+
+def test_cell_mappings():
+    from multiscale.coupling.mapping import groups
+    pts = np.arange(16, 32)  # elements 2 and 3 of a hexahedral mesh, 8 Gauss points each
+    assert [g.tolist() for g in groups(pts, 8, "element")] == [list(range(16, 24)), list(range(24, 32))]
+    assert len(groups(pts, 8, "gauss")) == 16 and groups(pts, 8, "gauss")[3].tolist() == [19]
+    assert [g.tolist() for g in groups(pts, 8, "region")] == [list(range(16, 32))]
+    with pytest.raises(ValueError, match="whole elements"):
+        groups(np.arange(5), 8, "element")

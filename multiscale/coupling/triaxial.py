@@ -102,8 +102,8 @@ def run_mode(mode, base_cell, out: Path, model_name, K, G, confining, axial, ste
     model = MODELS[model_name](E, nu, allow_dilatancy_above_friction=True)
     cfg = CellLawConfig(model=model_name, mode=mode, critical_friction=crit, elastic=(K, G), **cfg_kw)
     if element == "brick":
-        from ..fem.element import TriaxialBrick
-        stepper = TriaxialBrick(model, confining, -axial, steps)
+        from .steppers import triaxial_brick
+        stepper = triaxial_brick(model, confining, -axial, steps)
     else:
         stepper = MaterialPoint(model, "triaxial_compression", confining, -axial, steps)
     law = DEMCellLaw(cfg, [cell], [np.arange(stepper.n_points)], stepper.n_points)
