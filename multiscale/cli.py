@@ -36,7 +36,8 @@ def cmd_run(args) -> int:
 
 def cmd_lab_calibrate(args) -> int:
     from .lab.calibrate import calibrate_file
-    calibrate_file(Path(args.test), args.confining, Path(args.out))
+    settings = {} if args.limit is None else {"limit": args.limit}
+    calibrate_file(Path(args.test), args.confining, Path(args.out), **settings)
     print(f"multiscale: calibration written to {args.out}")
     return 0
 
@@ -62,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("test", help="test CSV (eps_a_pct, sr, eps_v_pct; compression positive)")
     c.add_argument("--confining", type=float, required=True, help="confining stress magnitude [Pa]")
     c.add_argument("--out", required=True, help="calibration JSON to write")
+    c.add_argument("--limit", type=float, default=None,
+                   help="use the test only up to this axial strain magnitude (e.g. 0.08 before necking)")
     c.set_defaults(func=cmd_lab_calibrate)
 
     q = sub.add_parser("lab-predict", help="predict a test with calibrated constants")

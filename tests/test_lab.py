@@ -220,3 +220,16 @@ homogeneous_limit = 0.08
     toml.write_text(toml.read_text().replace("step = 1e-3", "stepp = 1e-3"))
     p = run_cli("run", toml, "--out", tmp_path / "out2", check=False)
     assert p.returncode == 2 and "stepp" in p.stderr
+
+
+def test_calibrate_cli_limit_excludes_the_necked_part(tmp_path):
+    # the extension test necks beyond ~8 %: with --limit 0.08 the critical-state window ends there,
+    # and phi_cv moves accordingly (window 5.3-8 % against 6.7-10 %)
+    te = DATA / "TE_e604_s200.csv"
+    run_cli("lab-calibrate", te, "--confining", 200e3, "--limit", 0.08, "--out", tmp_path / "a.json")
+    run_cli("lab-calibrate", te, "--confining", 200e3, "--out", tmp_path / "b.json")
+    a = json.loads((tmp_path / "a.json").read_text())
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert a["settings"]["limit"] == 0.08 and b["settings"]["limit"] is None
+    assert a["phi_cv_deg"] == pytest.approx(27.03, abs=0.05)
+    assert abs(a["phi_cv_deg"] - b["phi_cv_deg"]) > 0.1
