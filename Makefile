@@ -1,7 +1,7 @@
 # The two commands of the README. Both set everything up first (tools/setup.sh, idempotent).
 #   make demo   run the shipped default scenario, results in results/demo/
 #   make test   run the whole test suite
-DEMO ?= demos/ottawa_f65_lab.toml
+DEMO ?= demos/dem_triaxial_multiscale.toml
 OUT  ?= results/demo
 PY    = .venv/bin/python
 

@@ -86,6 +86,8 @@ class CellLog:
     n_probed: int = 0
     dem_wall_s: float = 0.0
     probes: list = field(default_factory=list)
+    advance_s: float = 0.0      # summed over cells (equals wall time only for one worker)
+    probe_s: float = 0.0
 
     def columns(self) -> dict:
         """Mean probe diagnostics of the step (history columns; nan when nothing was probed)."""
@@ -147,12 +149,18 @@ class DEMCellLaw:
             g = self.groups[i]
             d6 = deps[g].mean(axis=0)
             vals, V = principal_frame(d6)
+            ta = time.perf_counter()
             self._retry(i, lambda: self.cells[i].advance(vals))
+            times[i, 0] = time.perf_counter() - ta
             self.last_deps[i] = vals
             if np.all(unloading[g]):
                 return None  # elastic unloading: keeps its parameters, costs no probe
-            return self._probe(i, self.cfg.probe_scale * vals, V, None)
+            tp = time.perf_counter()
+            out = self._probe(i, self.cfg.probe_scale * vals, V, None)
+            times[i, 1] = time.perf_counter() - tp
+            return out
 
+        times = np.zeros((len(self.cells), 2))
         res = self._map(job)
         recs = []
         for i, r in enumerate(res):
@@ -164,7 +172,8 @@ class DEMCellLaw:
                          "stress": rec["stress"], "beta_total": float(rec["beta"]),
                          "plastic_fraction": float(rec.get("plastic_fraction", np.nan)),
                          "stress_ratio": float(inv.stress_ratio(to_mandel(np.asarray(rec["stress"]))[None])[0])})
-        self.log = CellLog(len(self.cells), len(recs), time.perf_counter() - t0, recs)
+        self.log = CellLog(len(self.cells), len(recs), time.perf_counter() - t0, recs,
+                           float(times[:, 0].sum()), float(times[:, 1].sum()))
         self.records.append(recs)
         self.prev_strain = strain.copy()
         self.prev_gamma = np.asarray(gamma_p, float).copy()

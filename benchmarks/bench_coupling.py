@@ -1,0 +1,105 @@
+"""Coupled FEM-DEM step cost and the frozen-parameter scheme's step-size error (prints figures).
+
+1. Wall time per coupled step split into continuum (FE brick), DEM advance, DEM probe and the rest
+   (checkpoint, history, upscaling), on the section 5.2 element in independent mode.
+2. Cell pool speed-up: one update of ``n_cells`` cells (different strain histories), 1 worker against
+   ``--workers`` (target >= 1.8 on 2 cores; LIGGGHTS runs are subprocesses, so threads suffice).
+3. Error against load-step size: the same coupled test with 10, 20 and 40 steps to the same strain.
+   The reference is the 80-step run (self-convergence: the scheme's own discretisation error) and the
+   DNS (the modelling error, which does not vanish with the step).
+
+Run: .venv/bin/python benchmarks/bench_coupling.py [--n 300] [--workers 2] [--quick]
+All times are wall-clock on this machine and indicative only (other jobs may share the cores).
+"""
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from multiscale.constitutive import invariants as inv
+from multiscale.constitutive.drucker_prager import DruckerPrager
+from multiscale.coupling.law import CellLawConfig, DEMCellLaw
+from multiscale.coupling.run import run_steps
+from multiscale.coupling.steppers import triaxial_brick
+from multiscale.coupling.triaxial import compare, elastic_probe
+from multiscale.dem.cell import DEMCell
+from multiscale.dem.params import DEMParams
+from multiscale.output import read_csv
+
+
+def row(k, st, fr, di):
+    e, s = st.eps, st.sig
+    return {"step": k, "eps_zz": e[0, 2], "eps_v": e[0, :3].sum(), "stress_ratio": inv.stress_ratio(s)[0]}
+
+
+def coupled(base, wd, steps, axial, K, G, workers=1):
+    cell = base.clone(wd / "cell")
+    E, nu = 9 * K * G / (3 * K + G), (3 * K - 2 * G) / (2 * (3 * K + G))
+    model = DruckerPrager(E, nu, allow_dilatancy_above_friction=True)
+    st = triaxial_brick(model, 1e5, -axial, steps)
+    law = DEMCellLaw(CellLawConfig(model="drucker_prager", elastic=(K, G), workers=workers),
+                     [cell], [np.arange(st.n_points)], st.n_points)
+    law.initial_from_probe([0, 0, -axial / steps])
+    t = time.perf_counter()
+    h = run_steps(st, law, steps, wd, row, progress=False)
+    return h, time.perf_counter() - t
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=300)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--axial", type=float, default=0.04)
+    ap.add_argument("--quick", action="store_true", help="skip the step-size study")
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_coupling_"))
+    try:
+        base = DEMCell.prepare(tmp / "base", DEMParams(n_particles=a.n), seed=1)
+        K, G = elastic_probe(base)
+        t = time.perf_counter()
+        dns = base.clone(tmp / "dns").triaxial(a.axial, confining=1e5, n_records=80)
+        t_dns = time.perf_counter() - t
+        print(f"cell N = {a.n}; DNS to {a.axial:.0%}: {t_dns:.1f} s")
+
+        h, wall = coupled(base, tmp / "split", 20, a.axial, K, G)
+        n = len(h["step"]) - 1
+        fe, adv, prb = (float(np.nansum(h[k][1:])) for k in ("continuum_wall_s", "dem_advance_s", "dem_probe_s"))
+        rest = wall - fe - adv - prb
+        print(f"1. per coupled step (20 steps, {wall:.1f} s in all, {wall / t_dns:.2f} x DNS): "
+              f"FE {fe / n * 1e3:.0f} ms, DEM advance {adv / n * 1e3:.0f} ms, DEM probe {prb / n * 1e3:.0f} ms, "
+              f"other {rest / n * 1e3:.0f} ms")
+
+        strain = np.zeros((a.workers, 6)); strain[:, 2] = -2e-3 * (1 + np.arange(a.workers) / a.workers)
+        strain[:, 0] = strain[:, 1] = -0.15 * strain[:, 2]
+        stress = np.zeros((a.workers, 6)); stress[:, :3] = -1e5
+        times = {}
+        for w in (1, a.workers):
+            cells = [base.clone(tmp / f"pool{w}" / f"c{i}") for i in range(a.workers)]
+            law = DEMCellLaw(CellLawConfig(model="drucker_prager", elastic=(K, G), workers=w), cells,
+                             [np.array([i]) for i in range(a.workers)], a.workers, initial=(0.5, 0.0))
+            t = time.perf_counter()
+            law.update(strain, stress, np.full(a.workers, 1e-4), np.full(a.workers, 0.5), np.zeros(a.workers))
+            times[w] = time.perf_counter() - t
+        print(f"2. pool: {a.workers} cells, 1 worker {times[1]:.2f} s, {a.workers} workers {times[a.workers]:.2f} s, "
+              f"speed-up {times[1] / times[a.workers]:.2f} (target >= 1.8 on 2 cores)")
+
+        if not a.quick:
+            ref, _ = coupled(base, tmp / "s80", 80, a.axial, K, G)
+            ea_r = -ref["eps_zz"]
+            print("3. error against load-step size (max over the test of |stress ratio| difference)")
+            for steps in (10, 20, 40):
+                h, wall = coupled(base, tmp / f"s{steps}", steps, a.axial, K, G)
+                ea = -h["eps_zz"]
+                self_err = np.max(np.abs(h["stress_ratio"] - np.interp(ea, ea_r, ref["stress_ratio"])))
+                e_sr, e_ev = compare(h, dns, limit=a.axial)
+                print(f"   {steps:3d} steps (d eps = {a.axial / steps:.4f}): vs 80 steps {self_err:.4f}, "
+                      f"vs DNS {e_sr:.4f} (eps_v {e_ev:.1%}), {wall:.1f} s")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
