@@ -62,6 +62,22 @@ def principal_frame(deps6: np.ndarray):
     return w[perm], V
 
 
+def quantize(v: np.ndarray, digits: int = 12) -> np.ndarray:
+    """Round a cell's principal increment to ``digits`` significant digits (of its largest entry).
+
+    Granular dynamics amplify any difference in the imposed wall motion, so increments that differ only
+    at round-off (a mean over 8 or over 16 equal points, MPI reduction order) would give measurably
+    different cells after a few steps. Rounding at 1e-12 relative makes them bit-identical and changes
+    nothing physical.
+    """
+    v = np.asarray(v, float)
+    m = np.max(np.abs(v))
+    if m == 0 or not np.isfinite(m):
+        return v
+    q = 10.0 ** (np.floor(np.log10(m)) - digits + 1)
+    return np.round(v / q) * q
+
+
 @dataclass
 class CellLawConfig:
     """Options of :class:`DEMCellLaw` (scenario keys of ``[material.dem]`` have the same names)."""
@@ -149,6 +165,7 @@ class DEMCellLaw:
             g = self.groups[i]
             d6 = deps[g].mean(axis=0)
             vals, V = principal_frame(d6)
+            vals = quantize(vals)
             ta = time.perf_counter()
             self._retry(i, lambda: self.cells[i].advance(vals))
             times[i, 0] = time.perf_counter() - ta

@@ -21,6 +21,22 @@ from . import deck
 #: of the ~0.4 s start-up of every LIGGGHTS process (measured); callers' environment wins.
 MPI_ENV = {"OMPI_MCA_pml": "ob1", "OMPI_MCA_btl": "self"}
 
+_PARENT_MPI = ("OMPI_", "PMIX_", "PMI_", "ORTE_", "HYDRA_", "OPAL_")
+_KEEP = ("OMPI_ALLOW_RUN_AS_ROOT", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM")
+
+
+def child_env(environ) -> dict:
+    """Environment of a LIGGGHTS process: ours plus :data:`MPI_ENV`. When this Python process is itself
+    a rank of an MPI job (``mpirun ... multiscale run``), the job's own variables are removed, or the
+    child ``liggghts`` (an Open MPI program) would try to join that job and hang."""
+    env = dict(environ)
+    if "OMPI_COMM_WORLD_SIZE" in env or "PMIX_RANK" in env or "PMI_RANK" in env:
+        env = {k: v for k, v in env.items() if not k.startswith(_PARENT_MPI) or k in _KEEP}
+    for k, v in MPI_ENV.items():
+        env.setdefault(k, v)
+    return env
+
+
 INSTALL_HINT = ("install it with: apt-get update && DEBIAN_FRONTEND=noninteractive "
                 "apt-get install -y --no-install-recommends liggghts")
 
@@ -73,9 +89,7 @@ class LiggghtsRunner:
         t0 = time.perf_counter()
         # The Debian build crashes with '-screen none' (mesh reader prints to the screen), so the
         # screen goes to a file.
-        env = dict(os.environ)
-        for k, v in MPI_ENV.items():
-            env.setdefault(k, v)
+        env = child_env(os.environ)
         with open(screen, "w") as out:
             try:
                 proc = subprocess.run([exe, "-in", deck_path.name, "-log", log.name, "-echo", "none"],

@@ -113,6 +113,9 @@ class LoadStepper:
         self.step = 0
         self._easy = 0
         self.timers = {"newton": 0.0}
+        #: the Newton solver of one step, ``f(problem, options, log) -> NewtonResult`` (replaceable,
+        #: e.g. by a line-search variant for softening problems)
+        self.newton_solver = newton_step
 
     def advance(self, t_target: float, hook=True) -> NewtonResult:
         """One converged step ending exactly at ``t_target`` if it converges; cuts back (sub-steps)
@@ -126,7 +129,7 @@ class LoadStepper:
             t_new = t_target if dt == t_target - pb.t else pb.t + dt
             pb.set_time(t_new)
             t0 = time.perf_counter()
-            res = newton_step(pb, self.newton, self.log)
+            res = self.newton_solver(pb, self.newton, self.log)
             self.timers["newton"] += time.perf_counter() - t0
             self.iterations += res.iterations
             if not res.converged:

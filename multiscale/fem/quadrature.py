@@ -100,7 +100,9 @@ class QuadratureMap:
             "tangent": np.zeros((n, 6, 6)),
         }
         for r in regions:
-            if r.points.size == 0:
+            # a law whose calls are collective over MPI ranks (DEM cells shared by a region) is called
+            # on every rank, also where the region has no points
+            if r.points.size == 0 and not getattr(r.law, "collective", False):
                 continue
             f, d = r.law.initial(r.points.size)
             self.committed["friction"][r.points] = f
@@ -192,7 +194,7 @@ class QuadratureMap:
             c = self.committed
             for r in self.regions:
                 p = r.points
-                if p.size == 0:
+                if p.size == 0 and not getattr(r.law, "collective", False):
                     continue
                 f, d = r.law.update(c["strain"][p], c["stress"][p], c["gamma_p"][p],
                                     c["friction"][p], c["dilatancy"][p])

@@ -83,8 +83,11 @@ def build_mesh(root: Table, comm):
     return mesh, ctags, ftags, degree, qdeg
 
 
-def build_regions(root: Table, mesh, ctags):
-    """[regions] and [material]: a list of quadrature.Region plus model names per region."""
+def build_regions(root: Table, mesh, ctags, out: Path | None = None):
+    """[regions] and [material]: a list of quadrature.Region plus model names per region.
+
+    A material with a ``dem`` table is driven by DEM cells (:mod:`multiscale.coupling.region_law`);
+    its cells live under ``out/cells/REGION/``."""
     from ..material_point import build_law, build_model
     from . import compat
     from . import mesh as M
@@ -133,12 +136,21 @@ def build_regions(root: Table, mesh, ctags):
                 raise mat.error(name, f"missing: region {name!r} needs a [material.{name}] table")
             t = mat.table(name)
         mname, model = build_model(t)
-        law = build_law(t, mname, base)
-        try:
-            model.check_parameters(*law.initial(1))
-        except ValueError as e:
-            raise ScenarioError(f"{t.where('friction')}: {e}") from None
-        t.finish()
+        if t.has("dem"):
+            from ..coupling.region_law import DEMRegionLaw
+            crit = t.number("critical_friction", None, nonnegative=True)
+            if crit is not None and mname == "matsuoka_nakai":
+                crit = float(np.radians(crit))
+            law = DEMRegionLaw(name, mname, model, t.table("dem"), base, crit)
+            law.bind(len(cells), out if out is not None else Path("results"), mesh.comm)
+            t.finish()
+        else:
+            law = build_law(t, mname, base)
+            try:
+                model.check_parameters(*law.initial(1))
+            except ValueError as e:
+                raise ScenarioError(f"{t.where('friction')}: {e}") from None
+            t.finish()
         regions.append(Region(name, np.asarray(cells, np.int64), model, law))
         names[name] = mname
     if not single:
@@ -301,7 +313,10 @@ def _run(root: Table, out: Path, resume) -> dict:
     root.raw("description", None)
 
     mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
-    regions, model_names = build_regions(root, mesh, ctags)
+    regions, model_names = build_regions(root, mesh, ctags, out)
+    if resume is not None and any(getattr(r.law, "is_dem", False) for r in regions):
+        raise ScenarioError(f"{root.source}: --resume is not supported yet for fem runs with DEM regions "
+                            "(the FE checkpoint does not carry the cells' states); rerun without --resume")
     dirichlet, tractions, body, follow = build_loads(root, mesh, ftags)
     st = root.table("stepping")
     steps = st.integer("steps", lo=1)

@@ -1,0 +1,140 @@
+"""DEM cells as the material of an FE region (scenario kind ``fem``, table ``[material.REGION.dem]``).
+
+::
+
+    [material.band]
+    model = "drucker_prager"
+    E = 5.6e6
+    nu = 0.11
+    [material.band.dem]
+    mapping = "element"          # "gauss", "element" or "region" (one shared cell)
+    mode = "independent"         # or "stress_dilatancy" (then critical_friction under [material.band])
+    prepared = "cells/base"      # optional: a prepared cell to clone (else one is prepared)
+    seed = 1
+    initial_probe = [0.0, -1e-3, 0.0]   # principal increment of the initial probe (x, y, z)
+    stress_axes = ["x"]          # axes held at the committed stress during a probe
+    probe_scale = 1.0
+    workers = 2
+    [material.band.dem.cell]     # DEMParams of the prepared cell (if it is prepared here)
+    n_particles = 300
+
+One cell is prepared (or loaded) and cloned for every group of points, so all start from the same
+packing; the initial friction and dilatancy come from one probe of it. The elastic correction of the
+dilatancy uses the region's E and nu. Under MPI each rank runs the cells of the points it owns; a
+``region`` cell spanning ranks is run by rank 0 on the all-reduced mean strain increment and its
+parameters are broadcast, so the result does not depend on the partition.
+
+Limitation: ``--resume`` of an FE run with DEM regions is refused (the FE checkpoints do not yet carry
+the cells' committed states); the section 5.2 scenario (``dem_multiscale_triaxial``) does resume.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScenarioError
+from .law import AXES, CellLawConfig, DEMCellLaw
+from .mapping import MODES as MAPPINGS
+from .mapping import groups as make_groups
+
+
+class DEMRegionLaw:
+    """Parameter law of one FE region backed by DEM cells; bound to the region by :meth:`bind`."""
+
+    is_dem = True
+    collective = True   # initial() and update() must be called on every MPI rank
+
+    def __init__(self, name: str, model_name: str, model, table, base: Path, critical_friction=None):
+        from ..dem.params import DEMParams
+        t = table
+        self.name, self.model_name, self.model = name, model_name, model
+        self.mapping = t.string("mapping", "element", choices=MAPPINGS)
+        self.mode = t.string("mode", "independent", choices=("independent", "stress_dilatancy"))
+        if self.mode == "stress_dilatancy" and critical_friction is None:
+            raise t.error("mode", "stress_dilatancy needs critical_friction in the material table")
+        self.critical = critical_friction
+        self.prepared = t.path_value("prepared", base, None)
+        self.seed = t.integer("seed", 0, lo=0)
+        self.initial_probe = t.numbers("initial_probe", [0.0, 0.0, -1e-3], length=3)
+        axes = t.raw("stress_axes", ["x", "y"], list)
+        for a in axes:
+            if a not in AXES:
+                raise t.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
+        el = model.elastic
+        self.cfg = CellLawConfig(model=model_name, mode=self.mode, critical_friction=critical_friction,
+                                 stress_axes=tuple(axes), probe_scale=t.number("probe_scale", 1.0, positive=True),
+                                 elastic=(el.K, el.G), workers=t.integer("workers", 1, lo=1),
+                                 min_plastic_fraction=t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0))
+        self.params = DEMParams.from_table(t.table("cell", None))
+        t.finish()
+        self.n_cells = None
+        self.out = None
+        self.comm = None
+        self.inner = None
+
+    def bind(self, n_cells: int, out: Path, comm):
+        """Called by the FE scenario once the region's owned cells and the output folder are known."""
+        self.n_cells, self.out, self.comm = int(n_cells), Path(out), comm
+
+    # -- the law interface --------------------------------------------------------------------------
+    def initial(self, n):
+        from ..dem.cell import DEMCell
+        if self.out is None:
+            raise ScenarioError(f"region {self.name}: DEM law used before bind()")
+        comm = self.comm
+        root = self.out / "cells" / self.name
+        base_dir = root / "base"
+        if comm.rank == 0:
+            if self.prepared is not None:
+                base = DEMCell.load(self.prepared)
+            elif (base_dir / "cell.json").exists():
+                base = DEMCell.load(base_dir)
+            else:
+                base = DEMCell.prepare(base_dir, self.params, seed=self.seed)
+            probe_law = DEMCellLaw(self.cfg, [base], [np.arange(1)], 1)
+            fr0, di0 = probe_law.initial_from_probe(self.initial_probe)
+            init = (str(base.workdir), float(fr0[0]), float(di0[0]))
+        else:
+            init = None
+        base_path, fr0, di0 = comm.bcast(init, root=0)
+        base = DEMCell.load(base_path)
+        nq = n // self.n_cells if self.n_cells else 1
+        if self.mapping == "region" and comm.size > 1:
+            # one shared cell, run on rank 0
+            self.shared = True
+            cells = [base.clone(root / "shared")] if comm.rank == 0 else []
+            grp = [np.arange(1)] if comm.rank == 0 else []
+            self.inner = DEMCellLaw(self.cfg, cells, grp, 1, initial=(fr0, di0)) if comm.rank == 0 else None
+        else:
+            self.shared = False
+            grp = make_groups(np.arange(n), nq, self.mapping)
+            cells = [base.clone(root / f"rank{comm.rank}" / f"g{i:05d}") for i in range(len(grp))]
+            self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0))
+        self.n = n
+        return np.full(n, fr0), np.full(n, di0)
+
+    def update(self, strain, stress, gamma_p, friction, dilatancy):
+        if not self.shared:
+            return self.inner.update(strain, stress, gamma_p, friction, dilatancy)
+        comm = self.comm
+        # region mean of the converged state (sums and counts over ranks), run on rank 0
+        loc = [np.asarray(strain).sum(0), np.asarray(stress).sum(0), float(np.sum(gamma_p)), len(strain)]
+        allv = comm.gather(loc, root=0)
+        if comm.rank == 0:
+            cnt = sum(a[3] for a in allv)
+            s_e = sum(a[0] for a in allv)[None] / cnt
+            s_s = sum(a[1] for a in allv)[None] / cnt
+            g = np.array([sum(a[2] for a in allv) / cnt])
+            prev = self._last if hasattr(self, "_last") else self.inner.initial(1)
+            f, d = self.inner.update(s_e, s_s, g, prev[0], prev[1])
+            self._last = (np.asarray(f), np.asarray(d))
+            res = (float(f[0]), float(d[0]))
+        else:
+            res = None
+        f, d = comm.bcast(res, root=0)
+        return np.full(len(strain), f), np.full(len(strain), d)
+
+    @property
+    def log(self):
+        return getattr(self.inner, "log", None)
