@@ -1,7 +1,8 @@
 """Coupled FEM-DEM step cost and the frozen-parameter scheme's step-size error (prints figures).
 
-1. Wall time per coupled step split into continuum (FE brick), DEM advance, DEM probe and the rest
-   (checkpoint, history, upscaling), on the section 5.2 element in independent mode.
+1. Wall time per coupled step split into continuum (FE brick), DEM advance + probe (one LIGGGHTS
+   process, see DEMCell.advance_and_probe; the DEM-level split is in bench_dem_overhead.py) and the
+   rest (checkpoint, history, upscaling), on the section 5.2 element in independent mode.
 2. Cell pool speed-up: one update of ``n_cells`` cells (different strain histories), 1 worker against
    ``--workers`` (target >= 1.8 on 2 cores; LIGGGHTS runs are subprocesses, so threads suffice).
 3. Error against load-step size: the same coupled test with 10, 20 and 40 steps to the same strain.
@@ -66,11 +67,12 @@ def main():
 
         h, wall = coupled(base, tmp / "split", 20, a.axial, K, G)
         n = len(h["step"]) - 1
-        fe, adv, prb = (float(np.nansum(h[k][1:])) for k in ("continuum_wall_s", "dem_advance_s", "dem_probe_s"))
-        rest = wall - fe - adv - prb
+        fe, adv, fused = (float(np.nansum(h[k][1:])) for k in ("continuum_wall_s", "dem_advance_s",
+                                                                 "dem_advance_probe_s"))
+        rest = wall - fe - adv - fused
         print(f"1. per coupled step (20 steps, {wall:.1f} s in all, {wall / t_dns:.2f} x DNS): "
-              f"FE {fe / n * 1e3:.0f} ms, DEM advance {adv / n * 1e3:.0f} ms, DEM probe {prb / n * 1e3:.0f} ms, "
-              f"other {rest / n * 1e3:.0f} ms")
+              f"FE {fe / n * 1e3:.0f} ms, DEM advance+probe (one process) {fused / n * 1e3:.0f} ms, "
+              f"DEM advance only (unloading) {adv / n * 1e3:.0f} ms, other {rest / n * 1e3:.0f} ms")
 
         strain = np.zeros((a.workers, 6)); strain[:, 2] = -2e-3 * (1 + np.arange(a.workers) / a.workers)
         strain[:, 0] = strain[:, 1] = -0.15 * strain[:, 2]

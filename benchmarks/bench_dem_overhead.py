@@ -6,6 +6,15 @@ driver (deck rendering, STL writing, process start, restart I/O, parsing), and r
 and the overhead fraction (driver - raw) / driver. Then, for sequences of committed increments, the
 share of wall time not spent time-stepping (process start, deck, restart I/O, LIGGGHTS setup,
 parsing): the price of one process per increment. Usage: python benchmarks/bench_dem_overhead.py [N] [workdir]
+
+Coupled steps, separate vs fused: ``python benchmarks/bench_dem_overhead.py coupled [N ...] [--steps K]``
+(default N = 300 500, K = 6) prepares one cell per N and runs K coupled steps of 0.2 % (the advance
+all strain-controlled, then a mixed probe of the same increment with x, y holding the committed
+stress, as multiscale.coupling does) four times from the same state, in lockstep: ``advance`` +
+``probe`` (two LIGGGHTS processes) vs ``advance_and_probe`` (one process), each with the advance's
+relaxation always run (the code before) or skipped when the motion already ends in equilibrium
+(``DEMParams.advance_skip_relax``). Prints the wall time per coupled step, LIGGGHTS loop time and
+DEM steps per coupled step. The main benchmark ends with this comparison at its N.
 """
 from __future__ import annotations
 
@@ -17,6 +26,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from multiscale.dem import DEMCell, DEMParams
 from multiscale.dem.runner import MPI_ENV
@@ -37,7 +48,89 @@ def raw(rundir: Path, same_env: bool = True) -> float:
     return dt
 
 
+#: one coupled step of 0.2 % axial compression (principal log strains, tension positive)
+COUPLED_DEPS = (6e-4, 6e-4, -2e-3)
+COUPLED_SC = (True, True, False)
+
+
+def _loop_time(rundirs) -> float:
+    return sum(float(m.group(1)) for d in rundirs for m in
+               re.finditer(r"Loop time of ([0-9.eE+-]+)", (d / "log.lammps").read_text()))
+
+
+VARIANTS = (("separate, full relaxation (before)", False, False), ("separate, skip relaxation", False, True),
+            ("fused, full relaxation", True, False), ("fused, skip relaxation (after)", True, True))
+
+
+def coupled_steps(cell: DEMCell, steps: int = 6) -> dict:
+    """Wall time per coupled step (advance + probe) for the four VARIANTS (separate processes or
+    fused, with or without ``advance_skip_relax``), each a chain of ``steps`` coupled steps from
+    ``cell``'s state, run in lockstep so that machine noise hits all alike. Chains with the same
+    relaxation setting carry the same committed states (the fused advance is bit-identical), so their
+    probes are compared: max |beta_fused / beta_separate - 1|."""
+    chains = []
+    for k, (label, fused, skip) in enumerate(VARIANTS):
+        c = cell.clone(cell.workdir.parent / f"{cell.workdir.name}_v{k}")
+        c.params.advance_skip_relax = skip
+        chains.append({"label": label, "fused": fused, "cell": c, "t": [], "beta": []})
+    for _ in range(steps):
+        for ch in chains:
+            c = ch["cell"]
+            t0 = time.perf_counter()
+            if ch["fused"]:
+                _, r = c.advance_and_probe(COUPLED_DEPS, COUPLED_DEPS, COUPLED_SC)
+            else:
+                c.advance(COUPLED_DEPS)
+                r = c.probe(COUPLED_DEPS, COUPLED_SC)
+            ch["t"].append(time.perf_counter() - t0)
+            ch["beta"].append(r["beta"])
+    for ch in chains:
+        runs = sorted((ch["cell"].workdir / "runs").iterdir())
+        ch["loop"] = _loop_time(runs) / steps
+        ch["dem_steps"] = sum(int(m.group(1)) for d in runs for m in
+                              re.finditer(r"Loop time of [0-9.eE+-]+ on \d+ procs for (\d+) steps",
+                                          (d / "log.lammps").read_text())) / steps
+    for i in (0, 1):
+        sep, fus = chains[i], chains[i + 2]
+        fus["dbeta"] = float(np.max(np.abs(np.array(fus["beta"]) / np.array(sep["beta"]) - 1.0)))
+    return {"n": cell.params.n_particles, "chains": chains}
+
+
+def print_coupled(rows):
+    import statistics as st
+    print(f"coupled step = advance {COUPLED_DEPS} + mixed probe (x, y stress controlled), medians:")
+    print(f"{'N':>5s}  {'variant':36s} {'wall/step [s]':>13s} {'vs before':>9s} {'stepping [s]':>12s} "
+          f"{'DEM steps':>9s} {'max|dbeta|/beta':>15s}")
+    for r in rows:
+        t_before = st.median(r["chains"][0]["t"])
+        for ch in r["chains"]:
+            t = st.median(ch["t"])
+            db = f"{ch['dbeta']:15.2e}" if "dbeta" in ch else " " * 15
+            print(f"{r['n']:5d}  {ch['label']:36s} {t:13.3f} {t_before / t:8.2f}x {ch['loop']:12.3f} "
+                  f"{ch['dem_steps']:9.0f} {db}")
+    print("(stepping = LIGGGHTS loop time per coupled step; dbeta: fused vs separate probe from the same state)")
+
+
+def main_coupled(argv):
+    steps = 6
+    if "--steps" in argv:
+        k = argv.index("--steps")
+        steps = int(argv[k + 1])
+        argv = argv[:k] + argv[k + 2:]
+    ns = [int(a) for a in argv] or [300, 500]
+    root = Path(tempfile.mkdtemp(prefix="bench_dem_coupled_"))
+    rows = []
+    for n in ns:
+        t0 = time.perf_counter()
+        cell = DEMCell.prepare(root / f"cell{n}", DEMParams(n_particles=n), seed=1)
+        print(f"prepare N={n}: {time.perf_counter() - t0:.2f} s", flush=True)
+        rows.append(coupled_steps(cell, steps))
+    print_coupled(rows)
+
+
 def main():
+    if len(sys.argv) > 1 and sys.argv[1] == "coupled":
+        return main_coupled(sys.argv[2:])
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 500
     wd = Path(sys.argv[2]) if len(sys.argv) > 2 else Path(tempfile.mkdtemp(prefix="bench_dem_")) / "cell"
     t0 = time.perf_counter()
@@ -75,6 +168,7 @@ def main():
                                                                (d / "log.lammps").read_text()))
         print(f"5 advances of {inc:g}: wall {wall:.2f} s, time stepping {loop:.2f} s, "
               f"everything else {(wall - loop) / wall:.1%}")
+    print_coupled([coupled_steps(cell)])
 
 
 if __name__ == "__main__":

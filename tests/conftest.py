@@ -25,6 +25,17 @@ def run_cli(*args, cwd=None, check=True, timeout=600):
     return p
 
 
+def mpirun_env():
+    """Environment for launching ``mpirun`` from the test process: the test process may itself have
+    initialised MPI (importing dolfinx does), and its Open MPI/PMIx variables would make the child
+    mpirun fail silently; they are removed."""
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("OMPI_", "PMIX_", "PMI_", "ORTE_", "OPAL_", "HYDRA_"))}
+    env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    return env
+
+
 def mpirun_cmd(n):
     exe = shutil.which("mpirun")
     if exe is None:

@@ -12,7 +12,7 @@ import pytest
 
 from multiscale.output import read_csv
 
-from conftest import ROOT, mpirun_cmd, run_cli
+from conftest import ROOT, mpirun_cmd, mpirun_env, run_cli
 
 pytestmark = pytest.mark.dem
 
@@ -83,7 +83,7 @@ def test_shared_region_cell_under_mpi_equals_serial(coupling_cell, tmp_path):
     f = scenario(tmp_path, "region", coupling_cell)
     run_cli("run", f, "--out", tmp_path / "serial")
     cmd = mpirun_cmd(2) + [sys.executable, "-m", "multiscale", "run", str(f), "--out", str(tmp_path / "mpi")]
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(cmd, cwd=ROOT, env=mpirun_env(), capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stdout + p.stderr
     a, b = read_csv(tmp_path / "serial" / "history.csv"), read_csv(tmp_path / "mpi" / "history.csv")
     for k in ("stress_ratio", "eps_v"):

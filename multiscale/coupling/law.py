@@ -10,7 +10,9 @@ state at every point. For every cell:
    x, y, z as closely as possible, so a coaxial test keeps its axes;
 2. *probe*: from the new committed state, the strain-controlled axes follow the probe increment (by
    default the same increment, times ``probe_scale``) while the stress-controlled axes hold the cell's
-   committed stress;
+   committed stress. Advance and probe run in one LIGGGHTS process
+   (:meth:`multiscale.dem.cell.DEMCell.advance_and_probe`): the advance's restart is the committed
+   state, the probe continues in memory and is discarded;
 3. *upscale*: friction and dilatancy from the probe (:mod:`multiscale.coupling.upscaling`), given to all
    points of the cell for the next step.
 
@@ -102,8 +104,8 @@ class CellLog:
     n_probed: int = 0
     dem_wall_s: float = 0.0
     probes: list = field(default_factory=list)
-    advance_s: float = 0.0      # summed over cells (equals wall time only for one worker)
-    probe_s: float = 0.0
+    advance_s: float = 0.0          # advance-only runs (unloading cells), summed over cells
+    advance_probe_s: float = 0.0    # fused advance + probe runs, summed over cells
 
     def columns(self) -> dict:
         """Mean probe diagnostics of the step (history columns; nan when nothing was probed)."""
@@ -166,16 +168,19 @@ class DEMCellLaw:
             d6 = deps[g].mean(axis=0)
             vals, V = principal_frame(d6)
             vals = quantize(vals)
-            ta = time.perf_counter()
-            self._retry(i, lambda: self.cells[i].advance(vals))
-            times[i, 0] = time.perf_counter() - ta
             self.last_deps[i] = vals
+            ta = time.perf_counter()
             if np.all(unloading[g]):
-                return None  # elastic unloading: keeps its parameters, costs no probe
-            tp = time.perf_counter()
-            out = self._probe(i, self.cfg.probe_scale * vals, V, None)
-            times[i, 1] = time.perf_counter() - tp
-            return out
+                # elastic unloading: advanced with the points, keeps its parameters, costs no probe
+                self._retry(i, lambda: self.cells[i].advance(vals))
+                times[i, 0] = time.perf_counter() - ta
+                return None
+            # advance (committed) and probe (discarded) in one LIGGGHTS process; on failure nothing is
+            # committed, so a retry repeats both
+            rec_a, rec = self._retry(i, lambda: self.cells[i].advance_and_probe(
+                vals, self.cfg.probe_scale * vals, self._control(None)))
+            times[i, 1] = time.perf_counter() - ta
+            return self._upscale(i, rec)
 
         times = np.zeros((len(self.cells), 2))
         res = self._map(job)
@@ -214,12 +219,20 @@ class DEMCellLaw:
                     raise DEMError(f"cell {i} ({self.cells[i].workdir}) failed {attempt + 1} times; the run "
                                    f"stops at its last committed step. Last error:\n{e}") from None
 
-    def _probe(self, i, deps_principal, V, stress_axes):
+    def _control(self, stress_axes):
         axes = self.cfg.stress_axes if stress_axes is None else stress_axes
         ctl = [False, False, False]
         for a in axes:
             ctl[AXES[a]] = True
-        rec = self._retry(i, lambda: self.cells[i].probe(deps_principal, tuple(ctl)))
+        return tuple(ctl)
+
+    def _probe(self, i, deps_principal, V, stress_axes):
+        """Probe the committed state (nothing committed) and upscale."""
+        rec = self._retry(i, lambda: self.cells[i].probe(deps_principal, self._control(stress_axes)))
+        return self._upscale(i, rec)
+
+    def _upscale(self, i, rec):
+        """(friction, dilatancy, record) from a probe record; updates the cell's measurable beta."""
         if self.cfg.dilatancy == "plastic":
             K, G = self.cfg.elastic
             evp, esp, es = plastic_increments(rec["deps"], rec["dsigma"], K, G)

@@ -99,7 +99,7 @@ def run_steps(stepper, law, steps: int, out: Path, row: Callable[[int, object, n
         log = getattr(law, "log", None)
         if hasattr(log, "columns"):
             r.update(log.columns())
-        for key in ("advance_s", "probe_s"):
+        for key in ("advance_s", "advance_probe_s"):
             if hasattr(log, key):
                 r[f"dem_{key}"] = getattr(log, key)
         r.update({"continuum_wall_s": t1 - t0, "law_wall_s": t2 - t1,

@@ -210,9 +210,7 @@ class DEMCell:
         k = 0 if self.meta["state"] is None else self.meta["state"] + 1
         st = self.workdir / "states"
         os.replace(rundir / "out.restart", st / f"{k:04d}.restart")
-        state = {"index": k, "op": op, "run": str(rundir.name), "lo": rec["lo"], "hi": rec["hi"],
-                 "stress": rec["stress"], "wall_stress": rec["wall_stress"],
-                 "record": {kk: v for kk, v in rec.items() if kk != "series"}}
+        state = self._state_dict(rec, op, k, str(rundir.name))
         _write_json(st / f"{k:04d}.json", state)
         self.meta["state"] = k
         self._save_meta()
@@ -298,12 +296,13 @@ class DEMCell:
         pr = pressure if pressure is not None else max(-np.trace(self.stress) / 3.0, 1.0)
         return p.inertial_target / (p.d_mean * math.sqrt(p.density / pr))
 
-    def _increment_run(self, op: str, deps, stress_controlled, rate=None):
-        """Impose the log strain increment ``deps`` (3,) on the strain-controlled axes, then relax."""
+    def _increment_setup(self, deps, stress_controlled, st: dict, rate=None) -> dict:
+        """The plan of one strain increment from the state ``st`` (a ``states/NNNN.json`` dict):
+        servo targets (the state's wall stresses), strain rate, step count, wall rates, thermo
+        interval and relaxation chunk. Shared by advance, probe and advance_and_probe."""
         p = self.params
         deps = np.asarray(deps, float).reshape(3)
         sc = [bool(b) for b in stress_controlled]
-        st = self.state
         lo, hi = np.array(st["lo"]), np.array(st["hi"])
         L0 = hi - lo
         ws = np.array(st["wall_stress"])
@@ -313,35 +312,63 @@ class DEMCell:
                 if ws[i] >= 0:
                     raise DEMError(f"axis {'xyz'[i]} cannot hold a non-compressive stress ({ws[i]:g} Pa)")
                 servo[i] = float(-ws[i])
-        rate = rate or self.strain_rate()
+        if not rate:
+            pr = max(-np.trace(np.array(st["stress"])) / 3.0, 1.0)
+            rate = p.inertial_target / (p.d_mean * math.sqrt(p.density / pr))
         emax = max([abs(deps[i]) for i in range(3) if not sc[i]] + [0.0])
         dt = self.meta["dt"]
         n_move = max(int(math.ceil(emax / rate / dt)), 1) if emax > 0 else 0
         rates = [0.0 if sc[i] or n_move == 0 else deps[i] / (n_move * dt) for i in range(3)]
         vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
         plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, rate=rates, vel_max=vmax, kp=p.kp)
-        start, stop = deck.moves(plan)
         every = max(min(p.thermo_every, n_move // 10 if n_move >= 10 else 1), 1)
         chunk = max(min(p.chunk, max(n_move, 200)), 100)
+        return {"deps": deps, "sc": sc, "L0": L0, "ws": ws, "servo": servo, "rate": rate, "n_move": n_move,
+                "rates": rates, "vmax": vmax, "plan": plan, "every": every, "chunk": chunk}
+
+    def _increment_blocks(self, s: dict, tag: str = "R", skip_if_converged: bool = False) -> list[str]:
+        """Deck blocks of an increment planned by :meth:`_increment_setup`: motion, then relaxation
+        (none if ``skip_if_converged`` and the equilibrium criteria already hold after the motion)."""
         blocks = []
-        if n_move:
-            blocks += [start, deck.run_cmd(n_move), stop]
-        blocks += [deck.converge("R", chunk, p.relax_chunks), deck.write_restart_cmd("out.restart")]
-        res, rundir = self._run(op, plan, deck.read_restart_cmd(str(self.restart_path.resolve())), p.mu,
-                                "\n".join(blocks), thermo_every=every)
-        rec = self._record(res.thermo, L0, rates, ref_state=st)
-        rec.update(deps_imposed=deps, stress_controlled=sc, converged=res.converged.get("R") == 1,
-                   rundir=rundir, stress0=np.array(st["stress"]), wall_stress0=ws, n_move=n_move)
+        if s["n_move"]:
+            start, stop = deck.moves(s["plan"])
+            blocks += [start, deck.run_cmd(s["n_move"]), stop]
+        return blocks + [deck.converge(tag, s["chunk"], self.params.relax_chunks,
+                                       check_first=skip_if_converged and s["n_move"] > 0)]
+
+    def _increment_record(self, th: dict, converged, s: dict, st: dict, rundir: Path, res) -> dict:
+        p = self.params
+        rec = self._record(th, s["L0"], s["rates"], ref_state=st)
+        rec.update(deps_imposed=s["deps"], stress_controlled=s["sc"], converged=converged == 1,
+                   rundir=rundir, stress0=np.array(st["stress"]), wall_stress0=s["ws"], n_move=s["n_move"])
         # a stress-controlled axis must hold its stress
         for i in range(3):
-            if servo[i] is not None:
-                err = abs(-rec["wall_stress"][i] / servo[i] - 1.0)
+            if s["servo"][i] is not None:
+                err = abs(-rec["wall_stress"][i] / s["servo"][i] - 1.0)
                 rec.setdefault("servo_error", [0.0, 0.0, 0.0])[i] = err
                 if err > max(5 * p.stress_tol, 0.02):
                     raise DEMError(f"servo on axis {'xyz'[i]} did not converge: wall stress "
-                                   f"{-rec['wall_stress'][i]:.6g} Pa vs target {servo[i]:.6g} Pa "
+                                   f"{-rec['wall_stress'][i]:.6g} Pa vs target {s['servo'][i]:.6g} Pa "
                                    f"(error {err:.2%})\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
+        return rec
+
+    def _increment_run(self, op: str, deps, stress_controlled, rate=None):
+        """Impose the log strain increment ``deps`` (3,) on the strain-controlled axes, then relax."""
+        st = self.state
+        s = self._increment_setup(deps, stress_controlled, st, rate)
+        skip = (op == "advance" and self.params.advance_skip_relax) or (op == "probe" and self.params.probe_skip_relax)
+        blocks = self._increment_blocks(s, "R", skip) + [deck.write_restart_cmd("out.restart")]
+        res, rundir = self._run(op, s["plan"], deck.read_restart_cmd(str(self.restart_path.resolve())),
+                                self.params.mu, "\n".join(blocks), thermo_every=s["every"])
+        rec = self._increment_record(res.thermo, res.converged.get("R"), s, st, rundir, res)
         return rec, rundir
+
+    @staticmethod
+    def _state_dict(rec: dict, op: str = "advance", k=None, run: str = "") -> dict:
+        """The ``states/NNNN.json`` content of a run's record (also the start state of a fused probe)."""
+        return {"index": k, "op": op, "run": run, "lo": rec["lo"], "hi": rec["hi"],
+                "stress": rec["stress"], "wall_stress": rec["wall_stress"],
+                "record": {kk: v for kk, v in rec.items() if kk != "series"}}
 
     # -- operations ----------------------------------------------------------------------------------
     def advance(self, deps_principal, *, rate: float | None = None) -> dict:
@@ -363,6 +390,71 @@ class DEMCell:
         rec, _ = self._increment_run("probe", deps_principal, stress_controlled, rate)
         self._finish_probe(rec, elastic)
         return rec
+
+    def advance_and_probe(self, deps_advance, deps_probe, stress_controlled=(False, False, False), *,
+                          elastic=None, rate: float | None = None) -> tuple[dict, dict]:
+        """``advance(deps_advance)`` then ``probe(deps_probe, stress_controlled)`` from the new state,
+        in ONE LIGGGHTS process: returns ``(advance_record, probe_record)``.
+
+        The advance part of the deck is the one :meth:`advance` runs (same motion, relaxation and
+        record); its restart becomes the new committed state, as with :meth:`advance`. The probe then
+        continues from the in-memory end state (no restart read): its servo targets, strain rate and
+        step count are computed in the deck from that state with the formulas :meth:`probe` uses
+        (``deck.fused_probe``) and checked against the driver's own values from the advance record.
+        Its end state is discarded. The advance record and restart are bit-identical to ``advance``'s;
+        the probe differs from ``probe`` after ``advance`` only by round-off of the restart (thermo rows
+        agree to 1e-15 at first), amplified by the granular dynamics over the probe: measured stress
+        <= 2.2e-6 relative, eta <= 3.1e-6 relative, beta <= 3e-5 absolute along 8 coupled steps of
+        0.2 % on 300 and 500 grains (tests/test_dem_fused.py asserts 1e-4).
+        ``DEMParams.advance_skip_relax`` / ``probe_skip_relax`` apply as in ``advance`` / ``probe``.
+
+        Failure: if anything fails (LIGGGHTS error, timeout, a servo that does not converge in the
+        advance or the probe, a non-compressive wall stress to hold) **nothing is committed**; the
+        committed state is the one before the call, so the call can simply be retried.
+        """
+        p = self.params
+        st = self.state
+        a = self._increment_setup(deps_advance, (False, False, False), st, rate)
+        sc = tuple(bool(b) for b in stress_controlled)
+        params_block, probe_block = deck.fused_probe(
+            deps=np.asarray(deps_probe, float).reshape(3), stress_controlled=sc, rate=rate or None,
+            inertial_target=p.inertial_target, d_mean=p.d_mean, density=p.density, dt=self.meta["dt"],
+            skin=self.meta["skin"], kp=p.kp, thermo_every=p.thermo_every, chunk=p.chunk,
+            relax_chunks=p.relax_chunks, stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol, tag="P",
+            skip_if_converged=p.probe_skip_relax)
+        blocks = (self._increment_blocks(a, "R", p.advance_skip_relax)
+                  + [params_block, deck.write_restart_cmd("out.restart"), probe_block])
+        res, rundir = self._run("advance_probe", a["plan"],
+                                deck.read_restart_cmd(str(self.restart_path.resolve())), p.mu,
+                                "\n".join(blocks), thermo_every=a["every"])
+        text_a, text_p = deck.split_fused_log(res.text)
+        th_a, th_p = deck.parse_thermo(text_a), deck.parse_thermo(text_p)
+        if len(th_a["step"]) == 0 or len(th_p["step"]) == 0 or not (rundir / "out.restart").exists():
+            raise DEMError(f"fused advance+probe: incomplete log or missing restart\ndeck: {res.deck}\n"
+                           f"log tail:\n{log_tail(res.log)}")
+        rec_a = self._increment_record(th_a, res.converged.get("R"), a, st, rundir, res)
+        self._finish_probe(rec_a, None)
+        # the probe's start state, exactly as states/NNNN.json would hold it after the commit
+        from ..output import _jsonable
+        st_new = json.loads(json.dumps(_jsonable(self._state_dict(rec_a))))
+        b = self._increment_setup(deps_probe, sc, st_new, rate)
+        # the deck's probe parameters must be the driver's (which `probe` would use) to round-off
+        got = deck.fused_params(res.text)
+        want = {"n": b["n_move"], "rate": b["rate"], "vel_max": b["vmax"], "every": b["every"], "chunk": b["chunk"]}
+        want.update({f"target_{'xyz'[i]}": b["servo"][i] for i in range(3) if b["servo"][i] is not None})
+        bad = [k for k, v in want.items() if k not in got or abs(got[k] - v) > 1e-9 * abs(v)]
+        if bad:
+            raise DEMError(f"fused probe: deck parameters {got} differ from the driver's {want} in {bad}\n"
+                           f"deck: {res.deck}")
+        # a run started from a restart prints zero mesh forces in its first row, replaced by the state's
+        # wall stresses (see _record); the continuation prints the last forces: same treatment
+        for f in ("f_xlo", "f_xhi", "f_ylo", "f_yhi", "f_zlo", "f_zhi"):
+            th_p[f][0] = 0.0
+        rec_p = self._increment_record(th_p, res.converged.get("P"), b, st_new, rundir, res)
+        self._finish_probe(rec_p, elastic)
+        rec_p["fused"] = True
+        self._commit(rundir, rec_a, "advance")
+        return rec_a, rec_p
 
     @staticmethod
     def _finish_probe(rec, elastic):

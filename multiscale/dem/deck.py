@@ -131,7 +131,6 @@ def walls(plan: WallPlan) -> str:
            "variable Ay equal v_Lx*v_Lz",
            "variable Az equal v_Lx*v_Ly"]
     c = 0.5 * (np.asarray(plan.lo) + np.asarray(plan.hi))
-    ctrl = []
     for i, ax in enumerate("xyz"):
         for side, pos in (("lo", plan.lo[i]), ("hi", plan.hi[i])):
             face = ax + side
@@ -139,29 +138,44 @@ def walls(plan: WallPlan) -> str:
             ref[i] = pos
             refs = " ".join(g(v) for v in ref)
             out.append(f"fix {face} all mesh/surface/stress file {face}.stl type 2 reference_point {refs}")
-        if plan.servo[i] is not None:
+    ctrl = servo_controllers(plan.servo, plan.kp, plan.vel_max)
+    return "\n".join(out + ([ctrl] if ctrl else []))
+
+
+def _num(x) -> str:
+    """A deck number: a float literal, or a string taken as a deck expression (e.g. ``v_name``)."""
+    return x if isinstance(x, str) else g(x)
+
+
+def servo_controllers(servo, kp, vel_max) -> str:
+    """The stress controllers of :func:`walls` (``servo[i]`` and ``vel_max`` are numbers or deck
+    expressions such as ``v_name``); empty when no axis is stress controlled."""
+    ctrl = []
+    for i, ax in enumerate("xyz"):
+        if servo[i] is not None:
             k = i + 1
             comp = ["v_zero", "v_zero", "v_zero"]
             comp[i] = f"v_c{ax}"
-            ctrl += [f"variable F{ax} equal {g(plan.servo[i])}*v_A{ax}",
-                     f"variable e{ax} equal {g(plan.kp)}*(0.5*(f_{ax}hi[{k}]-f_{ax}lo[{k}])-v_F{ax})/v_F{ax}",
-                     f"variable c{ax} equal (elapsed>1)*{g(plan.vel_max)}*((v_e{ax}>1)-(v_e{ax}<-1)"
+            ctrl += [f"variable F{ax} equal {_num(servo[i])}*v_A{ax}",
+                     f"variable e{ax} equal {g(kp)}*(0.5*(f_{ax}hi[{k}]-f_{ax}lo[{k}])-v_F{ax})/v_F{ax}",
+                     f"variable c{ax} equal (elapsed>1)*{_num(vel_max)}*((v_e{ax}>1)-(v_e{ax}<-1)"
                      f"+(abs(v_e{ax})<=1)*v_e{ax})",
                      f"fix sv_{ax}hi all move/mesh mesh {ax}hi linear/variable {' '.join(comp)}"]
-    return "\n".join(out + ctrl)
+    return "\n".join(ctrl)
 
 
 def moves(plan: WallPlan) -> tuple[str, str]:
     """(commands starting the wall motions, commands stopping them) for the strain-controlled axes."""
     start, stop = [], []
     for i, ax in enumerate("xyz"):
-        if plan.servo[i] is not None or plan.rate[i] == 0.0:
+        if plan.servo[i] is not None or (not isinstance(plan.rate[i], str) and plan.rate[i] == 0.0):
             continue
         for side, sgn in (("lo", -0.5), ("hi", 0.5)):
             face = ax + side
             comp = ["v_zero", "v_zero", "v_zero"]
             comp[i] = f"v_v{face}"
-            start.append(f"variable v{face} equal {g(sgn * plan.rate[i])}*v_L{ax}")
+            v = f"{g(sgn)}*{plan.rate[i]}" if isinstance(plan.rate[i], str) else g(sgn * plan.rate[i])
+            start.append(f"variable v{face} equal {v}*v_L{ax}")
             start.append(f"fix mv_{face} all move/mesh mesh {face} linear/variable {' '.join(comp)}")
             stop.append(f"unfix mv_{face}")
     return "\n".join(start), "\n".join(stop)
@@ -195,22 +209,137 @@ def measures(plan: WallPlan, *, box_volume: float, r_mean: float, E_star: float,
         f"variable eel equal 0.2*c_ncs*v_fc*(3*v_fc/(4*{g(E_star)}*sqrt(0.5*{g(r_mean)})))^(2.0/3.0)",
         "variable ker equal (c_ket+c_erot)/(v_eel+1e-300)",
     ]
-    terms = [f"(v_ufr<{g(ufr_tol)})", f"(v_ker<{g(ke_tol)})"]
-    for i, ax in enumerate("xyz"):
-        if plan.servo[i] is not None:
-            s = g(plan.servo[i])
-            terms.append(f"(abs(f_{ax}hi[{i + 1}]/v_A{ax}/{s}-1)<{g(stress_tol)})")
-            terms.append(f"(abs(-f_{ax}lo[{i + 1}]/v_A{ax}/{s}-1)<{g(stress_tol)})")
-    out.append("variable conv equal " + "*".join(terms))
+    out.append(conv_cmd(plan.servo, stress_tol=stress_tol, ufr_tol=ufr_tol, ke_tol=ke_tol))
     out.append("thermo_style custom " + " ".join(e for _, e in THERMO))
     out.append("thermo_modify lost error norm no format float %.15g")
     out.append(f"thermo {int(thermo_every)}")
     return "\n".join(out)
 
 
-def converge(tag: str, chunk: int, max_chunks: int) -> str:
-    """Run in chunks until ``v_conv`` is 1; prints ``MULTISCALE converged<tag> = 0|1``."""
-    return render(template("converge.in"), tag=tag, chunk=int(chunk), max_chunks=int(max_chunks))
+def conv_cmd(servo, *, stress_tol: float, ufr_tol: float, ke_tol: float) -> str:
+    """``variable conv``: equilibrium flag of :func:`measures` (servo targets numbers or expressions).
+    Re-issuing it between runs replaces it (equal-style variables may be redefined)."""
+    terms = [f"(v_ufr<{g(ufr_tol)})", f"(v_ker<{g(ke_tol)})"]
+    for i, ax in enumerate("xyz"):
+        if servo[i] is not None:
+            s = _num(servo[i])
+            terms.append(f"(abs(f_{ax}hi[{i + 1}]/v_A{ax}/{s}-1)<{g(stress_tol)})")
+            terms.append(f"(abs(-f_{ax}lo[{i + 1}]/v_A{ax}/{s}-1)<{g(stress_tol)})")
+    return "variable conv equal " + "*".join(terms)
+
+
+def converge(tag: str, chunk, max_chunks: int, check_first: bool = False) -> str:
+    """Run in chunks until ``v_conv`` is 1; prints ``MULTISCALE converged<tag> = 0|1``.
+    ``chunk`` is a step count or a deck reference such as ``${name}``. With ``check_first`` the flag
+    is tested before the first chunk too (only after a ``run``: computes are current only then), so an
+    increment that already ends in equilibrium is not relaxed further."""
+    text = render(template("converge.in"), tag=tag, chunk=chunk if isinstance(chunk, str) else int(chunk),
+                  max_chunks=int(max_chunks))
+    if check_first:
+        text = (f"# already in equilibrium after the motion: no relaxation\n"
+                f'if              "${{conv}} == 1" then "jump SELF done{tag}"\n' + text)
+    return text
+
+
+# -- a probe continuing in the same process (DEMCell.advance_and_probe) --------------------------
+
+#: printed between the advance part and the probe part of a fused deck; splits the log
+FUSED_MARKER = "MULTISCALE fused probe starts"
+
+
+def _dmax(a: str, b: str) -> str:
+    return f"((({a})>=({b}))*({a})+(({a})<({b}))*({b}))"
+
+
+def _dmin(a: str, b: str) -> str:
+    return f"((({a})<=({b}))*({a})+(({a})>({b}))*({b}))"
+
+
+def _freeze(name: str, expr: str) -> list[str]:
+    """``v_name`` = the value of ``expr`` now (text substitution, 15 significant digits)."""
+    return [f"variable {name}_ equal {expr}", f"variable {name} equal ${{{name}_}}"]
+
+
+def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean: float, density: float,
+                dt: float, skin: float, kp: float, thermo_every: int, chunk: int, relax_chunks: int,
+                stress_tol: float, ufr_tol: float, ke_tol: float, tag: str = "P",
+                skip_if_converged: bool = False) -> tuple[str, str]:
+    """The probe part of a fused advance+probe deck, run after the advance in the same process:
+    ``(parameters, run)``. ``parameters`` must come right after the advance's last run and before its
+    ``write_restart`` (which re-initialises LIGGGHTS and leaves every compute "not current" between
+    runs); ``run`` after it.
+
+    Everything :meth:`DEMCell._increment_setup` computes in Python from the committed state (servo
+    targets from the wall stresses, the strain rate from the Love-Weber pressure when ``rate`` is
+    None, the step count, wall rates, ``vel_max``, thermo interval, relaxation chunk) is computed here
+    with the same formulas from the in-memory end state of the advance, and frozen (``_freeze``)
+    before the motion starts. The values are printed (``MULTISCALE probe_params``) so the driver can
+    check them against its own. The meshes, measures and integrator of the advance stay; the servo
+    fixes and the ``conv`` flag are (re)defined here."""
+    deps = [float(v) for v in deps]
+    sc = [bool(b) for b in stress_controlled]
+    out = []
+    servo = [None, None, None]
+    for i, ax in enumerate("xyz"):
+        if sc[i]:
+            # -(mean wall stress) = -(f_lo/A - f_hi/A)/2, as measures.wall_stresses
+            out += _freeze(f"pT{ax}", f"-0.5*(f_{ax}lo[{i + 1}]/v_A{ax}-f_{ax}hi[{i + 1}]/v_A{ax})")
+            servo[i] = f"v_pT{ax}"
+    if rate is None:
+        # p = -tr(Love-Weber)/3 = (tr(P) V_box + sum wb) / (3 V), floored at 1 Pa (DEMCell.strain_rate)
+        out += _freeze("pP", "((c_pp[1]+c_pp[2]+c_pp[3])*v_vbox+c_wb[1]+c_wb[2]+c_wb[3])/(3*v_Lx*v_Ly*v_Lz)")
+        out += _freeze("prate", f"{g(inertial_target)}/({g(d_mean)}*sqrt({g(density)}/{_dmax('v_pP', '1.0')}))")
+    else:
+        out += _freeze("prate", g(rate))
+    emax = max([abs(deps[i]) for i in range(3) if not sc[i]] + [0.0])
+    if emax > 0:
+        out += _freeze("pn", _dmax(f"ceil({g(emax)}/v_prate/{g(dt)})", "1"))
+    else:
+        out += _freeze("pn", "0")
+    # vel_max = min(max(10 rate max(L), 1e-4), 0.4 skin / (2 dt))
+    out += _freeze("pLm", _dmax("v_Lx", "v_Ly"))
+    out += _freeze("pLmax", _dmax("v_pLm", "v_Lz"))
+    out += _freeze("pv1", _dmax("10.0*v_prate*v_pLmax", "0.0001"))
+    out += _freeze("pvmax", _dmin("v_pv1", g(0.4 * skin / (2 * dt))))
+    # thermo every max(min(thermo_every, n // 10 if n >= 10 else 1), 1)
+    out += _freeze("pe1", _dmin(str(int(thermo_every)), "(v_pn>=10)*floor(v_pn/10)+(v_pn<10)"))
+    out += _freeze("pev", _dmax("v_pe1", "1"))
+    # relaxation chunk max(min(chunk, max(n, 200)), 100)
+    out += _freeze("pc1", _dmax("v_pn", "200"))
+    out += _freeze("pc2", _dmin(str(int(chunk)), "v_pc1"))
+    out += _freeze("pch", _dmax("v_pc2", "100"))
+    out.append('print "MULTISCALE probe_params n = ${pn} rate = ${prate} vel_max = ${pvmax} every = ${pev} '
+               'chunk = ${pch}' + "".join(f" target_{ax} = ${{pT{ax}}}" for i, ax in enumerate("xyz") if sc[i])
+               + '"')
+    params, out = "\n".join(out), [f'print "{FUSED_MARKER}"']
+    ctrl = servo_controllers(servo, kp, "v_pvmax")
+    if ctrl:
+        out.append(ctrl)
+    out.append(conv_cmd(servo, stress_tol=stress_tol, ufr_tol=ufr_tol, ke_tol=ke_tol))
+    out.append("thermo ${pev}")
+    if emax > 0:
+        rates = [0.0 if sc[i] or deps[i] == 0.0 else f"({g(deps[i])}/(v_pn*{g(dt)}))" for i in range(3)]
+        start, stop = moves(WallPlan(lo=np.zeros(3), hi=np.zeros(3), servo=servo, rate=rates))
+        out += [start, "run ${pn}", stop]
+    out.append(converge(tag, "${pch}", relax_chunks, check_first=skip_if_converged and emax > 0))
+    return params, "\n".join(out)
+
+
+def fused_params(log_text: str) -> dict[str, float]:
+    """The ``MULTISCALE probe_params`` values printed by a fused deck."""
+    m = re.search(r"^MULTISCALE probe_params (.*)$", log_text, re.M)
+    if not m:
+        return {}
+    return {k: float(v) for k, v in re.findall(r"(\w+) = ([0-9.eE+-]+)", m.group(1))}
+
+
+def split_fused_log(log_text: str) -> tuple[str, str]:
+    """(advance part, probe part) of a fused log; the probe part is empty if it never started."""
+    k = log_text.find(FUSED_MARKER)
+    if k < 0:
+        return log_text, ""
+    k = log_text.rfind("\n", 0, k) + 1
+    return log_text[:k], log_text[k:]
 
 
 def cell_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,

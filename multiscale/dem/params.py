@@ -40,6 +40,8 @@ class DEMParams:
     chunk: int = 2000              # steps between convergence checks
     max_chunks: int = 100          # convergence checks before giving up (-> DEMError)
     relax_chunks: int = 25         # max chunks for relaxation after a probe/advance
+    advance_skip_relax: bool = True  # advance: no relaxation if already in equilibrium after the motion
+    probe_skip_relax: bool = False   # probe: the same (changes the measured increment: off by default)
     thermo_every: int = 200        # thermo rows during a motion
     timeout: float = 3600.0        # s, per LIGGGHTS run
     binary: str = "liggghts"
@@ -65,7 +67,9 @@ class DEMParams:
         for f in fields(cls):
             if not t.has(f.name):
                 continue
-            if f.type in ("int", int):
+            if f.type in ("bool", bool):
+                setattr(p, f.name, t.boolean(f.name))
+            elif f.type in ("int", int):
                 setattr(p, f.name, t.integer(f.name, lo=1))
             elif f.name == "rolling_model":
                 setattr(p, f.name, t.string(f.name, choices=("epsd", "epsd2", "cdt")))
