@@ -40,7 +40,7 @@ class DEMParams:
     chunk: int = 2000              # steps between convergence checks
     max_chunks: int = 100          # convergence checks before giving up (-> DEMError)
     relax_chunks: int = 25         # max chunks for relaxation after a probe/advance
-    advance_skip_relax: bool = True  # advance: no relaxation if already in equilibrium after the motion
+    advance_skip_relax: bool = False  # advance: no relaxation if already in equilibrium after the motion
     probe_skip_relax: bool = False   # probe: the same (changes the measured increment: off by default)
     thermo_every: int = 200        # thermo rows during a motion
     timeout: float = 3600.0        # s, per LIGGGHTS run
