@@ -243,6 +243,19 @@ def build_law(mat: Table, name: str, base: Path):
     return par.Constant(_angle(name, mat.number("friction", nonnegative=True)), dil)
 
 
+def build_material(mat: Table, base: Path, where: str):
+    """``(model name, model, law)`` of a ``[material]`` table, the law's initial parameters checked
+    against the model (``where`` prefixes the error message). The table is finished."""
+    name, model = build_model(mat)
+    law = build_law(mat, name, base)
+    try:
+        model.check_parameters(*law.initial(1))
+    except ValueError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+    mat.finish()
+    return name, model, law
+
+
 def read_loading(load: Table):
     path = load.string("path", choices=PATHS)
     confining = load.number("confining", positive=True)
@@ -263,13 +276,7 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
     base = Path(root.source).parent
     mat = root.table("material")
     load = root.table("loading")
-    name, model = build_model(mat)
-    law = build_law(mat, name, base)
-    try:
-        model.check_parameters(*law.initial(1))
-    except ValueError as e:
-        raise ScenarioError(f"{root.source}: [material]: {e}") from None
-    mat.finish()
+    name, model, law = build_material(mat, base, f"{root.source}: [material]")
     path, confining, axial, steps, b = read_loading(load)
     load.finish()
     root.raw("title", None)

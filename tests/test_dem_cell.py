@@ -3,7 +3,6 @@
 One small cell (300 grains, E = 1e8 Pa, 100 kPa) is prepared once per session and reused; every run
 is short (a few thousand steps). Tolerances are justified next to each assertion.
 """
-import hashlib
 import json
 import shutil
 import subprocess
@@ -12,6 +11,8 @@ import textwrap
 
 import numpy as np
 import pytest
+
+from conftest import cell_digest
 
 from multiscale.dem import DEMCell, DEMParams
 from multiscale.dem import deck as deckmod
@@ -27,12 +28,7 @@ DEPS_Z = -1e-3
 
 
 def _digest(cell):
-    h = hashlib.sha256()
-    for p in sorted((cell.workdir / "states").iterdir()):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    h.update((cell.workdir / "cell.json").read_bytes())
-    return h.hexdigest()
+    return cell_digest(cell)
 
 
 @pytest.fixture(scope="session")

@@ -17,11 +17,12 @@ Equivalence (measured on this 300-grain cell, 0.1-0.2 % increments, mixed and st
   two decades above the single-step round-off, two decades below the seed-to-seed spread of beta
   (0.04-0.1, docs/dem.md). Step counts, n_move and convergence flags are identical.
 """
-import hashlib
 import shutil
 
 import numpy as np
 import pytest
+
+from conftest import cell_digest
 
 from multiscale.dem import DEMCell, DEMParams
 from multiscale.dem import deck as deckmod
@@ -39,12 +40,7 @@ KEYS = ("stress", "stress_internal", "wall_stress", "wall_stress_hi", "wall_stre
 
 
 def _digest(cell):
-    h = hashlib.sha256()
-    for p in sorted((cell.workdir / "states").iterdir()):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    h.update((cell.workdir / "cell.json").read_bytes())
-    return h.hexdigest()
+    return cell_digest(cell)
 
 
 @pytest.fixture(scope="module")

@@ -60,6 +60,14 @@ class PlasticityModel:
                 "(scenario key material.allow_dilatancy_above_friction) to permit it.")
         return f, d
 
+    def _inputs(self, stress_n, deps, friction, dilatancy):
+        """Float arrays of a batch: (stress_n, deps, n, friction (n,), dilatancy (n,)), parameters checked."""
+        stress_n = np.asarray(stress_n, float)
+        deps = np.asarray(deps, float)
+        n = stress_n.shape[0]
+        f, d = self.check_parameters(friction, dilatancy)
+        return stress_n, deps, n, np.broadcast_to(f, (n,)), np.broadcast_to(d, (n,))
+
     def yield_function(self, stress, friction):
         raise NotImplementedError
 

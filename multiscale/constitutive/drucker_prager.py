@@ -46,12 +46,7 @@ class DruckerPrager(PlasticityModel):
     def integrate(self, stress_n, deps, friction, dilatancy, tangent=True) -> StressUpdate:
         el = self.elastic
         K, G = el.K, el.G
-        stress_n = np.asarray(stress_n, float)
-        deps = np.asarray(deps, float)
-        n = stress_n.shape[0]
-        eta, beta = self.check_parameters(friction, dilatancy)
-        eta = np.broadcast_to(eta, (n,))
-        beta = np.broadcast_to(beta, (n,))
+        stress_n, deps, n, eta, beta = self._inputs(stress_n, deps, friction, dilatancy)
         A = 3.0 * G + K * eta * beta
         if np.any(A <= 0):
             raise ParameterError(

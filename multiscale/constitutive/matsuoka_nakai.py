@@ -246,12 +246,7 @@ class MatsuokaNakai(PlasticityModel):
     def integrate(self, stress_n, deps, friction, dilatancy, tangent=True) -> StressUpdate:
         el = self.elastic
         K, G, lam = el.K, el.G, el.lame
-        stress_n = np.asarray(stress_n, float)
-        deps = np.asarray(deps, float)
-        n = stress_n.shape[0]
-        phi, psi = self.check_parameters(friction, dilatancy)
-        phi = np.broadcast_to(phi, (n,))
-        psi = np.broadcast_to(psi, (n,))
+        stress_n, deps, n, phi, psi = self._inputs(stress_n, deps, friction, dilatancy)
         if n <= _MN_BLOCK:
             return self._integrate_block(stress_n, deps, phi, psi, tangent)
         # blocks of points whose work arrays stay in cache

@@ -88,7 +88,7 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
 
     A material with a ``dem`` table is driven by DEM cells (:mod:`multiscale.coupling.region_law`);
     its cells live under ``out/cells/REGION/``."""
-    from ..material_point import build_law, build_model
+    from ..material_point import build_material, build_model
     from . import compat
     from . import mesh as M
     from .quadrature import Region
@@ -135,8 +135,8 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
             if not mat.has(name):
                 raise mat.error(name, f"missing: region {name!r} needs a [material.{name}] table")
             t = mat.table(name)
-        mname, model = build_model(t)
         if t.has("dem"):
+            mname, model = build_model(t)
             from ..coupling.region_law import DEMRegionLaw
             crit = t.number("critical_friction", None, nonnegative=True)
             if crit is not None and mname == "matsuoka_nakai":
@@ -145,12 +145,7 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
             law.bind(len(cells), out if out is not None else Path("results"), mesh.comm)
             t.finish()
         else:
-            law = build_law(t, mname, base)
-            try:
-                model.check_parameters(*law.initial(1))
-            except ValueError as e:
-                raise ScenarioError(f"{t.where('friction')}: {e}") from None
-            t.finish()
+            mname, model, law = build_material(t, base, t.where("friction"))
         regions.append(Region(name, np.asarray(cells, np.int64), model, law))
         names[name] = mname
     if not single:
