@@ -110,6 +110,7 @@ def test_xdmf_mesh_with_cell_tags_roundtrip(tmp_path):
     import dolfinx
     import dolfinx.io
     from mpi4py import MPI
+    from multiscale.fem import compat
     from multiscale.fem import mesh as M
     m = M.box(MPI.COMM_WORLD, [0, 0, 0], [1, 1, 1], [2, 2, 2], "hexahedron")
     nc = m.topology.index_map(3).size_local
@@ -119,7 +120,7 @@ def test_xdmf_mesh_with_cell_tags_roundtrip(tmp_path):
     ct.name = "cell_tags"
     with dolfinx.io.XDMFFile(MPI.COMM_WORLD, str(tmp_path / "m.xdmf"), "w") as f:
         f.write_mesh(m)
-        f.write_meshtags(ct)
+        compat.write_meshtags(f, ct, m)
     m2, tags, _ = M.read_mesh(MPI.COMM_WORLD, tmp_path / "m.xdmf")
     n2 = m2.topology.index_map(3).size_local
     mid2 = dolfinx.mesh.compute_midpoints(m2, 3, np.arange(n2, dtype=np.int32))

@@ -172,3 +172,11 @@ def locate_dofs_topological(V, fdim, facets):
 def constant(mesh, value):
     from petsc4py import PETSc
     return fem.Constant(mesh, PETSc.ScalarType(value))
+
+
+def write_meshtags(xdmf, tags, mesh):
+    """``XDMFFile.write_meshtags``: from dolfinx 0.7 on it also takes the mesh geometry."""
+    if VERSION >= (0, 7):
+        xdmf.write_meshtags(tags, mesh.geometry)
+    else:
+        xdmf.write_meshtags(tags)
