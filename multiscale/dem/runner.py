@@ -17,9 +17,11 @@ from pathlib import Path
 from ..errors import DEMError
 from . import deck
 
-#: Open MPI settings for a single-rank run: the default point-to-point layer probing costs ~0.2 s
-#: of the ~0.4 s start-up of every LIGGGHTS process (measured); callers' environment wins.
-MPI_ENV = {"OMPI_MCA_pml": "ob1", "OMPI_MCA_btl": "self"}
+#: Open MPI settings for a single-rank run; callers' environment wins. The default point-to-point layer
+#: probing costs ~0.2 s of the ~0.4 s start-up of every LIGGGHTS process, and a singleton that is not
+#: isolated forks the runtime daemon (with its host-name look-ups): with ``ess_singleton_isolated`` a
+#: trivial deck starts in 0.055 s instead of 0.20 s (measured, Open MPI 4.1, Debian 12).
+MPI_ENV = {"OMPI_MCA_pml": "ob1", "OMPI_MCA_btl": "self", "OMPI_MCA_ess_singleton_isolated": "1"}
 
 _PARENT_MPI = ("OMPI_", "PMIX_", "PMI_", "ORTE_", "HYDRA_", "OPAL_")
 _KEEP = ("OMPI_ALLOW_RUN_AS_ROOT", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM")
