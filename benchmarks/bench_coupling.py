@@ -22,6 +22,7 @@ import numpy as np
 
 from multiscale.constitutive import invariants as inv
 from multiscale.constitutive.drucker_prager import DruckerPrager
+from multiscale.constitutive.elasticity import Elasticity
 from multiscale.coupling.law import CellLawConfig, DEMCellLaw
 from multiscale.coupling.run import run_steps
 from multiscale.coupling.steppers import triaxial_brick
@@ -38,8 +39,8 @@ def row(k, st, fr, di):
 
 def coupled(base, wd, steps, axial, K, G, workers=1):
     cell = base.clone(wd / "cell")
-    E, nu = 9 * K * G / (3 * K + G), (3 * K - 2 * G) / (2 * (3 * K + G))
-    model = DruckerPrager(E, nu, allow_dilatancy_above_friction=True)
+    el = Elasticity.from_bulk_shear(K, G)
+    model = DruckerPrager(el.E, el.nu, allow_dilatancy_above_friction=True)
     st = triaxial_brick(model, 1e5, -axial, steps)
     law = DEMCellLaw(CellLawConfig(model="drucker_prager", elastic=(K, G), workers=workers),
                      [cell], [np.arange(st.n_points)], st.n_points)

@@ -9,6 +9,7 @@ import pytest
 
 from multiscale.constitutive import invariants as inv
 from multiscale.constitutive.drucker_prager import DruckerPrager
+from multiscale.constitutive.elasticity import Elasticity
 from multiscale.constitutive.tensors import to_mandel
 from multiscale.coupling.law import CellLawConfig, DEMCellLaw, principal_frame
 from multiscale.coupling.run import run_steps
@@ -18,8 +19,8 @@ from multiscale.material_point import MaterialPoint
 pytestmark = pytest.mark.dem
 
 K, G = 2.3e6, 2.4e6
-E = 9 * K * G / (3 * K + G)
-NU = (3 * K - 2 * G) / (2 * (3 * K + G))
+E = Elasticity.from_bulk_shear(K, G).E
+NU = Elasticity.from_bulk_shear(K, G).nu
 STEPS, AXIAL = 4, -0.008
 
 

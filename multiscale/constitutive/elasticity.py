@@ -24,6 +24,11 @@ class Elasticity:
         if not (-1.0 < self.nu < 0.5):
             raise ParameterError(f"nu must lie in (-1, 0.5), got {self.nu!r}")
 
+    @classmethod
+    def from_bulk_shear(cls, K: float, G: float) -> "Elasticity":
+        """From bulk and shear moduli [Pa]: E = 9KG/(3K + G), nu = (3K - 2G)/(2(3K + G))."""
+        return cls(9.0 * K * G / (3.0 * K + G), (3.0 * K - 2.0 * G) / (2.0 * (3.0 * K + G)))
+
     @property
     def K(self) -> float:
         """Bulk modulus [Pa]."""

@@ -39,7 +39,8 @@ import numpy as np
 from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel, to_mandel
 from ..errors import DEMError, ParameterError
-from .upscaling import measurable, parameters_from_probe, plastic_increments
+from ..dem.measures import plastic_increments
+from .upscaling import measurable, parameters_from_probe
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -102,7 +103,6 @@ class CellLog:
 
     n_advanced: int = 0
     n_probed: int = 0
-    dem_wall_s: float = 0.0
     probes: list = field(default_factory=list)
     advance_s: float = 0.0          # advance-only runs (unloading cells), summed over cells
     advance_probe_s: float = 0.0    # fused advance + probe runs, summed over cells
@@ -131,7 +131,6 @@ class DEMCellLaw:
         self.prev_strain = np.zeros((n_points, 6))
         self.prev_gamma = np.zeros(n_points)
         self.prev_ratio = np.zeros(n_points)
-        self.last_deps = [None] * len(cells)
         self.beta = np.zeros(len(cells))     # last measurable plastic dilatancy of each cell (0 at start)
         self._initial = initial
         self.log = CellLog()
@@ -146,7 +145,7 @@ class DEMCellLaw:
 
     def initial_from_probe(self, deps_principal, stress_axes=None):
         """Initial parameters of every cell from a probe of its committed state (nothing committed)."""
-        res = self._map(lambda i: self._probe(i, np.asarray(deps_principal, float), np.eye(3), stress_axes))
+        res = self._map(lambda i: self._probe(i, np.asarray(deps_principal, float), stress_axes))
         fr = np.zeros(self.n)
         di = np.zeros(self.n)
         for i, (f, d, rec) in enumerate(res):
@@ -161,14 +160,12 @@ class DEMCellLaw:
         ratio = inv.stress_ratio(np.asarray(stress, float))
         unloading = (dgam <= 0.0) & (ratio <= self.prev_ratio + 1e-12)
         fr, di = np.array(friction, float, copy=True), np.array(dilatancy, float, copy=True)
-        t0 = time.perf_counter()
 
         def job(i):
             g = self.groups[i]
             d6 = deps[g].mean(axis=0)
             vals, V = principal_frame(d6)
             vals = quantize(vals)
-            self.last_deps[i] = vals
             ta = time.perf_counter()
             if np.all(unloading[g]):
                 # elastic unloading: advanced with the points, keeps its parameters, costs no probe
@@ -194,8 +191,8 @@ class DEMCellLaw:
                          "stress": rec["stress"], "beta_total": float(rec["beta"]),
                          "plastic_fraction": float(rec.get("plastic_fraction", np.nan)),
                          "stress_ratio": float(inv.stress_ratio(to_mandel(np.asarray(rec["stress"]))[None])[0])})
-        self.log = CellLog(len(self.cells), len(recs), time.perf_counter() - t0, recs,
-                           float(times[:, 0].sum()), float(times[:, 1].sum()))
+        self.log = CellLog(n_advanced=len(self.cells), n_probed=len(recs), probes=recs,
+                           advance_s=float(times[:, 0].sum()), advance_probe_s=float(times[:, 1].sum()))
         self.records.append(recs)
         self.prev_strain = strain.copy()
         self.prev_gamma = np.asarray(gamma_p, float).copy()
@@ -226,7 +223,7 @@ class DEMCellLaw:
             ctl[AXES[a]] = True
         return tuple(ctl)
 
-    def _probe(self, i, deps_principal, V, stress_axes):
+    def _probe(self, i, deps_principal, stress_axes):
         """Probe the committed state (nothing committed) and upscale."""
         rec = self._retry(i, lambda: self.cells[i].probe(deps_principal, self._control(stress_axes)))
         return self._upscale(i, rec)

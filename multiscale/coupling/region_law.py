@@ -112,6 +112,7 @@ class DEMRegionLaw:
             cells = [base.clone(root / f"rank{comm.rank}" / f"g{i:05d}") for i in range(len(grp))]
             self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0))
         self.n = n
+        self._shared_params = (np.array([fr0]), np.array([di0]))   # the shared cell's current parameters
         return np.full(n, fr0), np.full(n, di0)
 
     def update(self, strain, stress, gamma_p, friction, dilatancy):
@@ -126,9 +127,8 @@ class DEMRegionLaw:
             s_e = sum(a[0] for a in allv)[None] / cnt
             s_s = sum(a[1] for a in allv)[None] / cnt
             g = np.array([sum(a[2] for a in allv) / cnt])
-            prev = self._last if hasattr(self, "_last") else self.inner.initial(1)
-            f, d = self.inner.update(s_e, s_s, g, prev[0], prev[1])
-            self._last = (np.asarray(f), np.asarray(d))
+            f, d = self.inner.update(s_e, s_s, g, *self._shared_params)
+            self._shared_params = (np.asarray(f), np.asarray(d))
             res = (float(f[0]), float(d[0]))
         else:
             res = None

@@ -43,9 +43,10 @@ import numpy as np
 
 from ..constitutive import invariants as inv
 from ..constitutive.drucker_prager import DruckerPrager
+from ..constitutive.elasticity import Elasticity
 from ..constitutive.matsuoka_nakai import MatsuokaNakai
 from ..errors import ScenarioError
-from ..material_point import MaterialPoint, dp_equivalent
+from ..material_point import MaterialPoint, dp_equivalent, state_columns
 from ..output import HISTORY_HEADER, pyplot, read_csv, write_csv, write_summary
 from ..scenario import Table
 from .law import CellLawConfig, DEMCellLaw
@@ -81,13 +82,9 @@ def critical_friction_from(h: dict, model: str, start_fraction=2.0 / 3.0):
 
 
 def _history_row(k, mp, fr, di, model_name):
-    e, s = mp.eps, mp.sig
     mu, beta = dp_equivalent(model_name, fr, di)
-    return {"step": k, "eps_xx": e[0, 0], "eps_yy": e[0, 1], "eps_zz": e[0, 2],
-            "sig_xx": s[0, 0], "sig_yy": s[0, 1], "sig_zz": s[0, 2],
-            "p": inv.pressure(s)[0], "q": inv.q_invariant(s)[0],
-            "eps_v": inv.volumetric_strain(e)[0], "eps_s": inv.deviatoric_strain(e)[0],
-            "stress_ratio": inv.stress_ratio(s)[0], "mu": float(np.mean(mu)), "beta": float(np.mean(beta))}
+    cols = state_columns([k], mp.eps, mp.sig, [np.mean(mu)], [np.mean(beta)])
+    return {key: float(v[0]) for key, v in cols.items()}
 
 
 def run_mode(mode, base_cell, out: Path, model_name, K, G, confining, axial, steps, crit, cfg_kw,
@@ -97,9 +94,8 @@ def run_mode(mode, base_cell, out: Path, model_name, K, G, confining, axial, ste
     t0 = time.perf_counter()
     cell_dir = out / "cell"
     cell = DEMCell.load(cell_dir) if (resume and (cell_dir / "cell.json").exists()) else base_cell.clone(cell_dir)
-    E = 9 * K * G / (3 * K + G)
-    nu = (3 * K - 2 * G) / (2 * (3 * K + G))
-    model = MODELS[model_name](E, nu, allow_dilatancy_above_friction=True)
+    el = Elasticity.from_bulk_shear(K, G)
+    model = MODELS[model_name](el.E, el.nu, allow_dilatancy_above_friction=True)
     cfg = CellLawConfig(model=model_name, mode=mode, critical_friction=crit, elastic=(K, G), **cfg_kw)
     if element == "brick":
         from .steppers import triaxial_brick
@@ -184,6 +180,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
         dns = read_csv(dns_dir / "history.csv")
     print(f"[dns] done in {t_dns:.1f} s", flush=True)
     crit = critical_friction_from(dns, model_name)
+    el = Elasticity.from_bulk_shear(K, G)
 
     def one(mode):
         return mode, run_mode(mode, base, out / mode, model_name, K, G, confining, axial, steps, crit,
@@ -197,8 +194,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
 
     summary = {"kind": "dem_multiscale_triaxial", "model": model_name, "element": element,
                "n_particles": params.n_particles, "confining": confining, "steps": steps,
-               "elastic": {"K": K, "G": G, "E": 9 * K * G / (3 * K + G),
-                           "nu": (3 * K - 2 * G) / (2 * (3 * K + G))},
+               "elastic": {"K": K, "G": G, "E": el.E, "nu": el.nu},
                "critical_friction": crit if model_name == "drucker_prager" else np.degrees(crit),
                "prepare_wall_time_s": t_prep,
                "dns": {"wall_time_s": t_dns, "peak_stress_ratio": float(dns["stress_ratio"].max())}}

@@ -17,32 +17,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..constitutive import invariants as inv
+from ..dem.measures import plastic_increments  # noqa: F401  (the split used with measurable)
 from ..errors import ParameterError
 
 MODES = ("independent", "stress_dilatancy")
-SQ23 = np.sqrt(2.0 / 3.0)
-
-
-def plastic_increments(deps3, dsig33, K: float, G: float):
-    """Split a cell's principal strain increment (3,) with stress increment (3, 3) [Pa] by isotropic
-    elasticity (K, G [Pa]): returns ``(d eps_v^p, d eps_s^p, d eps_s)``, tension (dilation) positive.
-
-    The plastic dilatancy is their ratio. It is only *measurable* when the plastic shear is a real part
-    of the shear: where ``d eps_s^p / d eps_s`` is small both are differences of nearly equal numbers
-    and the ratio is noise (see :func:`measurable`).
-    """
-    de = np.asarray(deps3, float)
-    ds = np.diag(np.asarray(dsig33, float))
-    m = ds.mean()
-    dp = de - (m / (3.0 * K) + (ds - m) / (2.0 * G))
-
-    def vs(e):
-        ev = e.sum()
-        return ev, SQ23 * np.linalg.norm(e - ev / 3.0)
-
-    evp, esp = vs(dp)
-    _, es = vs(de)
-    return float(evp), float(esp), float(es)
 
 
 def measurable(esp: float, es: float, min_fraction: float) -> bool:

@@ -100,18 +100,29 @@ def vol_dev(eps3) -> tuple[np.ndarray, np.ndarray]:
     return ev, SQ23 * np.linalg.norm(d, axis=-1)
 
 
-def dilatancy(deps3, dsig33=None, K: float | None = None, G: float | None = None) -> float:
-    """beta = d eps_v / d eps_s of a principal strain increment (dilation positive).
+def plastic_increments(deps3, dsig33, K: float, G: float):
+    """Split a principal strain increment (3,) with stress increment (3, 3) [Pa] by isotropic elasticity
+    (K, G [Pa]; the elastic part is ``dsig_m/(3K)`` per axis plus ``dev(dsig)/(2G)``, principal/cell axes:
+    only the diagonal is used). Returns ``(d eps_v^p, d eps_s^p, d eps_s)``, tension (dilation) positive.
 
-    With ``dsig33`` and isotropic moduli ``K``, ``G`` the elastic part ``dsig_v/(3K)`` (volumetric) and
-    ``dev(dsig)/(2G)`` (deviatoric) is removed first (principal/cell axes: only the diagonal is used).
+    The plastic dilatancy is the ratio of the first two. It is only *measurable* when the plastic shear is
+    a real part of the shear: where ``d eps_s^p / d eps_s`` is small both are differences of nearly equal
+    numbers and the ratio is noise (see :func:`multiscale.coupling.upscaling.measurable`).
     """
-    de = np.asarray(deps3, float).copy()
+    de = np.asarray(deps3, float)
+    ds = np.diag(np.asarray(dsig33, float))
+    m = ds.mean()
+    evp, esp = vol_dev(de - (m / (3.0 * K) + (ds - m) / (2.0 * G)))
+    return float(evp), float(esp), float(vol_dev(de)[1])
+
+
+def dilatancy(deps3, dsig33=None, K: float | None = None, G: float | None = None) -> float:
+    """beta = d eps_v / d eps_s of a principal strain increment (dilation positive); with ``dsig33`` and
+    moduli ``K``, ``G`` of its plastic part (:func:`plastic_increments`)."""
     if dsig33 is not None and K is not None and G is not None:
-        ds = np.diag(np.asarray(dsig33, float))
-        m = ds.mean()
-        de = de - (m / (3.0 * K) + (ds - m) / (2.0 * G))
-    ev, es = vol_dev(de)
+        ev, es, _ = plastic_increments(deps3, dsig33, K, G)
+    else:
+        ev, es = vol_dev(np.asarray(deps3, float))
     return float(ev / es) if es > 0 else float("nan")
 
 
