@@ -159,7 +159,7 @@ def test_error_lost_particles_keeps_state(fresh):
     # a time step 100x too large blows the packing apart: grains leave the box -> 'Lost atoms'
     fresh.meta["dt"] *= 100
     with pytest.raises(DEMError, match="(?i)lost") as e:
-        fresh.probe([0, 0, -0.05], rate=50.0)
+        fresh.probe([0, 0, -0.05], rate=5.0)   # I = 8e-4: a faster probe is refused as not quasi-static
     assert "in.lmp" in str(e.value) and "log tail" in str(e.value)
     assert _digest(fresh) == before
 

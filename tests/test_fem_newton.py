@@ -122,3 +122,62 @@ def test_plane_strain_dp_limit_state(dim):
     assert abs(S[0] - 105e3) / 105e3 < 1e-9
     assert abs(S[ax] - s1) / s1 < 1e-6, (S, s1)
     assert abs(S[mid] - s2) / s2 < 1e-6, (S, s2)
+
+
+# -- path following (multiscale.fem.path_following) ------------------------------------------------------
+
+def _lateral_node_functional(pb):
+    """u_x of the right face's mid-height node (1, 1): the bulging of the biaxial specimen, a free dof."""
+    from multiscale.fem.path_following import DisplacementFunctional
+    return DisplacementFunctional.at_points(pb, [((1.0, 1.0), 0, 1.0)], label="bulging")
+
+
+def test_indirect_displacement_control_reproduces_the_prescribed_step():
+    """A step controlled on a free displacement (the bulging u_x(1, 1)) to the value a prescribed step
+    reached must land on the same load factor and displacement: the equilibrium of the step is unique
+    (same committed state, same return map). Both solutions are converged to |R| <= 1e-10 |R_0|, so
+    t and u agree to ~1e-9 relative; we assert 1e-7. The bordered Newton with the load rate dR/dt
+    (lifting of the moving prescribed displacement) is an exact Newton: order ~2."""
+    from multiscale.fem.newton import newton_step
+    from multiscale.fem.path_following import controlled_step
+    ref, pb = biaxial(), biaxial()
+    for p in (ref, pb):                      # common first steps (0 plastic points, then 31)
+        for t in (0.25, 0.5):
+            p.set_time(t)
+            assert newton_step(p, NewtonOptions()).converged
+            p.commit()
+    ref.set_time(0.6)
+    r_ref = newton_step(ref, NewtonOptions())
+    assert r_ref.converged
+    target = _lateral_node_functional(ref).value()
+    phi = _lateral_node_functional(pb)
+    res = controlled_step(pb, phi, target, NewtonOptions(), t_predictor=0.5)
+    assert res.converged, res
+    assert abs(pb.t - 0.6) < 1e-7 * 0.6
+    u, u_ref = pb.u.x.array, ref.u.x.array
+    assert np.linalg.norm(u - u_ref) < 1e-7 * np.linalg.norm(u_ref)
+    assert pb.qmap.global_counts()["plastic_points"] > 100         # measured 333 of 512
+    # measured: t within 5e-13, u within 1.3e-12; residuals 4.6e-10 (the committed state), 1.9e4, 7.7e3,
+    # 3.4e2, 2.7e-1, 7.3e-7: orders 2.28 and 1.79 once asymptotic. Their mean >= 1.8 rejects a linearly
+    # convergent (wrong load rate or secant) scheme, order 1; the three-point estimate is noisy, so the mean
+    orders = convergence_orders(res.residuals[1:], floor=1e-12 * max(res.residuals))
+    assert len(orders) >= 2 and np.mean(orders[-2:]) >= 1.8, (res.residuals, orders)
+
+
+def test_displacement_functional_needs_a_node():
+    from multiscale.fem.path_following import DisplacementFunctional
+    pb = biaxial(n=4)
+    with pytest.raises(ValueError, match="no mesh node"):
+        DisplacementFunctional.at_points(pb, [((0.3, 0.3), 0, 1.0)])
+
+
+def test_path_following_raises_when_the_controlled_quantity_cannot_grow():
+    """A functional on a fixed dof (u_x at the bottom corner, prescribed 0) does not respond to the load
+    factor: every step fails, the increment halves below the minimum -> ConvergenceError saying so."""
+    from multiscale.fem.path_following import DisplacementFunctional, PathFollower, PathOptions
+    pb = biaxial(n=4)
+    phi = DisplacementFunctional.at_points(pb, [((0.0, 0.0), 0, 1.0)])
+    fol = PathFollower(pb, phi, PathOptions(increment=1e-4, min_increment=2e-5))
+    with pytest.raises(ConvergenceError, match="does not respond"):
+        fol.advance(1.0)
+    assert fol.cutbacks == 3 and pb.t == 0.0

@@ -140,6 +140,7 @@ def _write(tmp_path, text):
     (lambda s: s.replace("cells = [4, 5]", "cells = [4]"), "cells"),
     (lambda s: s.replace("sigma_axial = -210e3", "sigma_axial = 210e3"), "compressive"),
     (lambda s: s.replace("steps = 70", "steps = 70\nfoo = 1"), "foo"),
+    (lambda s: s.replace('control = "band_slip"', 'control = "arc_length"'), "control"),
 ])
 def test_bad_scenarios_fail_clearly(tmp_path, edit, msg):
     p = _write(tmp_path, edit)
@@ -169,14 +170,79 @@ def test_table_hardening_onset_at_the_peak(band_runs):
         assert c["det_probe"][k] > 0.05
 
 
-def test_shipped_demo_one_command(tmp_path):
-    """demos/shear_band.toml through the runner: every figure as PNG + CSV, XDMF, and the summary keys
-    (measured: peak 0.4623, onset 3.1 %, coarse/fine 0.38 %)."""
-    out = tmp_path / "out"
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """demos/shear_band.toml through the runner (20 and 80 elements to 7 %, band-slip control past 3.6 %)."""
+    from multiscale.output import read_csv
+    out = tmp_path_factory.mktemp("shear_band_demo")
     s = runner("shear_band")(load(ROOT / "demos" / "shear_band.toml"), out)
+    hist = {n: read_csv(out / f"history_{n}.csv") for n in s["runs"]}
+    return out, s, hist
+
+
+def test_shipped_demo_one_command(demo):
+    """Every figure as PNG + CSV, XDMF, and the summary keys (measured: peak 0.4623 at 3.1 %; onset with
+    H = 0 at 3.58 % on the path, the first controlled step after the switch at 3.60 %; with the tables' H at
+    3.1 %; coarse/fine 6.5 % along the band slip, largest inside the snap-back)."""
+    out, s, _ = demo
     for f in ("stress_ratio", "lvdt_lateral_strains", "acoustic_determinant", "deviatoric_strain_deformed"):
         assert (out / f"{f}.png").stat().st_size > 1000 and (out / f"{f}.csv").exists()
     assert (out / "deviatoric_strain_80_elements.xdmf").exists()
     assert abs(s["peak_stress_ratio"] - 0.4623) < 0.002
-    assert abs(s["localization_onset_axial_strain"] - 0.031) < 0.0015
-    assert s["coarse_fine_max_relative_difference"] < 0.02
+    assert 0.035 < s["localization_onset_axial_strain"] <= 0.036
+    assert abs(s["localization_onset_axial_strain_table_H"] - 0.031) < 0.0015
+    # the 20/80 curves along the band slip: 6.5 % at most (inside the snap-back, where the finer band drops
+    # faster), the bound 10 % is well below the ~21 % of the mesh-dependent imperfection variant
+    assert s["comparisons"]["80_elements"]["compared_along"] == "band_slip"
+    assert s["coarse_fine_max_relative_difference"] < 0.10
+
+
+def test_band_slip_control_reaches_7_percent_through_a_snap_back(demo):
+    """Past 3.6 % the band-slip control follows the equilibrium path to the prescribed 7 %: the top first
+    moves back (measured: to 2.98 % / 2.96 % axial strain, 20 / 80 elements) while the band slip grows and
+    -I2/I1 drops 0.46 -> 0.41 (the snap-back displacement control cannot follow), then the band slides
+    with the tables' decaying dilatancy to -I2/I1 = 0.249 at 7 % (20 and 80 within 0.3 %; asserted 1 %)."""
+    _, s, hist = demo
+    for n, c in hist.items():
+        info = s["runs"][n]
+        assert info["stopped"] is None and info["switched_to_band_slip"]["axial_strain"] == pytest.approx(0.036)
+        # the last step ends within the follower's end tolerance (1e-3 of a step) of t = 1
+        assert abs(info["final_axial_strain"] - 0.07) <= 0.07 * 1e-3 / 70 * (1 + 1e-9)
+        ctl = c["control"] == 1
+        assert np.all(np.diff(c["band_slip"]) > 0)
+        assert c["axial_strain"][ctl].min() < 0.031 and c["stress_ratio"][ctl][:30].min() < 0.42
+        # the H = 0 determinant at the band point is <= 0 from the first controlled steps on (not before)
+        assert np.all(c["det_probe"][~ctl] > 0) and np.all(c["det_probe"][ctl][5:] < 0)
+    r20, r80 = hist["20_elements"]["stress_ratio"][-1], hist["80_elements"]["stress_ratio"][-1]
+    assert 0.24 < r20 < 0.26 and abs(r80 - r20) < 0.01 * r20
+
+
+def test_displacement_control_stops_at_a_snap_back():
+    """The diagnosis of the 3.6 % stop (docs/shear_band.md): from the last converged state, with the
+    parameters the tables give for the next step, equilibrium exists for the top moved back by one step
+    but not for it moved on by one step (no convergence in 120 iterations, any step size); with the
+    previous step's (higher) parameters the forward step converges in a few iterations."""
+    from multiscale.fem.newton import NewtonOptions
+    from multiscale.shear_band.run import newton_line_search
+    mesh, tags = band_mesh(MPI.COMM_WORLD, G, 1)
+    clock = [0.0]
+    laws = _laws(clock)
+    res = run_case(mesh, tags, G.width, G.height, laws, Loading(), lvdt_heights=G.lvdt_heights(), clock_ref=clock)
+    assert res.info["stopped"] and abs(res.info["final_axial_strain"] - 0.036) < 1e-12
+    pb = res.problem
+    q = pb.qmap
+    ck = pb.checkpoint()
+    dt = 1.0 / 70
+
+    def attempt(t, at_strain=None):
+        pb.restore(ck)
+        if at_strain is not None:
+            for tag, pts in ((1, "band"), (0, "outside")):
+                p = next(r.points for r in q.regions if r.name == pts)
+                f, d = laws[tag].at(np.full(p.size, at_strain))
+                q.set_parameters(f, d, points=p)
+        pb.set_time(t)
+        return newton_line_search(pb, NewtonOptions(max_iterations=40)).converged
+    assert attempt(ck["t"] - dt)                 # the top moved back one step: equilibrium
+    assert not attempt(ck["t"] + dt)             # moved on: none
+    assert attempt(ck["t"] + dt, at_strain=0.035)  # the previous parameters: no snap-back yet

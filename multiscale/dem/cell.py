@@ -1,4 +1,6 @@
-"""A DEM unit cell: polydisperse spheres in six rigid walls, driven by principal strain increments.
+"""A DEM unit cell: polydisperse spheres in six rigid walls (or, with ``DEMParams.boundary =
+"periodic"``, in a periodic orthogonal box driven by ``fix deform``), driven by principal strain
+increments.
 
 Conventions: SI units; **tension-positive** stresses and strains (a compressive stress is negative);
 cell tensors are 3x3 arrays in the cell axes, which are the principal axes of the imposed strain
@@ -37,6 +39,18 @@ from .runner import LiggghtsRunner, log_tail
 from .stl import write_plates
 
 QUASI_STATIC_I = 1.0e-3
+BOUNDARIES = ("walls", "periodic")
+
+
+def _refuse_inertial(rate: float, p: DEMParams, pressure: float, what: str) -> float:
+    """Inertial number I = rate d_mean sqrt(rho / p) of a motion; DEMError above QUASI_STATIC_I."""
+    I = abs(rate) * p.d_mean * math.sqrt(p.density / max(pressure, 1.0))
+    if I > QUASI_STATIC_I * (1.0 + 1e-9):
+        raise DEMError(f"{what}: strain rate {rate:.4g} 1/s at p = {pressure:.4g} Pa gives inertial number "
+                       f"I = {I:.3g} > {QUASI_STATIC_I:g}: not quasi-static (the response would depend on the "
+                       f"rate); lower the rate (quasi-static limit {rate * QUASI_STATIC_I / I:.4g} 1/s) or "
+                       f"inertial_target (now {p.inertial_target:g})")
+    return I
 
 
 def _write_json(path: Path, obj) -> None:
@@ -90,6 +104,8 @@ class DEMCell:
         ``workdir/calibration/trial_K``; the closest one becomes the cell."""
         params = params or DEMParams()
         workdir = Path(workdir)
+        if params.boundary not in BOUNDARIES:
+            raise DEMError(f"DEMParams.boundary must be one of {BOUNDARIES}, got {params.boundary!r}")
         if (workdir / "cell.json").exists():
             raise DEMError(f"{workdir} already holds a DEM cell; use DEMCell.load")
         if params.target_solid_fraction > 0:
@@ -129,6 +145,8 @@ class DEMCell:
 
     @classmethod
     def _prepare_once(cls, workdir: Path, params: DEMParams, seed: int) -> "DEMCell":
+        if params.boundary == "periodic":
+            return cls._prepare_once_periodic(workdir, params, seed)
         (workdir / "states").mkdir(parents=True, exist_ok=True)
         (workdir / "runs").mkdir(exist_ok=True)
         x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed)
@@ -225,6 +243,8 @@ class DEMCell:
         return d
 
     def _run(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str, thermo_every=None):
+        if self.periodic:
+            return self._run_periodic(op, plan, start, mu, run_block, thermo_every)
         p = self.params
         rundir = self._next_rundir(op)
         write_plates(rundir, plan.lo, plan.hi)
@@ -250,10 +270,16 @@ class DEMCell:
         L = M.lengths(th)
         L_ref = L[0] if L_ref is None else np.asarray(L_ref, float)
         eps = M.log_strain(L, L_ref)
-        sig = M.love_weber(th)
-        sig_int = M.love_weber(th, boundary=False)
-        ws = M.wall_stresses(th)
-        f0 = [th[k][0] for k in ("f_xlo", "f_xhi", "f_ylo", "f_yhi", "f_zlo", "f_zhi")]
+        if self.periodic:   # no walls: "wall" stresses are the box's normal stresses, -P_ii
+            sig = sig_int = M.love_weber(th, boundary=False)
+            d = np.diagonal(sig, axis1=1, axis2=2).copy()
+            ws = {"mean": d, "hi": d, "lo": d}
+            f0 = [1.0]
+        else:
+            sig = M.love_weber(th)
+            sig_int = M.love_weber(th, boundary=False)
+            ws = M.wall_stresses(th)
+            f0 = [th[k][0] for k in ("f_xlo", "f_xhi", "f_ylo", "f_yhi", "f_zlo", "f_zhi")]
         if ref_state is not None and not any(f0):
             r = ref_state["record"]
             ws["hi"][0], ws["lo"][0], ws["mean"][0] = r["wall_stress_hi"], r["wall_stress_lo"], r["wall_stress"]
@@ -312,23 +338,27 @@ class DEMCell:
                 if ws[i] >= 0:
                     raise DEMError(f"axis {'xyz'[i]} cannot hold a non-compressive stress ({ws[i]:g} Pa)")
                 servo[i] = float(-ws[i])
+        pr = max(-np.trace(np.array(st["stress"])) / 3.0, 1.0)
         if not rate:
-            pr = max(-np.trace(np.array(st["stress"])) / 3.0, 1.0)
             rate = p.inertial_target / (p.d_mean * math.sqrt(p.density / pr))
         emax = max([abs(deps[i]) for i in range(3) if not sc[i]] + [0.0])
+        if emax > 0:
+            _refuse_inertial(rate, p, pr, "increment")
         dt = self.meta["dt"]
         n_move = max(int(math.ceil(emax / rate / dt)), 1) if emax > 0 else 0
         rates = [0.0 if sc[i] or n_move == 0 else deps[i] / (n_move * dt) for i in range(3)]
         vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
         plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, rate=rates, vel_max=vmax, kp=p.kp)
         every = max(min(p.thermo_every, n_move // 10 if n_move >= 10 else 1), 1)
-        chunk = max(min(p.chunk, max(n_move, 200)), 100)
+        chunk = max(min(p.chunk, int(math.floor(p.relax_fraction * max(n_move, 200)))), 100)
         return {"deps": deps, "sc": sc, "L0": L0, "ws": ws, "servo": servo, "rate": rate, "n_move": n_move,
                 "rates": rates, "vmax": vmax, "plan": plan, "every": every, "chunk": chunk}
 
     def _increment_blocks(self, s: dict, tag: str = "R", skip_if_converged: bool = False) -> list[str]:
         """Deck blocks of an increment planned by :meth:`_increment_setup`: motion, then relaxation
         (none if ``skip_if_converged`` and the equilibrium criteria already hold after the motion)."""
+        if self.periodic:
+            return self._increment_blocks_periodic(s, tag, skip_if_converged)
         blocks = []
         if s["n_move"]:
             start, stop = deck.moves(s["plan"])
@@ -346,6 +376,15 @@ class DEMCell:
             if s["servo"][i] is not None:
                 err = abs(-rec["wall_stress"][i] / s["servo"][i] - 1.0)
                 rec.setdefault("servo_error", [0.0, 0.0, 0.0])[i] = err
+                ax, ser = "xyz"[i], rec["series"]
+                ch = M.servo_chatter(-ser[f"wall_{ax}{ax}"] / s["servo"][i] - 1.0, th[f"{ax}hi"] - th[f"{ax}lo"],
+                                     ser["time"], s["vmax"], p.kp)
+                rec.setdefault("servo_chatter", [0.0, 0.0, 0.0])[i] = ch["index"]
+                if ch["chatter"]:
+                    raise DEMError(f"servo on axis {ax} chatters: chatter index {ch['index']:.3g} > "
+                                   f"{M.SERVO_CHATTER_LIMIT:g} (relative stress error {ch['amplitude']:.2%} RMS, "
+                                   f"wall drift {ch['drift']:.2f} vel_max); lower kp (now {p.kp:g}) or vel_max "
+                                   f"(now {s['vmax']:.3g} m/s)\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
                 if err > max(5 * p.stress_tol, 0.02):
                     raise DEMError(f"servo on axis {'xyz'[i]} did not converge: wall stress "
                                    f"{-rec['wall_stress'][i]:.6g} Pa vs target {s['servo'][i]:.6g} Pa "
@@ -370,10 +409,112 @@ class DEMCell:
                 "stress": rec["stress"], "wall_stress": rec["wall_stress"],
                 "record": {kk: v for kk, v in rec.items() if kk != "series"}}
 
+    # -- periodic boundary (params.boundary == "periodic") -------------------------------------------
+    # The same operations on a periodic orthogonal box (deck.periodic_*): the box is the cell, its
+    # three lengths are driven by one fix deform (trate on strain-controlled axes, an in-deck servo on
+    # the pair pressure component of stress-controlled axes); stress = Love-Weber from the pair virial
+    # over the box volume, no wall term; the record's "wall" stresses are the box's normal stresses.
+    @property
+    def periodic(self) -> bool:
+        return self.params.boundary == "periodic"
+
+    @classmethod
+    def _prepare_once_periodic(cls, workdir: Path, params: DEMParams, seed: int) -> "DEMCell":
+        """:meth:`_prepare_once` in a periodic box: the loose lattice of :func:`make_packing` is the
+        periodic cell; all three lengths are servoed to ``confining`` (stage A with ``mu_prep``, stage
+        B with ``mu``), each stage until every pressure component is within ``stress_tol`` and the
+        ufr / KE criteria hold."""
+        (workdir / "states").mkdir(parents=True, exist_ok=True)
+        (workdir / "runs").mkdir(exist_ok=True)
+        x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed)
+        dt = params.dt_factor * M.rayleigh_time(r.min(), params.density, params.E, params.nu)
+        skin = 0.3 * params.d_min
+        meta = {"seed": int(seed), "dt": dt, "skin": skin, "r_mean": float(r.mean()), "r_min": float(r.min()),
+                "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": None, "boundary": "periodic"}
+        deck.write_data(workdir / "data.txt", x, r, params.density, lo, hi)   # the lattice cell is the box
+        cell = cls(workdir, params, meta)
+        c = params.confining
+        servo = [c, c, c]
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, kp=params.kp, remap="x",   # homogeneous compaction
+                             vel_max=min(5.0 * float(hi[0] - lo[0]), 0.4 * skin / (2 * dt)))
+        run = "\n".join([
+            deck.periodic_converge("A", params.chunk, params.max_chunks, servo),
+            deck.friction(params.mu),
+            deck.periodic_converge("B", params.chunk, params.max_chunks, servo),
+            deck.write_restart_cmd("out.restart"),
+        ])
+        res, rundir = cell._run("prepare", plan, deck.read_data_cmd(str((workdir / "data.txt").resolve())),
+                                params.mu_prep, run)
+        for tag in ("A", "B"):
+            if res.converged.get(tag) != 1:
+                raise DEMError(f"periodic consolidation stage {tag} did not reach equilibrium in "
+                               f"{params.max_chunks} x {params.chunk} steps (servo/ufr/ke criteria)\n"
+                               f"deck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
+        rec = cell._record(res.thermo, None)
+        cell._commit(rundir, rec, "prepare")
+        return cell
+
+    def _run_periodic(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str,
+                      thermo_every=None):
+        p = self.params
+        rundir = self._next_rundir(op)
+        text = deck.periodic_deck(
+            title=f"{op} ({self.workdir.name})", start=start, skin=self.meta["skin"],
+            materials_block=deck.materials(p.E, p.nu, p.restitution, mu, p.rolling, p.rolling_model,
+                                           p.rolling_damping), dt=self.meta["dt"],
+            rolling_model=p.rolling_model, box_block=deck.periodic_box(plan),
+            measures_block=deck.periodic_measures(plan, r_mean=self.meta["r_mean"], E_star=M.hertz_estar(p.E, p.nu),
+                                                  stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol,
+                                                  thermo_every=thermo_every or p.chunk),
+            run_block=run_block)
+        return self.runner.calculate(rundir, text), rundir
+
+    def _moves(self, plan: deck.WallPlan) -> tuple[str, str]:
+        """(start, stop) deck commands of a motion: wall meshes, or the periodic box."""
+        return deck.periodic_moves(plan) if self.periodic else deck.moves(plan)
+
+    def _increment_blocks_periodic(self, s: dict, tag: str, skip_if_converged: bool) -> list[str]:
+        """:meth:`_increment_blocks` of a periodic cell (the servo's start lengths are frozen before
+        every run)."""
+        blocks = []
+        if s["n_move"]:
+            start, stop = deck.periodic_moves(s["plan"])
+            blocks += [start, deck.run_cmd(s["n_move"]), stop]
+        return blocks + [deck.periodic_converge(tag, s["chunk"], self.params.relax_chunks, s["servo"],
+                                                check_first=skip_if_converged and s["n_move"] > 0)]
+
+    def contact_stress(self) -> dict:
+        """The grain-grain contact stress of the committed state recomputed from the individual
+        contacts (``compute pair/gran/local``, one ``run 0`` from the restart), for checking the
+        thermo measure. Returns ``stress_contacts`` with ``[a, b] = -(1/V) sum_c l_a f_b`` (3x3, Pa,
+        tension positive; l = x1 - x2 centre to centre, nearest periodic image, f the force on grain
+        1, V = Lx Ly Lz; not symmetrised: tangential forces make it slightly asymmetric),
+        ``stress_pressure`` from the pair pressure tensor (``M.love_weber(..., boundary=False)``; its
+        off-diagonals are LIGGGHTS' ``P_ab = sum l_a f_b / V`` for a < b, mirrored),
+        ``n_contacts`` and ``n_periodic`` (contacts across the periodic boundary). For a wall cell
+        both are the grain-grain part only (the wall term is not included)."""
+        st = self.state
+        plan = deck.WallPlan(lo=np.array(st["lo"]), hi=np.array(st["hi"]))
+        res, rundir = self._run("contacts", plan, deck.read_restart_cmd(str(self.restart_path.resolve())),
+                                self.params.mu, deck.contact_dump("contacts.txt"))
+        rows = deck.parse_contacts(rundir / "contacts.txt")
+        L = np.array(st["hi"]) - np.array(st["lo"])
+        l, f = rows[:, 0:3] - rows[:, 3:6], rows[:, 9:12]
+        if self.periodic:   # positions are the owners' (wrapped): the branch vector is the nearest image
+            l -= L * np.round(l / L)
+        sig_c = -np.einsum("ca,cb->ab", l, f) / L.prod()
+        sig_p = M.love_weber(res.thermo, boundary=False)[-1]
+        return {"stress_contacts": sig_c, "stress_pressure": sig_p, "n_contacts": int(len(rows)),
+                "n_periodic": int(rows[:, 8].sum()), "rundir": rundir}
+
     # -- operations ----------------------------------------------------------------------------------
-    def advance(self, deps_principal, *, rate: float | None = None) -> dict:
-        """Impose a principal log strain increment on all three axes and commit the new state."""
-        rec, rundir = self._increment_run("advance", deps_principal, (False, False, False), rate)
+    def advance(self, deps_principal, *, rate: float | None = None,
+                stress_controlled=(False, False, False)) -> dict:
+        """Impose a principal log strain increment on all three axes and commit the new state.
+        Axes flagged in ``stress_controlled`` hold the committed wall stress instead, as in :meth:`probe`
+        (their entry of ``deps_principal`` is ignored): a committed stress path, e.g. an anisotropic
+        consolidation."""
+        rec, rundir = self._increment_run("advance", deps_principal, stress_controlled, rate)
         self._finish_probe(rec, None)
         self._commit(rundir, rec, "advance")
         return rec
@@ -420,8 +561,9 @@ class DEMCell:
             deps=np.asarray(deps_probe, float).reshape(3), stress_controlled=sc, rate=rate or None,
             inertial_target=p.inertial_target, d_mean=p.d_mean, density=p.density, dt=self.meta["dt"],
             skin=self.meta["skin"], kp=p.kp, thermo_every=p.thermo_every, chunk=p.chunk,
+            relax_fraction=p.relax_fraction,
             relax_chunks=p.relax_chunks, stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol, tag="P",
-            skip_if_converged=p.probe_skip_relax)
+            skip_if_converged=p.probe_skip_relax, periodic=self.periodic)
         blocks = (self._increment_blocks(a, "R", p.advance_skip_relax)
                   + [params_block, deck.write_restart_cmd("out.restart"), probe_block])
         res, rundir = self._run("advance_probe", a["plan"],
@@ -449,7 +591,8 @@ class DEMCell:
         # a run started from a restart prints zero mesh forces in its first row, replaced by the state's
         # wall stresses (see _record); the continuation prints the last forces: same treatment
         for f in ("f_xlo", "f_xhi", "f_ylo", "f_yhi", "f_zlo", "f_zhi"):
-            th_p[f][0] = 0.0
+            if f in th_p:   # (a periodic cell has no wall forces)
+                th_p[f][0] = 0.0
         rec_p = self._increment_record(th_p, res.converged.get("P"), b, st_new, rundir, res)
         self._finish_probe(rec_p, elastic)
         rec_p["fused"] = True
@@ -477,13 +620,14 @@ class DEMCell:
         ws = np.array(st["wall_stress"])
         c = float(confining) if confining is not None else float(-0.5 * (ws[0] + ws[1]))
         rate = rate or self.strain_rate(c)
+        _refuse_inertial(rate, p, c, "triaxial")
         dt = self.meta["dt"]
         n = max(int(math.ceil(axial_strain / rate / dt)), n_records)
         every = max(n // n_records, 1)
         L0 = hi - lo
         vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
         plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, -rate], vel_max=vmax, kp=p.kp)
-        start, stop = deck.moves(plan)
+        start, stop = self._moves(plan)
         res, rundir = self._run("triaxial", plan, deck.read_restart_cmd(str(self.restart_path.resolve())),
                                 p.mu, "\n".join([start, deck.run_cmd(n), deck.write_restart_cmd("out.restart")]),
                                 thermo_every=every)
@@ -506,6 +650,8 @@ class DEMCell:
         cols["quasi_static"] = (s["inertial_number"] <= QUASI_STATIC_I).astype(int)
         if history is not None:
             write_csv(history, cols, HISTORY_HEADER + [
+                ("DEM triaxial DNS, periodic box: sig_* = Love-Weber contact stress (-pair pressure); wall_* = "
+                 "the box's normal stresses (the same)") if self.periodic else
                 "DEM triaxial DNS: sig_* = Love-Weber contact stress incl. wall contacts; wall_* = wall stresses",
                 f"confining = {c!r} Pa, axial log strain rate = {rate!r} 1/s, dt = {dt!r} s",
                 "beta = d eps_v / d eps_s between rows; quasi_static = inertial number <= 1e-3"])

@@ -9,6 +9,10 @@ Wall faces are ``xlo, xhi, ylo, yhi, zlo, zhi``; a stress-controlled axis moves 
 proportional controller on the force, whose target ``sigma * area`` is re-evaluated each step from the
 current wall positions (see :func:`walls`). The thermo columns are
 :data:`THERMO`; pressures printed by LIGGGHTS are compression positive (minus the stress).
+
+A periodic cell (``periodic_*`` functions, ``liggghts_templates/periodic_*.in``) has no walls: one
+``fix deform`` drives the three box lengths, with an in-deck stress servo on the pair pressure
+tensor for the stress-controlled axes; its thermo columns are :data:`PERIODIC_THERMO`.
 """
 from __future__ import annotations
 
@@ -96,6 +100,10 @@ def friction(mu: float) -> str:
     return f"fix m_mu all property/global coefficientFriction peratomtypepair 2 {g(mu)} 0.0 0.0 0.0"
 
 
+#: fix deform remap mode of a periodic cell's mechanical runs (see the periodic section below)
+PERIODIC_REMAP = "v"
+
+
 @dataclass
 class WallPlan:
     """How each axis is driven in one run.
@@ -111,6 +119,7 @@ class WallPlan:
     rate: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     vel_max: float = 0.05
     kp: float = 10.0
+    remap: str = PERIODIC_REMAP   # periodic cell only: fix deform remap mode, "v" or "x"
 
 
 def walls(plan: WallPlan) -> str:
@@ -263,7 +272,8 @@ def _freeze(name: str, expr: str) -> list[str]:
 def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean: float, density: float,
                 dt: float, skin: float, kp: float, thermo_every: int, chunk: int, relax_chunks: int,
                 stress_tol: float, ufr_tol: float, ke_tol: float, tag: str = "P",
-                skip_if_converged: bool = False) -> tuple[str, str]:
+                skip_if_converged: bool = False, periodic: bool = False,
+                relax_fraction: float = 1.0) -> tuple[str, str]:
     """The probe part of a fused advance+probe deck, run after the advance in the same process:
     ``(parameters, run)``. ``parameters`` must come right after the advance's last run and before its
     ``write_restart`` (which re-initialises LIGGGHTS and leaves every compute "not current" between
@@ -275,7 +285,10 @@ def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean
     with the same formulas from the in-memory end state of the advance, and frozen (``_freeze``)
     before the motion starts. The values are printed (``MULTISCALE probe_params``) so the driver can
     check them against its own. The meshes, measures and integrator of the advance stay; the servo
-    fixes and the ``conv`` flag are (re)defined here."""
+    fixes and the ``conv`` flag are (re)defined here.
+
+    ``periodic``: the same for a periodic cell (targets and pressure from the pair pressure tensor,
+    lengths from the box, the servo and motion through ``fix box``, see :func:`periodic_moves`)."""
     deps = [float(v) for v in deps]
     sc = [bool(b) for b in stress_controlled]
     out = []
@@ -283,11 +296,17 @@ def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean
     for i, ax in enumerate("xyz"):
         if sc[i]:
             # -(mean wall stress) = -(f_lo/A - f_hi/A)/2, as measures.wall_stresses
-            out += _freeze(f"pT{ax}", f"-0.5*(f_{ax}lo[{i + 1}]/v_A{ax}-f_{ax}hi[{i + 1}]/v_A{ax})")
+            if periodic:   # -(Love-Weber stress) of a periodic cell = the pair pressure component
+                out += _freeze(f"pT{ax}", f"c_pp[{i + 1}]")
+            else:
+                out += _freeze(f"pT{ax}", f"-0.5*(f_{ax}lo[{i + 1}]/v_A{ax}-f_{ax}hi[{i + 1}]/v_A{ax})")
             servo[i] = f"v_pT{ax}"
     if rate is None:
         # p = -tr(Love-Weber)/3 = (tr(P) V_box + sum wb) / (3 V), floored at 1 Pa (DEMCell.strain_rate)
-        out += _freeze("pP", "((c_pp[1]+c_pp[2]+c_pp[3])*v_vbox+c_wb[1]+c_wb[2]+c_wb[3])/(3*v_Lx*v_Ly*v_Lz)")
+        if periodic:
+            out += _freeze("pP", "(c_pp[1]+c_pp[2]+c_pp[3])/3")
+        else:
+            out += _freeze("pP", "((c_pp[1]+c_pp[2]+c_pp[3])*v_vbox+c_wb[1]+c_wb[2]+c_wb[3])/(3*v_Lx*v_Ly*v_Lz)")
         out += _freeze("prate", f"{g(inertial_target)}/({g(d_mean)}*sqrt({g(density)}/{_dmax('v_pP', '1.0')}))")
     else:
         out += _freeze("prate", g(rate))
@@ -297,31 +316,41 @@ def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean
     else:
         out += _freeze("pn", "0")
     # vel_max = min(max(10 rate max(L), 1e-4), 0.4 skin / (2 dt))
-    out += _freeze("pLm", _dmax("v_Lx", "v_Ly"))
-    out += _freeze("pLmax", _dmax("v_pLm", "v_Lz"))
+    Lx, Ly, Lz = ("lx", "ly", "lz") if periodic else ("v_Lx", "v_Ly", "v_Lz")
+    out += _freeze("pLm", _dmax(Lx, Ly))
+    out += _freeze("pLmax", _dmax("v_pLm", Lz))
     out += _freeze("pv1", _dmax("10.0*v_prate*v_pLmax", "0.0001"))
     out += _freeze("pvmax", _dmin("v_pv1", g(0.4 * skin / (2 * dt))))
     # thermo every max(min(thermo_every, n // 10 if n >= 10 else 1), 1)
     out += _freeze("pe1", _dmin(str(int(thermo_every)), "(v_pn>=10)*floor(v_pn/10)+(v_pn<10)"))
     out += _freeze("pev", _dmax("v_pe1", "1"))
-    # relaxation chunk max(min(chunk, max(n, 200)), 100)
+    # relaxation chunk max(min(chunk, floor(relax_fraction * max(n, 200))), 100)
     out += _freeze("pc1", _dmax("v_pn", "200"))
-    out += _freeze("pc2", _dmin(str(int(chunk)), "v_pc1"))
+    out += _freeze("pc1f", f"floor({g(relax_fraction)}*v_pc1)")
+    out += _freeze("pc2", _dmin(str(int(chunk)), "v_pc1f"))
     out += _freeze("pch", _dmax("v_pc2", "100"))
     out.append('print "MULTISCALE probe_params n = ${pn} rate = ${prate} vel_max = ${pvmax} every = ${pev} '
                'chunk = ${pch}' + "".join(f" target_{ax} = ${{pT{ax}}}" for i, ax in enumerate("xyz") if sc[i])
                + '"')
     params, out = "\n".join(out), [f'print "{FUSED_MARKER}"']
-    ctrl = servo_controllers(servo, kp, "v_pvmax")
+    if periodic:
+        ctrl = "\n".join(c for c in (periodic_servo(servo, kp, "v_pvmax"), _deform(servo)) if c)
+        conv = periodic_conv_cmd(servo, stress_tol=stress_tol, ufr_tol=ufr_tol, ke_tol=ke_tol)
+    else:
+        ctrl = servo_controllers(servo, kp, "v_pvmax")
+        conv = conv_cmd(servo, stress_tol=stress_tol, ufr_tol=ufr_tol, ke_tol=ke_tol)
     if ctrl:
         out.append(ctrl)
-    out.append(conv_cmd(servo, stress_tol=stress_tol, ufr_tol=ufr_tol, ke_tol=ke_tol))
+    out.append(conv)
     out.append("thermo ${pev}")
     if emax > 0:
         rates = [0.0 if sc[i] or deps[i] == 0.0 else f"({g(deps[i])}/(v_pn*{g(dt)}))" for i in range(3)]
-        start, stop = moves(WallPlan(lo=np.zeros(3), hi=np.zeros(3), servo=servo, rate=rates))
+        start, stop = (periodic_moves if periodic else moves)(
+            WallPlan(lo=np.zeros(3), hi=np.zeros(3), servo=servo, rate=rates))
         out += [start, "run ${pn}", stop]
-    out.append(converge(tag, "${pch}", relax_chunks, check_first=skip_if_converged and emax > 0))
+    check = skip_if_converged and emax > 0
+    out.append(periodic_converge(tag, "${pch}", relax_chunks, servo, check_first=check) if periodic
+               else converge(tag, "${pch}", relax_chunks, check_first=check))
     return params, "\n".join(out)
 
 
@@ -366,10 +395,195 @@ def write_restart_cmd(path: str) -> str:
     return f"write_restart {path}"
 
 
+# -- periodic orthogonal cell (DEMParams.boundary = "periodic") ---------------------------------
+#
+# No walls: the box itself is the cell. Every box length is driven by ONE ``fix deform`` (LIGGGHTS
+# allows only one): strain-controlled axes by ``trate`` (constant true = log strain rate, so
+# L = L0 exp(rate n dt) exactly), stress-controlled axes by ``variable``: the box length changes at
+# ``v = vel_max clamp(kp (P_ii - sigma) / sigma, -1, 1)`` with P_ii the pair pressure component
+# (= minus the Love-Weber stress of a periodic cell) and sigma the compressive target. ``fix deform``
+# takes the change of length since the start of the current run, so each run is preceded by
+# :func:`periodic_prerun`, which freezes the start lengths ``v_Lx0`` ...; the change is then
+# ``lx - Lx0 + v dt``. A pressure compute used every step needs the virial every step: ``fix pvir``
+# (ave/time every step) requests it.
+#
+# Remapping (``WallPlan.remap``): mechanical runs use ``remap v`` (:data:`PERIODIC_REMAP`): grains
+# are not moved by the box, they follow their images through the contacts, and a ghost across the
+# boundary carries its owner's velocity plus the box-length rate, so every contact's relative
+# velocity (hence the tangential spring increment, ``tangential history``) contains the imposed
+# deformation. ``remap x`` (affine remapping of positions, velocities untouched) leaves the affine part
+# of the relative motion out of the tangential springs: measured on 300 grains, q/p at 2 % axial
+# strain 0.72 instead of 0.90, the same at half the rate (docs/dem.md). The preparation (a packing
+# protocol, starting from a gas) uses ``remap x`` for a homogeneous compaction.
+
+#: (column name, thermo expression) of a periodic cell; names as in :data:`THERMO` where the
+#: quantity exists (box bounds in place of wall positions; no wall forces, no boundary term).
+PERIODIC_THERMO = [
+    ("step", "step"), ("atoms", "atoms"), ("ke", "c_ket"), ("erot", "c_erot"),
+    ("xlo", "xlo"), ("xhi", "xhi"), ("ylo", "ylo"), ("yhi", "yhi"), ("zlo", "zlo"), ("zhi", "zhi"),
+    ("pxx", "c_pp[1]"), ("pyy", "c_pp[2]"), ("pzz", "c_pp[3]"),
+    ("pxy", "c_pp[4]"), ("pxz", "c_pp[5]"), ("pyz", "c_pp[6]"),
+    ("ncontact2", "c_ncs"), ("fnet_mean", "c_fnm"), ("vol_box", "vol"),
+    ("ufr", "v_ufr"), ("ke_ratio", "v_ker"), ("conv", "v_conv"), ("cpu", "cpu"),
+]
+#: the thermo header LIGGGHTS prints for ``xlo`` (how :func:`parse_thermo` tells the two tables apart)
+_PERIODIC_HEADER_KEY = "Xlo"
+
+
+def periodic_servo(servo, kp, vel_max) -> str:
+    """Variables of the in-deck stress servo of a periodic cell (``servo[i]``, ``vel_max``: numbers
+    or deck expressions); empty when no axis is stress controlled. Defines ``v_c<ax>`` (box-length
+    rate, m/s; positive = expand when over-compressed) and ``v_d<ax>`` (change of length since the
+    run start, for ``fix deform ... variable``), plus ``fix pvir`` (virial every step)."""
+    out = []
+    for i, ax in enumerate("xyz"):
+        if servo[i] is not None:
+            k = i + 1
+            s = _num(servo[i])
+            out += [f"variable e{ax} equal {g(kp)}*(c_pp[{k}]-{s})/{s}",
+                    f"variable c{ax} equal {_num(vel_max)}*((v_e{ax}>1)-(v_e{ax}<-1)+(abs(v_e{ax})<=1)*v_e{ax})",
+                    f"variable d{ax} equal l{ax}-v_L{ax}0+v_c{ax}*dt"]
+    if out:
+        out.append("fix pvir all ave/time 1 1 1 c_pp[1] c_pp[2] c_pp[3]")
+    return "\n".join(out)
+
+
+def periodic_prerun(servo) -> str:
+    """Freeze the box lengths of the servo axes at the start of the next run (``v_L<ax>0``); must
+    precede every ``run`` while a ``fix deform ... variable`` is active. Empty without servo axes."""
+    out = []
+    for i, ax in enumerate("xyz"):
+        if servo[i] is not None:
+            out += _freeze(f"L{ax}0", f"l{ax}")
+    return "\n".join(out)
+
+
+def _deform(servo, rates=(0.0, 0.0, 0.0), remap: str = PERIODIC_REMAP) -> str:
+    """``fix box all deform``: trate on the strain axes with a non-zero rate, variable on the servo
+    axes, ``remap`` x or v; empty if no axis moves."""
+    args = []
+    for i, ax in enumerate("xyz"):
+        if servo[i] is not None:
+            args.append(f"{ax} variable v_d{ax} v_c{ax}")
+        elif isinstance(rates[i], str) or rates[i] != 0.0:
+            args.append(f"{ax} trate {rates[i] if isinstance(rates[i], str) else g(rates[i])}")
+    if remap not in ("x", "v"):
+        raise ValueError(f"periodic remap must be 'x' or 'v', got {remap!r}")
+    return f"fix box all deform 1 {' '.join(args)} remap {remap}" if args else ""
+
+
+def periodic_box(plan: "WallPlan") -> str:
+    """The box-control block of a periodic deck: the servo of the stress-controlled axes, active
+    (``fix box``) for the whole deck except during the motions of :func:`periodic_moves`."""
+    out = [periodic_servo(plan.servo, plan.kp, plan.vel_max), _deform(plan.servo, remap=plan.remap)]
+    return "\n".join(o for o in out if o)
+
+
+def periodic_moves(plan: "WallPlan") -> tuple[str, str]:
+    """(start, stop) of a motion of a periodic cell: ``fix box`` redefined with the strain rates of
+    ``plan.rate`` (numbers, or deck expressions, substituted once as ``${...}`` when the fix is
+    defined, since ``trate`` takes a constant) plus the servo axes; ``stop`` returns to the servo
+    alone. The start lengths are frozen in ``start``, so exactly one ``run`` may follow it."""
+    rates, pre = [], []
+    for i, ax in enumerate("xyz"):
+        r = plan.rate[i]
+        if plan.servo[i] is None and isinstance(r, str):
+            pre.append(f"variable r{ax}_ equal {r}")
+            r = f"${{r{ax}_}}"
+        rates.append(r)
+    moving = _deform(plan.servo, rates, plan.remap)
+    if not moving:
+        return "", ""
+    relax = _deform(plan.servo, remap=plan.remap)
+    start = (["unfix box"] if relax else []) + pre + [periodic_prerun(plan.servo), moving]
+    stop = ["unfix box"] + ([relax] if relax else [])
+    return "\n".join(s for s in start if s), "\n".join(stop)
+
+
+def periodic_conv_cmd(servo, *, stress_tol: float, ufr_tol: float, ke_tol: float) -> str:
+    """``variable conv`` of a periodic cell: ufr, KE ratio and every servo axis's pressure component
+    within ``stress_tol`` of its target."""
+    terms = [f"(v_ufr<{g(ufr_tol)})", f"(v_ker<{g(ke_tol)})"]
+    for i, ax in enumerate("xyz"):
+        if servo[i] is not None:
+            terms.append(f"(abs(c_pp[{i + 1}]/{_num(servo[i])}-1)<{g(stress_tol)})")
+    return "variable conv equal " + "*".join(terms)
+
+
+def periodic_measures(plan: "WallPlan", *, r_mean: float, E_star: float, stress_tol: float, ufr_tol: float,
+                      ke_tol: float, thermo_every: int) -> str:
+    """Computes and variables behind :data:`PERIODIC_THERMO` (as :func:`measures`, with the box volume
+    ``vol`` and no wall terms) and the convergence flag."""
+    out = [
+        "compute pp all pressure thermo_temp pair",
+        "compute erot all erotate/sphere",
+        "compute ket all ke",
+        "compute cn all contact/atom",
+        "compute ncs all reduce sum c_cn",
+        "variable fnet atom sqrt(fx*fx+fy*fy+fz*fz)",
+        "compute fnm all reduce ave v_fnet",
+        f"variable fc equal (c_pp[1]+c_pp[2]+c_pp[3])*vol/(c_ncs*{g(r_mean)}+1e-300)",
+        "variable ufr equal c_fnm/(v_fc+1e-300)",
+        f"variable eel equal 0.2*c_ncs*v_fc*(3*v_fc/(4*{g(E_star)}*sqrt(0.5*{g(r_mean)})))^(2.0/3.0)",
+        "variable ker equal (c_ket+c_erot)/(v_eel+1e-300)",
+        periodic_conv_cmd(plan.servo, stress_tol=stress_tol, ufr_tol=ufr_tol, ke_tol=ke_tol),
+        "thermo_style custom " + " ".join(e for _, e in PERIODIC_THERMO),
+        "thermo_modify lost error norm no format float %.15g",
+        f"thermo {int(thermo_every)}",
+    ]
+    return "\n".join(out)
+
+
+def periodic_converge(tag: str, chunk, max_chunks: int, servo, check_first: bool = False) -> str:
+    """:func:`converge` for a periodic cell: the start lengths of the servo axes are frozen before
+    every chunk (``liggghts_templates/periodic_converge.in``)."""
+    pre = periodic_prerun(servo)
+    if not pre:
+        return converge(tag, chunk, max_chunks, check_first)
+    text = render(template("periodic_converge.in"), tag=tag, prerun=pre,
+                  chunk=chunk if isinstance(chunk, str) else int(chunk), max_chunks=int(max_chunks))
+    if check_first:
+        text = (f"# already in equilibrium after the motion: no relaxation\n"
+                f'if              "${{conv}} == 1" then "jump SELF done{tag}"\n' + text)
+    return text
+
+
+def periodic_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,
+                  box_block: str, measures_block: str, run_block: str, rolling_model: str = "epsd") -> str:
+    """A periodic-cell deck from ``liggghts_templates/periodic_cell.in``."""
+    if rolling_model not in ROLLING_MODELS:
+        raise ValueError(f"rolling_model must be one of {ROLLING_MODELS}, got {rolling_model!r}")
+    return render(template("periodic_cell.in"), title=title, start=start, skin=g(skin), materials=materials_block,
+                  dt=g(dt), box=box_block, measures=measures_block, run=run_block, rolling=rolling_model)
+
+
+def contact_dump(path: str) -> str:
+    """Dump every grain-grain contact of the current state to ``path`` (``run 0``): columns
+    ``x1 y1 z1 x2 y2 z2 id1 id2 periodic fx fy fz`` (force on grain 1 from grain 2, N), full precision."""
+    fmt = " ".join(["%.17g"] * 12)
+    return "\n".join([
+        "compute cgl all pair/gran/local pos id force",
+        f"dump cgd all local 1 {path} c_cgl[1] c_cgl[2] c_cgl[3] c_cgl[4] c_cgl[5] c_cgl[6] c_cgl[7] "
+        "c_cgl[8] c_cgl[9] c_cgl[10] c_cgl[11] c_cgl[12]",
+        f'dump_modify cgd format "{fmt}"',
+        "run 0",
+        "undump cgd",
+    ])
+
+
+def parse_contacts(path) -> np.ndarray:
+    """The (n, 12) rows of a :func:`contact_dump` file (last snapshot)."""
+    lines = Path(path).read_text().splitlines()
+    k = max(i for i, ln in enumerate(lines) if ln.startswith("ITEM: ENTRIES"))
+    rows = [[float(v) for v in ln.split()] for ln in lines[k + 1:] if ln.strip()]
+    return np.array(rows, float).reshape(-1, 12)
+
+
 # -- parsing ---------------------------------------------------------------------------------------
 
 def parse_thermo(log_text: str) -> dict[str, np.ndarray]:
-    """All thermo rows of a log (every ``run``), duplicate step rows dropped, as float columns."""
+    """All thermo rows of a log (every ``run``), duplicate step rows dropped, as float columns
+    (:data:`THERMO`, or :data:`PERIODIC_THERMO` for a periodic cell's table, told by its header)."""
     names = [n for n, _ in THERMO]
     rows, seen = [], set()
     in_table = False
@@ -377,6 +591,8 @@ def parse_thermo(log_text: str) -> dict[str, np.ndarray]:
         s = line.split()
         if s[:1] == ["Step"]:
             in_table = True
+            if _PERIODIC_HEADER_KEY in s:   # a periodic cell's table (PERIODIC_THERMO)
+                names = [n for n, _ in PERIODIC_THERMO]
             continue
         if in_table:
             if line.startswith("Loop time") or len(s) != len(names):

@@ -158,3 +158,56 @@ def rayleigh_time(r_min: float, density: float, E: float, nu: float) -> float:
 
 def solid_fraction(radii, L) -> float:
     return float((4.0 / 3.0) * np.pi * np.sum(np.asarray(radii) ** 3) / np.prod(L))
+
+
+#: :func:`servo_chatter` index above which a stress-controlled axis is taken to chatter (with drift < 0.5).
+#: A plate in the limit cycle moves at +-vel_max, which needs a saturated command, so a chattering axis has
+#: an index >= 1; a plate following a probe needs at most the lateral rate of a dilating cell, ~1.25 x the
+#: axial rate for beta = 1, i.e. ~0.125 of ``vel_max = 10 rate L``. 0.5 sits between (2x and 4x away).
+#: Measured by the sweep of ``benchmarks/stability_suite.py`` (300 grains, 100 kPa, -1e-3 probe, x and y
+#: servo-controlled): 0.0048-0.048 without chatter (0.010 at the defaults kp = 10 and the driver's
+#: vel_max), 1.11-37.5 in the limit cycle; the onset is set by kp * vel_max: none at 2x the defaults,
+#: chatter at 3x (docs/stability.md).
+SERVO_CHATTER_LIMIT = 0.5
+
+
+def servo_chatter(rel_error, length, time, vel_max: float, kp: float) -> dict:
+    """Chatter index of one stress-controlled axis from its thermo rows (pure numpy).
+
+    ``rel_error`` (n,): relative stress error ``sigma_wall / sigma_target - 1`` of the axis per row
+    (dimensionless; either sign convention, it is squared); ``length`` (n,) [m]: the cell length along the
+    axis, ``hi - lo`` (with walls only the hi wall moves; a periodic box changes its length), whose rate
+    the servo sets; ``time`` (n,) [s]; ``vel_max`` [m/s] and ``kp`` the controller's cap and gain
+    (:func:`multiscale.dem.deck.servo_controllers`: ``v = vel_max clamp(kp e, -1, 1)``). Row 0 is skipped
+    (the controller is off on the first step of a run and the first row's mesh force is not measured).
+
+    An over-tuned controller does not diverge: it locks into a period-2 limit cycle, the wall moving by
+    ``+-vel_max dt`` on alternate steps and the stress error alternating between ``+-a`` with
+    ``a ~ k_wall vel_max dt / F`` (seen step by step in LIGGGHTS 3.8.0). Rows are printed every N steps,
+    so the cycle is aliased (a constant ``+a`` or ``-a`` for even N), but its amplitude survives as the RMS
+    error. Returns:
+
+    * ``index`` = ``kp * RMS(e)``: the RMS demand of the controller in units of full speed; below 1 the
+      controller is linear, above 1 it is saturated; the chatter limit is :data:`SERVO_CHATTER_LIMIT`;
+    * ``drift`` = net length change over rows 1..n divided by ``vel_max`` times the elapsed time: near
+      1 for a servo that is saturated because it lags behind (a real demand, not chatter), near 0 for the
+      limit cycle, whose alternating steps cancel (whatever the row interval);
+    * ``chatter`` = ``index > limit and drift < 0.5``; ``amplitude`` = RMS(e).
+
+    Why the limit holds beyond the calibration: in the cycle the wall moves at +-vel_max, which needs a
+    saturated command, ``kp |e| >= 1``, so a chattering axis has ``index >= 1`` whatever the cell, the
+    pressure or the contact stiffness; an axis that follows a probe's lateral strain needs ``|v| <~ 0.125
+    vel_max`` (lateral rate ~1.25 x the axial rate for beta = 1, ``vel_max = 10 rate L``), an index below
+    ~0.125.
+    """
+    e = np.asarray(rel_error, float)[1:]
+    x = np.asarray(length, float)
+    t = np.asarray(time, float)
+    if len(e) == 0:
+        return {"index": 0.0, "amplitude": 0.0, "drift": 0.0, "chatter": False}
+    amp = float(np.sqrt(np.mean(e * e)))
+    span = t[-1] - t[1] if len(t) > 2 else 0.0
+    drift = float(abs(x[-1] - x[1]) / (span * vel_max)) if span > 0 and vel_max > 0 else 0.0
+    index = float(kp) * amp
+    return {"index": index, "amplitude": amp, "drift": drift,
+            "chatter": bool(index > SERVO_CHATTER_LIMIT and drift < 0.5)}

@@ -40,11 +40,16 @@ class DEMParams:
     chunk: int = 2000              # steps between convergence checks
     max_chunks: int = 100          # convergence checks before giving up (-> DEMError)
     relax_chunks: int = 25         # max chunks for relaxation after a probe/advance
-    advance_skip_relax: bool = False  # advance: no relaxation if already in equilibrium after the motion
-    probe_skip_relax: bool = False   # probe: the same (changes the measured increment: off by default)
+    relax_fraction: float = 1.0    # relaxation chunk after a motion: this x its step count (>= 200), in [100, chunk]
+    # after a motion, relax only if the equilibrium checks fail (a continuous path, like the DNS; see
+    # docs/dem.md for the measured effect); False: always relax at least one chunk
+    advance_skip_relax: bool = True
+    probe_skip_relax: bool = True
     thermo_every: int = 200        # thermo rows during a motion
     timeout: float = 3600.0        # s, per LIGGGHTS run
     binary: str = "liggghts"
+    # cell boundary: "walls" (six rigid plane walls) or "periodic" (periodic orthogonal box, fix deform)
+    boundary: str = "walls"
 
     @property
     def d_mean(self) -> float:
@@ -71,6 +76,8 @@ class DEMParams:
                 setattr(p, f.name, t.boolean(f.name))
             elif f.type in ("int", int):
                 setattr(p, f.name, t.integer(f.name, lo=1))
+            elif f.name == "boundary":
+                setattr(p, f.name, t.string(f.name, choices=("walls", "periodic")))
             elif f.name == "rolling_model":
                 setattr(p, f.name, t.string(f.name, choices=("epsd", "epsd2", "cdt")))
             elif f.type in ("str", str):
@@ -79,6 +86,10 @@ class DEMParams:
                 setattr(p, f.name, t.number(f.name, lo=0.0, hi=0.49))
             elif f.name in ("mu", "mu_prep", "rolling", "rolling_damping", "target_solid_fraction"):
                 setattr(p, f.name, t.number(f.name, nonnegative=True))
+            elif f.name == "inertial_target":   # quasi-static limit I <= 1e-3 (DEMCell refuses faster motions)
+                setattr(p, f.name, t.number(f.name, positive=True, check=lambda v: None if v <= 1.0e-3 else (
+                    f"must be <= 1e-3 (above it the cell is not quasi-static and every motion is refused), "
+                    f"got {v!r}; the default is 2.5e-4")))
             elif f.name == "restitution":
                 setattr(p, f.name, t.number(f.name, lo=0.01, hi=1.0))
             else:

@@ -13,6 +13,13 @@ Per step: the global stress ratio -I2/I1 of the boundary-averaged stress (``sigm
 (``(u_x(W, h) - u_x(0, h))/W``, tension positive, from the nodal displacements along the faces), and the
 minimum normalised determinant of the acoustic tensor of the continuum tangent (H = 0) at one Gauss point
 inside the band (``multiscale.localization``).
+
+Control (``Loading.control``): ``"displacement"`` prescribes the top displacement throughout; past the
+snap-back of the band mechanism (3.6 % with the shipped tables, docs/shear_band.md) no equilibrium exists
+for a larger top displacement and the run stops at the last converged step. ``"band_slip"`` then continues
+by indirect displacement control (:mod:`multiscale.fem.path_following`) on the slip across the band
+(:func:`band_slip_functional`, [m]), the top displacement becoming an unknown, until the nominal axial
+strain reaches its final value. The tables' clock is the largest nominal axial strain reached.
 """
 from __future__ import annotations
 
@@ -40,6 +47,10 @@ class Loading:
     steps: int = 70
     platens: str = "rough"            # rough | smooth
     top_sliding: bool = True          # u_x of the top edge free (the upper platen translates)
+    #: "displacement": the top displacement is prescribed throughout (the run stops where no equilibrium
+    #: is found); "band_slip": where displacement control fails, continue by indirect displacement control
+    #: on the slip across the band (multiscale.fem.path_following), the top displacement becoming an unknown
+    control: str = "displacement"
 
 
 @dataclass
@@ -95,7 +106,8 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
     for tag, law in laws.items():
         regions.append(Region({1: "band", 0: "outside"}.get(tag, f"tag{tag}"),
                               np.nonzero(own == tag)[0].astype(np.int64), model, law))
-    u_top = History(times=[0.0, 1.0], values=[0.0, -loading.axial_strain * height])
+    # linear in t, also beyond t = 1: a path-following iterate may pass the end of the history
+    u_top = History(times=[0.0, 2.0], values=[0.0, -2.0 * loading.axial_strain * height])
     dirichlet = [Dirichlet("ymax", 1, u_top)]
     if not loading.top_sliding:
         dirichlet.append(Dirichlet("ymax", 0))
@@ -127,7 +139,7 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
 
     rows = {k: [] for k in ("step", "t", "axial_strain", "sig_yy", "sig_zz", "stress_ratio", "lvdt_lower",
                             "lvdt_upper", "det_probe", "det_min_all", "det_probe_table_H", "H_table", "plastic_probe", "plastic_points",
-                            "newton_iterations")}
+                            "newton_iterations", "control", "band_slip")}
     band_normal = []
 
     def localization(trial):
@@ -145,11 +157,12 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
 
     def table_hardening():
         """H = pressure * d eta / d gamma_p at the probe over the step: the modulus implied by the parameter
-        law (positive while the tables raise the friction, negative once they lower it)."""
+        law (positive while the tables raise the friction, negative once they lower it). 0 for a DEM-backed
+        law: calling it here would run (and commit) its cells a second time."""
         i = k_probe
         t, c = q.trial, q.committed
         dg = t["gamma_p"][i] - c["gamma_p"][i]
-        if not q.plastic[i] or dg <= 1e-14:
+        if not q.plastic[i] or dg <= 1e-14 or getattr(probe_law, "is_dem", False):
             return 0.0
         f_new, _ = probe_law.update(t["strain"][i:i + 1], t["stress"][i:i + 1], t["gamma_p"][i:i + 1],
                                     c["friction"][i:i + 1], c["dilatancy"][i:i + 1])
@@ -163,7 +176,12 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
                               q.committed["dilatancy"][i:i + 1], H=H, plastic=q.plastic[i:i + 1])
         return float(min_det(C, model.elastic, dim=2)[0][0]), H
 
+    slip = band_slip_functional(pb, tags, width) if loading.control == "band_slip" else None
+    mode = {"control": 0}
+
     def record(step, t, iters, det, det_h=(1.0, 0.0)):
+        rows["control"].append(mode["control"])
+        rows["band_slip"].append(slip.value() if slip is not None else float("nan"))
         F = pb.boundary_forces()["ymax"]
         sig_yy = F[1] / width
         sig_zz = float(q.average("stress")[2])
@@ -192,7 +210,9 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
         # the acoustic tensor of the converged state with the parameters in force during the step,
         # before the semi-implicit update changes them; the tables then see the step's nominal strain
         pending["det"] = localization(trial=True)
-        clock[0] = loading.axial_strain * pb.t
+        # the tables' abscissa: the largest nominal axial strain reached (equal to the current one under
+        # displacement control; held while a controlled step moves the top back, i.e. during a snap-back)
+        clock[0] = max(clock[0], loading.axial_strain * pb.t)
         pending["det_h"] = localization_table_h()
         orig_commit(hook)
 
@@ -212,14 +232,32 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
     t0 = time.perf_counter()
     stepper.newton_solver = newton_line_search
     from ..errors import ConvergenceError
-    stopped = None
+    if loading.control not in CONTROLS:
+        raise ValueError(f"control must be one of {CONTROLS}, got {loading.control!r}")
+    if slip is not None:
+        # fail fast under displacement control (3 cut-backs) before switching to the slip control
+        stepper.opts.dt_min = 0.99 * stepper.opts.dt * stepper.opts.cutback ** 3
+    stopped = switched = None
+    follower = None
     try:
         for k in range(loading.steps):
             stepper.advance((k + 1) / loading.steps)
     except ConvergenceError as e:
-        if not stop_on_failure:
+        if slip is None and not stop_on_failure:
             raise
         stopped = str(e)
+    if slip is not None and stopped is not None:
+        switched = {"axial_strain": float(loading.axial_strain * pb.t), "reason": stopped}
+        stopped = None
+        mode["control"] = 1
+        if log:
+            log(f"  displacement control failed at {100 * loading.axial_strain * pb.t:.2f} %: band-slip control")
+        try:
+            follower = follow_band_slip(pb, slip, loading, rows, on_step, log)
+        except ConvergenceError as e:
+            if not stop_on_failure:
+                raise
+            stopped = str(e)
     wall = time.perf_counter() - t0
     cols = {k: np.asarray(v) for k, v in rows.items()}
     nb = np.asarray(band_normal)
@@ -231,7 +269,12 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
         "cells": compat.num_global_cells(mesh), "gauss_points": q.comm.allreduce(q.n),
         "probe_point": [float(v) for v in xyz[k_probe]] if k_probe >= 0 else None,
         "lvdt_heights": [float(h) for h in lvdt_heights],
-        "steps": stepper.step, "cutbacks": stepper.cutbacks, "newton_iterations": stepper.iterations,
+        "steps": len(rows["step"]) - 1, "cutbacks": stepper.cutbacks, "newton_iterations": stepper.iterations,
+        "control": loading.control, "switched_to_band_slip": switched,
+        "controlled_steps": follower.step if follower else 0,
+        "controlled_iterations": follower.iterations if follower else 0,
+        "controlled_cutbacks": follower.cutbacks if follower else 0,
+        "max_axial_strain": float(np.max(np.asarray(rows["axial_strain"]))),
         "wall_time_s": wall, "stopped": stopped,
         "final_axial_strain": float(cols["axial_strain"][-1]),
         "critical_band_angle_deg_last_step": float(_band_angle(cols["band_normal_angle_deg"][-1])),
@@ -245,6 +288,91 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
     eps_s_cell = q.cell_average(inv.deviatoric_strain(q.committed["strain"]))
     fields = {"eps_s_cell": eps_s_cell, "points": xyz}
     return CaseResult(cols, info, pb, fields)
+
+
+CONTROLS = ("displacement", "band_slip")
+
+
+def band_slip_functional(pb, tags, width, tol=1e-9):
+    """Slip across the band as a :class:`multiscale.fem.path_following.DisplacementFunctional` [m]:
+    the mean over the two lateral faces of ``(u(lower edge) - u(upper edge)) . t``, the relative
+    displacement of the band's lower edge node with respect to its upper edge node at ``x = 0`` and
+    ``x = width`` along the band direction ``t`` (unit, from the lower edge's end points). Positive when
+    the upper block slides down along a band rising to the right. The band is the set of cells tagged 1."""
+    from ..fem import compat
+    from ..fem.path_following import DisplacementFunctional
+    V = pb.V
+    nloc = compat.num_owned_cells(pb.mesh)
+    band_cells = np.nonzero(np.asarray(tags[:nloc]) == 1)[0]
+    X = V.tabulate_dof_coordinates()
+    nodes = np.unique(np.concatenate([V.dofmap.cell_dofs(int(c)) for c in band_cells])) if band_cells.size \
+        else np.zeros(0, int)
+    P = X[nodes, :2] if nodes.size else np.zeros((0, 2))
+    ends = {}
+    for x in (0.0, float(width)):
+        on = P[np.abs(P[:, 0] - x) <= tol * width] if P.size else np.zeros((0, 2))
+        ys = pb.comm.allgather(on[:, 1])
+        y = np.concatenate(ys)
+        if y.size < 2:
+            raise ValueError("band-slip control needs a band (cells tagged 1) crossing both lateral faces "
+                             f"x = 0 and x = {width}; found {y.size} band nodes on the face x = {x}")
+        ends[x] = (y.min(), y.max())
+    t = np.array([width, ends[width][0] - ends[0.0][0]])
+    t /= np.linalg.norm(t)
+    terms = []
+    for x, (lo, hi) in ends.items():
+        for comp in (0, 1):
+            terms += [((x, lo), comp, 0.5 * t[comp]), ((x, hi), comp, -0.5 * t[comp])]
+    return DisplacementFunctional.at_points(pb, terms, label="band slip")
+
+
+def follow_band_slip(pb, slip, loading, rows, on_step, log=None):
+    """Continue a run whose displacement control failed by indirect displacement control on ``slip``
+    (:class:`multiscale.fem.path_following.PathFollower`) until the nominal load factor reaches 1 (the
+    prescribed final axial strain). The first slip increment is the slip of the last converged prescribed
+    step; a step may change the load factor by at most 1/steps (the output resolution of the prescribed
+    run); the last one ends within 1e-3/steps of t = 1. Returns the follower (its step, iteration and cut-back
+    counts)."""
+    from ..errors import ConvergenceError
+    from ..fem.newton import NewtonOptions
+    from ..fem.path_following import PathFollower, PathOptions
+    s = np.asarray(rows["band_slip"], float)
+    inc0 = float(s[-1] - s[-2]) if s.size >= 2 else 0.0
+    if not inc0 > 0.0:
+        inc0 = 1e-3 * max(abs(float(s[-1])), 1e-9)
+    opts = PathOptions(increment=0.5 * inc0, min_increment=1e-4 * inc0, max_increment=50.0 * inc0,
+                       max_dt=1.0 / loading.steps, end_tolerance=1e-3 / loading.steps)
+    first = int(rows["step"][-1])
+    fol = PathFollower(pb, slip, opts, NewtonOptions(max_iterations=40), log=None,
+                       on_step=lambda step, t, res: on_step(first + step, t, res),
+                       finish_solver=newton_line_search)
+    max_steps = 50 * loading.steps
+    while pb.t < 1.0 - opts.end_tolerance:
+        if fol.step >= max_steps:
+            raise ConvergenceError(f"band-slip control: {max_steps} controlled steps did not reach the final "
+                                   f"axial strain (at {100 * loading.axial_strain * pb.t:.3f} %); the slip grows "
+                                   "without the top moving down: raise [loading] steps or check the set-up")
+        fol.advance(1.0)
+    return fol
+
+
+def compare_curves(ref: dict, other: dict) -> dict:
+    """Max over ``ref``'s points of ``|r_other - r_ref| / r_ref`` (``stress_ratio``) over the common range,
+    ``other`` interpolated linearly. Along ``band_slip`` when both runs have it strictly increasing (a
+    path-following run: the axial strain is not monotone across a snap-back), else along ``axial_strain``
+    (which must then increase strictly)."""
+    for key in ("band_slip", "axial_strain"):
+        a, b = np.asarray(ref[key], float), np.asarray(other[key], float)
+        if a.size > 1 and b.size > 1 and np.all(np.isfinite(a)) and np.all(np.isfinite(b)) \
+                and np.all(np.diff(a) > 0) and np.all(np.diff(b) > 0):
+            amax = min(a[-1], b[-1])
+            m = a <= amax + 1e-12 * abs(amax)
+            o = np.interp(a[m], b, other["stress_ratio"])
+            r = np.asarray(ref["stress_ratio"], float)[m]
+            return {"max_relative_difference": float(np.max(np.abs(o - r) / np.abs(r))), "compared_along": key,
+                    "compared_up_to": float(amax),
+                    "compared_up_to_axial_strain": float(np.max(np.asarray(ref["axial_strain"])[m]))}
+    raise ValueError("compare_curves: neither band_slip nor axial_strain increases strictly in both runs")
 
 
 ELASTIC_FALLBACK = {"after": 15, "max_iterations": 120, "used": 0}

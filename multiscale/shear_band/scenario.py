@@ -8,8 +8,12 @@
     [imperfection] meshes = [[nx, ny], ...], box = [[x0, y0], [x1, y1]], weak_factor (psi multiplier)
     [material]   E [Pa], nu, critical_friction (eta_cv)
     [tables]     inside, outside (CSV: axial_strain, dilatancy_deg), measure = "global_axial" | "gamma_p"
+    [dem]        instead of the tables (mode band): the band's material from DEM cells, one per band element,
+                 one shared cell outside (multiscale.shear_band.dem_source); [tables] given beside [dem] is
+                 run on the same meshes as the reference curve of the comparison plot
     [loading]    sigma_axial, sigma_lateral [Pa, tension positive], axial_strain (compression positive),
-                 steps, platens = "rough" | "smooth", top_sliding = true
+                 steps, platens = "rough" | "smooth", top_sliding = true,
+                 control = "displacement" | "band_slip" (path following past a snap-back, see run.py)
     [output]     xdmf = true, png = true
 """
 from __future__ import annotations
@@ -24,7 +28,7 @@ from ..errors import ScenarioError
 from ..output import write_csv, write_summary
 from ..scenario import Table
 from .mesh import BandGeometry, band_mesh, rectangle_mesh
-from .run import Loading, run_case
+from .run import CONTROLS, Loading, compare_curves, run_case
 from .tables import MEASURES, DilatancyTable, read_table
 
 
@@ -54,11 +58,15 @@ def _read(root: Table):
     nu = mat.number("nu", 0.2, lo=0.0, hi=0.499)
     crit = mat.number("critical_friction", 1.15, positive=True)
     mat.finish()
-    tb = root.table("tables")
-    inside = read_table(tb.path_value("inside", base))
-    outside = read_table(tb.path_value("outside", base))
-    measure = tb.string("measure", "global_axial", choices=MEASURES)
-    tb.finish()
+    has_dem = root.has("dem")
+    tb = root.table("tables", None if has_dem else ...)
+    inside = outside = None
+    measure = "global_axial"
+    if tb is not None:
+        inside = read_table(tb.path_value("inside", base))
+        outside = read_table(tb.path_value("outside", base))
+        measure = tb.string("measure", "global_axial", choices=MEASURES)
+        tb.finish()
     ld = root.table("loading")
     sa = ld.number("sigma_axial", -210e3)
     sl = ld.number("sigma_lateral", -105e3)
@@ -68,7 +76,8 @@ def _read(root: Table):
                    axial_strain=ld.number("axial_strain", 0.07, positive=True, hi=0.5),
                    steps=ld.integer("steps", 70, lo=1),
                    platens=ld.string("platens", "rough", choices=("rough", "smooth")),
-                   top_sliding=ld.boolean("top_sliding", True))
+                   top_sliding=ld.boolean("top_sliding", True),
+                   control=ld.string("control", "displacement", choices=CONTROLS))
     ld.finish()
     imp = None
     if mode == "imperfection":
@@ -82,13 +91,29 @@ def _read(root: Table):
             raise it.error("box", "must be [[x0, y0], [x1, y1]]")
         imp = {"meshes": meshes, "box": box, "weak_factor": it.number("weak_factor", 0.8, positive=True)}
         it.finish()
+    dem = None
+    if has_dem:
+        if mode != "band":
+            raise root.error("dem", "DEM cells are supported in mode = \"band\" only (the imperfection mode "
+                                    "softens against gamma_p tables)")
+        from .dem_source import DEMSource
+        dem = DEMSource.from_table(root.table("dem"), base, sl)
     oo = root.table("output", None)
     xdmf = png = True
     if oo is not None:
         xdmf, png = oo.boolean("xdmf", True), oo.boolean("png", True)
         oo.finish()
     root.finish()
-    return mode, geom, refs, (E, nu, crit), inside, outside, measure, load, imp, xdmf, png
+    return mode, geom, refs, (E, nu, crit), inside, outside, measure, load, imp, xdmf, png, dem
+
+
+HISTORY_COMMENTS = [
+    "shear_band: SI, tension positive; axial_strain nominal (-u_top/H, compression positive)",
+    "stress_ratio = -I2/I1 of the global stress (sig_yy = F_y(top)/W, sig_xx = sigma_lateral, "
+    "sig_zz volume average); lvdt_* = (u_x(W,h) - u_x(0,h))/W at the lower/upper LVDT heights",
+    "det_probe = min over band normals of det A(n)/det A_el (continuum tangent, H = 0) at the probe "
+    "Gauss point (inside the band); det_min_all = the minimum over all Gauss points; "
+    "det_probe_table_H the same with H = H_table = pressure * d eta/d gamma_p over the step [Pa]"]
 
 
 def _laws(inside, outside, crit, measure, clock, factor_in=1.0):
@@ -102,11 +127,18 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
         raise ScenarioError("kind shear_band: --resume is not supported (the runs take seconds; rerun)")
     if MPI.COMM_WORLD.size > 1:
         raise ScenarioError("kind shear_band runs serially (the meshes have 20-1000 cells)")
-    mode, geom, refs, (E, nu, crit), inside, outside, measure, load, imp, xdmf, png = _read(root)
+    mode, geom, refs, (E, nu, crit), inside, outside, measure, load, imp, xdmf, png, dem = _read(root)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     comm = MPI.COMM_WORLD
+    if dem is not None:
+        from .dem_scenario import run_dem
+        tables = None
+        if inside is not None:
+            def tables(clock):
+                return _laws(inside, outside, crit, measure, clock)
+        return run_dem(out, geom, refs, (E, nu, crit), dem, load, tables, xdmf=xdmf, png=png, t0=t0)
     runs = {}
     if mode == "band":
         for r in refs:
@@ -126,35 +158,23 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
             runs[f"{nx}x{ny}"] = res
     names = list(runs)
     for n, res in runs.items():
-        write_csv(out / f"history_{n}.csv", res.columns, [
-            "shear_band: SI, tension positive; axial_strain nominal (-u_top/H, compression positive)",
-            "stress_ratio = -I2/I1 of the global stress (sig_yy = F_y(top)/W, sig_xx = sigma_lateral, "
-            "sig_zz volume average); lvdt_* = (u_x(W,h) - u_x(0,h))/W at the lower/upper LVDT heights",
-            "det_probe = min over band normals of det A(n)/det A_el (continuum tangent, H = 0) at the probe "
-            "Gauss point (inside the band); det_min_all = the minimum over all Gauss points; "
-            "det_probe_table_H the same with H = H_table = pressure * d eta/d gamma_p over the step [Pa]"])
+        write_csv(out / f"history_{n}.csv", res.columns, HISTORY_COMMENTS)
     summary = {"kind": "shear_band", "mode": mode, "runs": {n: r.info for n, r in runs.items()},
                "illustrative_tables": True, "table_measure": measure}
     # common-range comparison of the global load curves
     ref = runs[names[0]].columns
     diffs = {}
     for n in names[1:]:
-        c = runs[n].columns
-        amax = min(ref["axial_strain"][-1], c["axial_strain"][-1])
-        m = ref["axial_strain"] <= amax + 1e-12
-        other = np.interp(ref["axial_strain"][m], c["axial_strain"], c["stress_ratio"])
-        diffs[n] = {"max_relative_difference": float(np.max(np.abs(other - ref["stress_ratio"][m])
-                                                            / np.abs(ref["stress_ratio"][m]))),
-                    "compared_up_to_axial_strain": float(amax)}
+        diffs[n] = compare_curves(ref, runs[n].columns)     # along the band slip past a snap-back
     first = runs[names[0]].info
     summary["peak_stress_ratio"] = first["peak_stress_ratio"]
-    # onset: first step where the min determinant at the band Gauss point is <= 0, for the continuum tangent
-    # with the hardening modulus implied by the tables (the parameter evolution); the frozen-parameter
-    # (H = 0) tangent is reported alongside, with a linear extrapolation when the run stops before it hits 0
-    summary["localization_onset_axial_strain"] = first["localization_onset_axial_strain_table_H"]
+    # onset: first step where the min determinant at the band Gauss point is <= 0 for the frozen-parameter
+    # (H = 0) continuum tangent, the tangent of the problem solved (docs/shear_band.md); the one with the
+    # hardening modulus implied by the tables is reported alongside (None/extrapolated if never reached)
+    summary["localization_onset_axial_strain"] = first["localization_onset_axial_strain"]
     summary["localization_onset_definition"] = ("first step with min_n det A(n)/det A_el <= 0 at the band Gauss "
-                                                "point, continuum tangent with H = pressure * d eta/d gamma_p "
-                                                "implied by the tables over the step")
+                                                "point, continuum tangent with H = 0 (parameters frozen in the step)")
+    summary["localization_onset_axial_strain_table_H"] = first["localization_onset_axial_strain_table_H"]
     summary["localization_onset_axial_strain_H0"] = first["localization_onset_axial_strain"]
     summary["localization_onset_axial_strain_H0_extrapolated"] = _extrapolated_onset(runs[names[0]].columns)
     summary["critical_band_angle_deg_last_step"] = first["critical_band_angle_deg_last_step"]

@@ -1,0 +1,335 @@
+"""Path following by indirect displacement control: the load factor becomes an unknown.
+
+Under displacement (or load) control the pseudo-time ``t`` of a :class:`~multiscale.fem.problem.MechanicsProblem`
+is prescribed and the step's equilibrium ``R(u, t) = 0`` is solved for ``u``. Past a limit point of ``t`` along
+the equilibrium path (a snap-back: the structure needs the prescribed displacement to *decrease* while it keeps
+deforming, e.g. a strength drop in a thin band between long elastic blocks) no equilibrium exists for the next
+``t`` at any step size. Indirect displacement control (de Borst 1987) prescribes instead a quantity that grows
+monotonically along the path, a linear functional of the displacement
+
+    phi(u) = sum_i w_i u_i        (a relative displacement: crack opening, slip across a band, ...)
+
+and solves ``R(u, t) = 0``, ``phi(u) = phi_target`` for ``(u, t)``. Newton on the bordered system, per iteration
+(two solves with the same consistent tangent ``J``):
+
+    J da = -R,    J db = -q,    q = dR/dt (u_free fixed),
+    dt = (phi_target - phi(u) - w . da) / (w . db),    u += da + dt db,    t += dt.
+
+``q`` holds the loads' rate: on free rows ``K_fD g' - F_ext'`` (the prescribed displacements ``g(t)`` moving the
+constrained dofs, through the unconstrained stiffness; traction/body-force rates), on constrained rows ``-g'``;
+it is formed exactly for loads linear in ``t`` (one-sided difference quotient otherwise) with dolfinx's
+``apply_lifting``. Convergence: ``|R_free| <= max(rtol |R|_ref, atol + ftol |F|)`` (as
+:func:`multiscale.fem.newton.newton_step`; ``|R|_ref`` the largest free residual of the step's iterations, at
+least ``|q_free| |dt_step|``, the out-of-balance of the load increment; the floor is ``ROUNDOFF_FACTOR`` times
+``ftol |F|``) and ``|phi(u) - phi_target|`` at round-off. A backtracking line search on ``|R_free|`` (as ``newton_line_search`` of the shear-band driver)
+stops cycling between elastic and plastic states.
+
+SI units; the functional's weights are dimensionless (``phi`` in m when the weights are O(1)).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import dolfinx.fem.petsc  # noqa: F401  (fem.petsc)
+import numpy as np
+from dolfinx import fem
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import compat
+from .newton import NewtonOptions, NewtonResult
+from .problem import MechanicsProblem
+
+
+#: the bordered solve (two solutions combined with the load-factor correction) stagnates slightly above the
+#: round-off floor ``ftol |F|`` of a plain Newton step (measured: 1.1-1.3e-13 |F| on the shear-band specimen);
+#: its floor is this factor times ``ftol |F|``
+ROUNDOFF_FACTOR = 10.0
+
+
+class DisplacementFunctional:
+    """``phi(u) = sum w_i u[dof_i]`` over owned dofs of ``V`` (flat indices into ``u.x.array``), summed over
+    MPI ranks. Build it with :meth:`at_points`."""
+
+    def __init__(self, problem: MechanicsProblem, dofs: np.ndarray, weights: np.ndarray, label: str = "phi"):
+        self.problem = problem
+        self.dofs = np.asarray(dofs, np.int64)
+        self.weights = np.asarray(weights, float)
+        if self.dofs.shape != self.weights.shape:
+            raise ValueError("dofs and weights must have the same length")
+        self.label = label
+        # the functional as a vector (owned entries), for dot products with increments
+        self.vec = problem.b.duplicate()
+        with self.vec.localForm() as loc:
+            loc.set(0.0)
+            np.add.at(loc.array, self.dofs, self.weights)
+        nrm = problem.comm.allreduce(float(np.abs(self.weights).sum()))
+        if nrm == 0.0:
+            raise ValueError(f"displacement functional {label!r}: no dof found on any rank (all weights zero)")
+
+    @classmethod
+    def at_points(cls, problem: MechanicsProblem, terms: Sequence[tuple[Sequence[float], int, float]],
+                  tol: float = 1e-9, label: str = "phi") -> "DisplacementFunctional":
+        """``terms = [(point, component, weight), ...]``: the displacement component of the **node** at
+        ``point`` [m] (within ``tol`` times the extent of the mesh; ValueError if no node is there)."""
+        V = problem.V
+        bs = V.dofmap.index_map_bs
+        nloc = V.dofmap.index_map.size_local
+        X = V.tabulate_dof_coordinates()[:nloc]
+        h = float(np.ptp(X, axis=0).max()) if nloc else 1.0
+        h = problem.comm.allreduce(h, op=MPI.MAX)
+        dofs, weights = [], []
+        for p, comp, w in terms:
+            p = np.zeros(3) + np.r_[np.asarray(p, float), np.zeros(3 - len(p))]
+            d = np.linalg.norm(X - p[None, :], axis=1) if nloc else np.zeros(0)
+            hit = np.nonzero(d <= tol * h)[0]
+            found = problem.comm.allreduce(int(hit.size > 0))
+            if not found:
+                raise ValueError(f"displacement functional {label!r}: no mesh node at {p[:problem.gdim].tolist()}")
+            if hit.size:
+                dofs.append(int(hit[0]) * bs + int(comp))
+                weights.append(float(w))
+        return cls(problem, np.asarray(dofs, np.int64), np.asarray(weights, float), label)
+
+    def value(self) -> float:
+        a = self.problem.u.x.array
+        return self.problem.comm.allreduce(float(np.dot(self.weights, a[self.dofs])))
+
+
+def load_rate(problem: MechanicsProblem, h: float | None = None):
+    """``q = dR/dt`` at fixed free dofs as a PETSc vector (see the module docstring). Leaves the problem at
+    its current time; ``problem.b`` is overwritten (it holds the residual at the current time on return)."""
+    t = problem.t
+    # loads linear in t: exact for any h; h = 1e-4 keeps the round-off of the difference at ~1e-12 |F|
+    h = h if h is not None else 1e-4 * max(1.0, abs(t))
+    problem.assemble_residual()
+    b0 = problem.b.copy()
+    problem.set_time(t + h)
+    problem.assemble_residual()
+    q = problem.b.copy()
+    q.axpy(-1.0, b0)                           # free rows: -(F_ext(t+h) - F_ext(t)); constrained: -(g(t+h) - g(t))
+    lift = problem.b.duplicate()
+    with lift.localForm() as loc:
+        loc.set(0.0)
+    # lift = -K (g(t+h) - u_D) over the constrained columns, i.e. -K_fD g' h on the free rows
+    fem.petsc.apply_lifting(lift, [problem.a], [problem.bcs], [compat.petsc_vec(problem.u)], 1.0)
+    lift.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    fem.petsc.set_bc(lift, problem.bcs, None, 0.0)
+    q.axpy(-1.0, lift)
+    q.scale(1.0 / h)
+    problem.set_time(t)
+    problem.assemble_residual()
+    return q
+
+
+@dataclass
+class ControlResult(NewtonResult):
+    t: float = float("nan")          # load factor at the end of the step
+    phi: float = float("nan")
+
+
+def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctional, target: float,
+                    opts: NewtonOptions = NewtonOptions(), t_predictor: float | None = None,
+                    log: Callable[[str], None] | None = None, line_search: bool = True) -> ControlResult:
+    """Solve ``R(u, t) = 0``, ``phi(u) = target`` from the committed state (``u``, ``problem.t``), Newton on
+    the bordered system. ``t_predictor``: initial guess of the load factor (default: the current one).
+    On failure the state is left as is (the caller restores a checkpoint)."""
+    if problem.follow:
+        raise ValueError("indirect displacement control does not support follower (true-triaxial) tractions")
+    pb = problem
+    if t_predictor is not None:
+        pb.set_time(t_predictor)
+    pb.apply_dirichlet()
+    err = pb.update_state()
+    if err:
+        return ControlResult(False, 0, [], f"return map: {err}", pb.t, functional.value())
+    r, full = pb.assemble_residual()
+    res = [r]
+    r_ref = r
+    t_start = pb.t
+    ksp = pb.ksp
+    da = pb.b.duplicate()
+    db = pb.b.duplicate()
+    phi_scale = max(abs(target), 1e-300)
+    for it in range(opts.max_iterations + 1):
+        if not math.isfinite(r):
+            return ControlResult(False, it, res, "non-finite residual", pb.t, functional.value())
+        gap = abs(functional.value() - target)
+        tol = max(opts.rtol * r_ref, opts.atol + ROUNDOFF_FACTOR * opts.ftol * full)
+        if log:
+            log(f"    control {it:2d}: |R| = {r:.3e} (tol {tol:.2e}, |F| {full:.3e})  t = {pb.t:.8g}  phi - target = {gap:.2e}")
+        if it > 0 and r <= tol and gap <= 1e-9 * phi_scale + 1e-15:
+            return ControlResult(True, it, res, "converged", pb.t, functional.value())
+        if it == opts.max_iterations:
+            break
+        pb.assemble_jacobian()
+        q = load_rate(pb)
+        ksp.setOperators(pb.A)
+        rhs = pb.b.copy()
+        rhs.scale(-1.0)
+        ksp.solve(rhs, da)
+        ok = ksp.getConvergedReason()
+        q.scale(-1.0)
+        ksp.solve(q, db)
+        ok = min(ok, ksp.getConvergedReason())
+        if ok < 0:
+            return ControlResult(False, it, res, f"linear solver failed (PETSc reason {ok})", pb.t,
+                                 functional.value())
+        wa, wb = float(functional.vec.dot(da)), float(functional.vec.dot(db))     # global (PETSc) dots
+        if wb == 0.0 or not math.isfinite(wb):
+            return ControlResult(False, it, res, "the controlled quantity does not respond to the load factor",
+                                 pb.t, functional.value())
+        dt = (target - functional.value() - wa) / wb
+        if it == 0:
+            # out-of-balance of the load increment: the step's force scale (as R_0 of newton_step)
+            qn = q.norm()
+            r_ref = max(r_ref, qn * abs(dt))
+        u0 = pb.u.x.array.copy()
+        t0 = pb.t
+        da.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        db.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        with da.localForm() as la, db.localForm() as lb:
+            du = la.array_r + dt * lb.array_r
+        alpha = 1.0
+        while True:
+            pb.u.x.array[:] = u0 + alpha * du
+            pb.set_time(t0 + alpha * dt)
+            err = pb.update_state()
+            rn = math.inf if err else None
+            if not err:
+                rn, full = pb.assemble_residual()
+            if not line_search or rn < (1.0 - 1e-4 * alpha) * r or alpha <= 1.0 / 64 or it == 0:
+                break
+            alpha *= 0.5
+        if err:
+            return ControlResult(False, it + 1, res, f"return map: {err}", pb.t, functional.value())
+        r = rn
+        r_ref = max(r_ref, r)
+        res.append(r)
+    return ControlResult(False, opts.max_iterations, res, f"no convergence in {opts.max_iterations} iterations "
+                         f"(|R| = {r:.2e}, tolerance {tol:.2e})", pb.t, functional.value())
+
+
+@dataclass
+class PathOptions:
+    """Step control of :class:`PathFollower`: ``increment`` the initial increment of ``phi`` per step (its
+    sign sets the direction); steps halve on failure (below ``min_increment`` ConvergenceError) and grow
+    by ``grow`` after ``grow_after`` easy steps up to ``max_increment``; ``max_dt`` is the load-factor change
+    a step aims at, at most (the increment is scaled by the last step's ratio; a step that changes ``t`` by
+    more than 1.5 ``max_dt`` is redone with a smaller increment), so the output keeps its resolution;
+    a step may end at most ``end_tolerance`` past ``t_end`` (after one prescribed-``t`` attempt, the
+    controlled step is retried with a secant-scaled increment)."""
+
+    increment: float
+    min_increment: float = 0.0
+    max_increment: float | None = None
+    cutback: float = 0.5
+    grow: float = 1.5
+    grow_after: int = 3
+    easy_iterations: int = 8
+    max_dt: float | None = None
+    end_tolerance: float = 1e-9     # a controlled step may end this far past t_end
+
+
+@dataclass
+class PathFollower:
+    """Advance a problem by controlled steps ``phi -> phi + increment``.
+
+    ``on_step(step, t, result)`` is called after every committed step (like :class:`LoadStepper`).
+    ``finish_solver(problem, newton_options, log) -> NewtonResult`` (default
+    :func:`multiscale.fem.newton.newton_step`) lands the last step exactly on ``t_end`` under ordinary
+    (prescribed-``t``) control when a controlled step would pass it."""
+
+    problem: MechanicsProblem
+    functional: DisplacementFunctional
+    options: PathOptions
+    newton: NewtonOptions = field(default_factory=lambda: NewtonOptions(max_iterations=40))
+    log: Callable[[str], None] | None = None
+    on_step: Callable | None = None
+    step: int = 0
+    iterations: int = 0
+    cutbacks: int = 0
+    finish_solver: Callable | None = None
+
+    def __post_init__(self):
+        self.increment = self.options.increment
+        self._easy = 0
+        self._last_dt = self._last_inc = None
+        self.last = None
+
+    def advance(self, t_end: float | None = None, hook: bool = True):
+        """One committed step (after cut-backs): controlled, or, when the controlled step would end past
+        ``t_end``, a prescribed step to ``t_end`` (``finish_solver``; if that fails, the controlled step is
+        retried with the increment scaled to land near ``t_end``). Returns the step's result."""
+        from ..errors import ConvergenceError
+        from .newton import newton_step
+        pb, o = self.problem, self.options
+        max_inc = abs(o.max_increment) if o.max_increment else abs(o.increment)
+        tried_finish = False
+        if self._last_dt and self._last_inc * self.increment > 0:
+            rate = self._last_dt / self._last_inc          # load-factor change per unit increment, last step
+            if o.max_dt is not None and abs(rate * self.increment) > o.max_dt:
+                self.increment = math.copysign(0.95 * o.max_dt / abs(rate), self.increment)
+            if t_end is not None and rate > 0 and (t_end - pb.t) < rate * self.increment:
+                # secant landing: the increment the last step's ratio predicts to reach t_end
+                self.increment = (t_end - pb.t) / rate
+        while True:
+            ck = pb.checkpoint()
+            phi0 = self.functional.value()
+            target = phi0 + self.increment
+            tp = pb.t + (self._last_dt * self.increment / self._last_inc if self._last_dt is not None else 0.0)
+            res = controlled_step(pb, self.functional, target, self.newton, t_predictor=tp, log=self.log)
+            self.iterations += res.iterations
+            dt = pb.t - ck["t"]
+            too_far = res.converged and o.max_dt is not None and abs(dt) > 1.5 * o.max_dt
+            past = res.converged and t_end is not None and pb.t > t_end + o.end_tolerance
+            if res.converged and not too_far and not past:
+                break
+            pb.restore(ck)
+            if past and not too_far and not tried_finish:
+                tried_finish = True
+                pb.set_time(t_end)
+                fin = (self.finish_solver or newton_step)(pb, self.newton, self.log)
+                self.iterations += fin.iterations
+                if fin.converged:
+                    res = ControlResult(True, fin.iterations, fin.residuals, "finished under prescribed t",
+                                        pb.t, self.functional.value())
+                    dt = pb.t - ck["t"]
+                    break
+                pb.restore(ck)
+                # secant: the increment that would have landed on t_end (kept away from 0 and from 1)
+                shrink = min(0.95, max(0.05, (t_end - ck["t"]) / dt)) if dt > 0 else o.cutback
+            elif too_far:
+                shrink = max(0.1, min(o.cutback, 0.9 * o.max_dt / abs(dt)))
+            else:
+                shrink = o.cutback
+            self.cutbacks += 1
+            self._easy = 0
+            new = self.increment * shrink
+            if self.log:
+                why = (res.reason if not res.converged else f"load-factor change {dt:.3g} > {o.max_dt:.3g}"
+                       if too_far else f"past t_end = {t_end:.6g}")
+                self.log(f"  controlled step failed ({why}); increment {self.increment:.3g} -> {new:.3g}")
+            if abs(new) < o.min_increment:
+                raise ConvergenceError(
+                    f"path following ({self.functional.label}) failed at t = {ck['t']:.6g}, phi = {phi0:.6g} "
+                    f"({res.reason}); the increment {abs(new):.3g} would be below the minimum {o.min_increment:.3g}. "
+                    "The controlled quantity may have stopped growing along the path (choose another "
+                    "functional) or the problem is ill-posed.")
+            self.increment = new
+        pb.commit(hook=hook)
+        self.step += 1
+        self._last_dt, self._last_inc = dt, self.increment
+        if res.iterations <= o.easy_iterations:
+            self._easy += 1
+        else:
+            self._easy = 0
+        if self._easy >= o.grow_after and abs(self.increment) < max_inc:
+            self.increment = math.copysign(min(abs(self.increment) * o.grow, max_inc), self.increment)
+            self._easy = 0
+        self.last = res
+        if self.on_step:
+            self.on_step(self.step, pb.t, res)
+        return res

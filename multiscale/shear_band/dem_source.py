@@ -1,0 +1,296 @@
+"""DEM cells as the material of the plane-strain band specimen (scenario kind ``shear_band``, table ``[dem]``).
+
+The band's and the outside's friction and dilatancy come from LIGGGHTS unit cells instead of tables: one
+cell per band element and one cell shared by the whole outside region (the "extraction performed
+computationally" of the paper). The coupling itself is :class:`multiscale.coupling.region_law.DEMRegionLaw`
+(one per region; STEP 1 of the method in :mod:`multiscale.coupling.law`); this module only
+
+* reads the ``[dem]`` table::
+
+      [dem]
+      inside = "element"        # mapping of the band: "element" (one cell per element), "gauss" or "region"
+      outside = "region"        # mapping of the outside region: one shared cell
+      mode = "independent"      # or "stress_dilatancy" (eta_cv = [material] critical_friction, eq. 2.9)
+      seed = 1
+      prepared = "path/to/cell" # optional: start from this prepared cell instead of preparing one
+      consolidate = true        # committed stress path to the specimen's consolidation stress (below)
+      consolidation_increment = 2.5e-3   # largest axial log-strain increment of that path
+      consolidation_tolerance = 0.005    # relative tolerance on the axial (wall) stress reached
+      initial_probe = [0.0, -1e-3, 0.0]  # principal increment (x, y, z) of the probe giving the initial parameters
+      stress_axes = ["x"]       # axes held at the committed stress during every probe
+      probe_scale = 1.0
+      workers = 2               # cells run concurrently
+      min_plastic_fraction = 0.1
+      [dem.cell]                # DEMParams of the prepared cell; confining defaults to -sigma_lateral
+
+* prepares one cell (isotropic at ``-sigma_lateral``) and **preconditions** it to the specimen's
+  anisotropic consolidation state ``diag(sigma_lateral, sigma_axial, sigma_lateral)`` (x lateral, y axial,
+  z out of plane): a committed stress path on which x and z hold their committed wall stress and y is
+  shortened in secant-controlled increments until the cell's y wall stress equals ``sigma_axial``
+  within the tolerance (:func:`consolidate`). Every region cell is a clone of that consolidated cell, so
+  cells and continuum start from the same stress; the initial friction and dilatancy come from one probe
+  of it;
+* chooses the plane-strain probe: the cell axes are the principal axes of each increment, ordered to
+  match x, y, z (:func:`multiscale.coupling.law.principal_frame`). In the x-y plane-strain specimen z is
+  always a principal direction with a zero increment, so it stays cell axis z and is strain controlled
+  with a zero increment; ``stress_axes = ["x"]`` holds the in-plane lateral axis at its stress, as the
+  lateral faces of the specimen hold 105 kPa;
+* records per step what the cells cost (:class:`TimedRegionLaw`: cells advanced and probed, wall time of
+  the update, CPU time of the LIGGGHTS children) and the parameters each cell gave.
+
+SI units, tension positive (consolidation stresses negative); cell increments are logarithmic principal
+strains; friction/dilatancy are the Drucker-Prager ``eta`` and ``beta``.
+"""
+from __future__ import annotations
+
+import resource
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..coupling.law import AXES
+from ..coupling.mapping import MODES as MAPPINGS
+from ..coupling.region_law import DEMRegionLaw
+from ..errors import DEMError, ScenarioError
+from ..scenario import Table
+
+REGION_NAMES = {1: "band", 0: "outside"}
+
+
+def children_cpu_s() -> float:
+    """User + system CPU time [s] of this process's terminated children (the LIGGGHTS runs)."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def self_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+@dataclass
+class DEMSource:
+    """The ``[dem]`` table of a shear_band scenario (see the module docstring)."""
+
+    inside: str = "element"
+    outside: str = "region"
+    mode: str = "independent"
+    seed: int = 0
+    prepared: Path | None = None
+    consolidate: bool = True
+    consolidation_increment: float = 2.5e-3
+    consolidation_tolerance: float = 0.005
+    initial_probe: list = field(default_factory=lambda: [0.0, -1e-3, 0.0])
+    stress_axes: list = field(default_factory=lambda: ["x"])
+    probe_scale: float = 1.0
+    workers: int = 1
+    min_plastic_fraction: float = 0.1
+    cell: dict = field(default_factory=dict)      # raw [dem.cell] table (DEMParams keys)
+    source: str = "scenario"
+
+    @classmethod
+    def from_table(cls, t: Table, base: Path, sigma_lateral: float) -> "DEMSource":
+        from ..dem.params import DEMParams
+        s = cls(source=t.source)
+        s.inside = t.string("inside", "element", choices=MAPPINGS)
+        s.outside = t.string("outside", "region", choices=MAPPINGS)
+        s.mode = t.string("mode", "independent", choices=("independent", "stress_dilatancy"))
+        s.seed = t.integer("seed", 0, lo=0)
+        s.prepared = t.path_value("prepared", base, None)
+        if s.prepared is not None and not (s.prepared / "cell.json").exists():
+            raise t.error("prepared", f"{s.prepared} is not a DEM cell directory (no cell.json)")
+        s.consolidate = t.boolean("consolidate", True)
+        s.consolidation_increment = t.number("consolidation_increment", 2.5e-3, positive=True, hi=0.05)
+        s.consolidation_tolerance = t.number("consolidation_tolerance", 0.005, positive=True, hi=0.2)
+        s.initial_probe = t.numbers("initial_probe", [0.0, -1e-3, 0.0], length=3)
+        if not any(s.initial_probe):
+            raise t.error("initial_probe", "must not be all zero")
+        s.stress_axes = t.raw("stress_axes", ["x"], list)
+        for a in s.stress_axes:
+            if a not in AXES:
+                raise t.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
+        if "y" in s.stress_axes:
+            raise t.error("stress_axes", "y is the axial (driven) axis of the specimen: it must stay strain "
+                                         "controlled; hold 'x' (the lateral faces' pressure)")
+        s.probe_scale = t.number("probe_scale", 1.0, positive=True)
+        s.workers = t.integer("workers", 1, lo=1)
+        s.min_plastic_fraction = t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0)
+        ct = t.table("cell", None)
+        s.cell = dict(ct.data) if ct is not None else {}
+        s.cell.setdefault("confining", -float(sigma_lateral))
+        DEMParams.from_table(Table(s.cell, f"{t.path}.cell", t.source))   # validate now, before any work
+        t.finish()
+        return s
+
+    def params(self):
+        from ..dem.params import DEMParams
+        return DEMParams.from_table(Table(dict(self.cell), "dem.cell", self.source))
+
+    def region_table(self, tag: int, base_cell: Path) -> Table:
+        """The ``[material.REGION.dem]`` table that :class:`DEMRegionLaw` reads, for region ``tag``."""
+        data = {"mapping": self.inside if tag == 1 else self.outside, "mode": self.mode,
+                "prepared": str(Path(base_cell).resolve()), "seed": self.seed,
+                "initial_probe": list(self.initial_probe), "stress_axes": list(self.stress_axes),
+                "probe_scale": self.probe_scale, "workers": self.workers,
+                "min_plastic_fraction": self.min_plastic_fraction}
+        return Table(data, f"dem ({REGION_NAMES[tag]})", self.source)
+
+
+def consolidate(cell, sigma_axial: float, sigma_lateral: float, *, max_increment=2.5e-3, tol=0.01,
+                lateral_tol=0.02, max_advances=80) -> list[dict]:
+    """Take ``cell`` along a committed stress path to ``diag(sigma_lateral, sigma_axial, sigma_lateral)``
+    [Pa, tension positive]: x and z hold their committed wall stress (which must be ``sigma_lateral``
+    within ``lateral_tol``), y is shortened (or lengthened) in increments of at most ``max_increment``
+    (log strain) until the y wall stress is within ``tol`` (relative) of ``sigma_axial``.
+    The increments after the first follow the secant slope of the last one. Returns one record per
+    advance (axial increment, stresses, solid fraction, wall time); ``[]`` if the cell is already there.
+
+    The axial target is on the wall stress, the measure the lateral servo holds, so the consolidated
+    wall stresses are the specimen's and their ratio q/p is the specimen's 0.75 (for -210/-105 kPa). The
+    Love-Weber stress the upscaling uses is about 0.8 % above the wall stress on every axis at
+    N = 150-500 (the wall-contact term, docs/dem.md), which leaves its q/p within ~0.003 of the walls'.
+    """
+    # every advance of the path relaxes after its motion: with DEMParams.advance_skip_relax an advance ends
+    # as soon as the wall stresses are within stress_tol (0.5 %) of their targets, and since each advance
+    # holds the previous committed stress those errors add up along the path (measured: the lateral stress
+    # drifted 3.5 % over 12 advances at 150 grains, against 0.02 % with relaxation)
+    saved = cell.params.advance_skip_relax
+    cell.params.advance_skip_relax = False
+    try:
+        path = _consolidate(cell, sigma_axial, sigma_lateral, max_increment, tol, lateral_tol, max_advances)
+    finally:
+        cell.params.advance_skip_relax = saved
+        cell._save_meta()      # the clones and DEMCell.load see the cell's own setting again
+    ws = np.asarray(cell.state["wall_stress"], float)
+    for i in (0, 2):
+        if abs(ws[i] / sigma_lateral - 1.0) > lateral_tol:
+            raise DEMError(f"DEM cell {cell.workdir}: the consolidation path ended with the {'xyz'[i]} wall stress "
+                           f"{ws[i]:.6g} Pa, more than {lateral_tol:.0%} from the lateral stress {sigma_lateral:.6g} "
+                           "Pa (the servo drifted); lower [dem] consolidation_increment")
+    return path
+
+
+def _consolidate(cell, sigma_axial, sigma_lateral, max_increment, tol, lateral_tol, max_advances):
+    ws = np.asarray(cell.state["wall_stress"], float)
+    for i in (0, 2):
+        if abs(ws[i] / sigma_lateral - 1.0) > lateral_tol:
+            raise ScenarioError(
+                f"DEM cell {cell.workdir}: its {'xyz'[i]} wall stress {ws[i]:.6g} Pa is not the specimen's "
+                f"lateral stress {sigma_lateral:.6g} Pa (within {lateral_tol:.0%}); prepare the cell with "
+                f"[dem.cell] confining = {-sigma_lateral:g} (the default) or give a cell prepared so")
+    path = []
+    slope = None
+    for k in range(max_advances + 1):
+        sy = float(cell.state["wall_stress"][1])
+        if abs(sy / sigma_axial - 1.0) <= tol:
+            return path
+        if k == max_advances:
+            break
+        # sigma and eps both tension positive: the axial stiffness d sigma_yy / d eps_yy is positive
+        d = (sigma_axial - sy) / slope if slope else -np.sign(sy - sigma_axial) * max_increment
+        d = float(np.clip(d, -max_increment, max_increment))
+        t0 = time.perf_counter()
+        rec = cell.advance([0.0, d, 0.0], stress_controlled=(True, False, True))
+        sy_new = float(rec["wall_stress"][1])
+        ds = sy_new - sy
+        if ds / d > 0:
+            slope = ds / d
+        path.append({"advance": k + 1, "deps_yy": d, "eps_yy_measured": float(rec["eps"][1]),
+                     "sig_xx": float(rec["stress"][0][0]), "sig_yy": float(rec["stress"][1][1]), "sig_zz": float(rec["stress"][2][2]),
+                     "wall_xx": float(rec["wall_stress"][0]), "wall_yy": float(rec["wall_stress"][1]),
+                     "wall_zz": float(rec["wall_stress"][2]), "eta": float(rec["eta"]),
+                     "solid_fraction": float(rec["solid_fraction"]), "wall_s": time.perf_counter() - t0})
+    raise DEMError(f"DEM cell {cell.workdir}: the consolidation path did not reach sigma_yy = {sigma_axial:g} Pa "
+                   f"within {tol:.1%} in {max_advances} advances (last {float(cell.state['wall_stress'][1]):.6g} Pa); raise "
+                   "[dem] consolidation_increment or consolidation_tolerance")
+
+
+def base_cell(src: DEMSource, folder: Path, sigma_axial: float, sigma_lateral: float):
+    """The consolidated cell every region cell is cloned from, in ``folder`` (reused if it is there).
+
+    Returns ``(cell, info)``; ``info`` has the preparation and consolidation costs and the path."""
+    from ..dem.cell import DEMCell
+    folder = Path(folder)
+    info = {"folder": str(folder)}
+    w0, c0 = time.perf_counter(), children_cpu_s()
+    if (folder / "cell.json").exists():
+        cell = DEMCell.load(folder)
+        info["reused"] = True
+    elif src.prepared is not None:
+        cell = DEMCell.load(src.prepared).clone(folder)
+        info["prepared_from"] = str(src.prepared)
+    else:
+        cell = DEMCell.prepare(folder, src.params(), seed=src.seed)
+    info["prepare_wall_s"] = time.perf_counter() - w0
+    info["prepare_cpu_s"] = children_cpu_s() - c0
+    info["n_particles"] = int(cell.state["record"]["n_particles"])
+    info["solid_fraction_prepared"] = float(cell.state["record"]["solid_fraction"])
+    path = []
+    if src.consolidate:
+        w1, c1 = time.perf_counter(), children_cpu_s()
+        path = consolidate(cell, sigma_axial, sigma_lateral, max_increment=src.consolidation_increment,
+                           tol=src.consolidation_tolerance)
+        info["consolidation_wall_s"] = time.perf_counter() - w1
+        info["consolidation_cpu_s"] = children_cpu_s() - c1
+    s = cell.stress
+    info.update(consolidation_advances=len(path), consolidation_path=path,
+                consolidated_stress=[float(s[i, i]) for i in range(3)],
+                consolidated_wall_stress=[float(v) for v in cell.state["wall_stress"]],
+                consolidation_axial_strain=float(sum(p["eps_yy_measured"] for p in path)),
+                solid_fraction=float(cell.state["record"]["solid_fraction"]))
+    return cell, info
+
+
+class TimedRegionLaw(DEMRegionLaw):
+    """:class:`DEMRegionLaw` that keeps, per call, the cost of its cells and the parameters they gave.
+
+    ``steps[k]`` describes call k (0 = :meth:`initial`, then one per committed load step, the rows of the
+    run's history): cells, cells probed, wall time of the call, CPU time of the LIGGGHTS children it
+    waited for, the summed per-cell times of :class:`multiscale.coupling.law.CellLog`, and per cell the
+    (friction, dilatancy) given to its points."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.steps: list[dict] = []
+
+    def _cells_params(self, friction, dilatancy):
+        g = self.inner.groups
+        return [(float(friction[p[0]]), float(dilatancy[p[0]])) for p in g]
+
+    def initial(self, n):
+        w0, c0 = time.perf_counter(), children_cpu_s()
+        f, d = super().initial(n)
+        self.steps.append({"call": 0, "cells": len(self.inner.cells), "probed": 1,
+                           "advanced": 0, "wall_s": time.perf_counter() - w0, "cpu_s": children_cpu_s() - c0,
+                           "advance_s": 0.0, "advance_probe_s": 0.0, "params": self._cells_params(f, d)})
+        return f, d
+
+    def update(self, strain, stress, gamma_p, friction, dilatancy):
+        w0, c0 = time.perf_counter(), children_cpu_s()
+        f, d = super().update(strain, stress, gamma_p, friction, dilatancy)
+        log = self.inner.log
+        self.steps.append({"call": len(self.steps), "cells": len(self.inner.cells), "probed": log.n_probed,
+                           "advanced": log.n_advanced, "wall_s": time.perf_counter() - w0,
+                           "cpu_s": children_cpu_s() - c0, "advance_s": log.advance_s,
+                           "advance_probe_s": log.advance_probe_s, "params": self._cells_params(f, d)})
+        return f, d
+
+    @property
+    def cells_used(self) -> int:
+        """Number of DEM cells this region runs (``n_cells`` is DEMRegionLaw's element count)."""
+        return len(self.inner.cells) if self.inner is not None else 0
+
+
+def make_laws(src: DEMSource, tags_owned: np.ndarray, model, model_name: str, base: Path, out: Path, comm,
+              critical_friction=None) -> dict:
+    """{tag: TimedRegionLaw} for the band (1) and outside (0) regions, bound to their element counts;
+    the cells live under ``out/cells/{band,outside}/``."""
+    laws = {}
+    for tag in (1, 0):
+        t = src.region_table(tag, base)
+        law = TimedRegionLaw(REGION_NAMES[tag], model_name, model, t, Path("."), critical_friction)
+        law.bind(int(np.sum(np.asarray(tags_owned) == tag)), out, comm)
+        laws[tag] = law
+    return laws

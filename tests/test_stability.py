@@ -1,0 +1,241 @@
+"""Stability guards (issue 7, part 3): servo chatter detection, refusal of non-quasi-static motions, and
+return-map / Newton limit cases not covered by test_return_maps.py and test_fem_newton.py.
+
+The full sweep that calibrated the chatter limit is benchmarks/stability_suite.py (docs/stability.md).
+Units SI, stresses tension positive, Mandel 6-vectors.
+"""
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from conftest import cell_digest
+
+from multiscale import parameters as par
+from multiscale.constitutive import invariants as inv
+from multiscale.constitutive.drucker_prager import DruckerPrager
+from multiscale.constitutive.matsuoka_nakai import MatsuokaNakai
+from multiscale.dem.measures import SERVO_CHATTER_LIMIT, servo_chatter
+from multiscale.errors import ConvergenceError, DEMError, ScenarioError
+
+HAVE_LIGGGHTS = shutil.which("liggghts") is not None
+needs_liggghts = pytest.mark.skipif(not HAVE_LIGGGHTS, reason="liggghts binary not installed")
+
+E, NU, P0 = 300e6, 0.25, 1e5
+
+
+# --- servo chatter on constructed series (pure numpy) ---------------------------------------------
+
+def _limit_cycle(a, vmax, dt, n_steps, every):
+    """The period-2 cycle seen step by step in LIGGGHTS: e = +-a and the wall moving +-vmax dt on
+    alternate steps, printed every ``every`` steps."""
+    k = np.arange(n_steps + 1)
+    e = a * (-1.0) ** k
+    x = 0.01 + vmax * dt * (k % 2)
+    return e[::every], x[::every], (k * dt)[::every]
+
+
+@pytest.mark.parametrize("every", [38, 37, 1])   # even: aliased to a constant; odd: alternating rows
+def test_chatter_index_of_a_limit_cycle_is_kp_times_amplitude(every):
+    e, x, t = _limit_cycle(0.04, 0.1, 1.7e-6, 3800, every)
+    ch = servo_chatter(e, x, t, vel_max=0.1, kp=100.0)
+    # RMS of +-a is a exactly, whatever the aliasing
+    assert ch["amplitude"] == pytest.approx(0.04, rel=1e-12)
+    assert ch["index"] == pytest.approx(4.0, rel=1e-12)
+    # the alternate steps cancel: the net displacement is at most one step, vmax dt, over >= 99 steps
+    assert ch["drift"] <= 1.0 / 99
+    assert ch["chatter"]
+
+
+def test_lagging_servo_is_not_chatter():
+    # a saturated servo that moves steadily at vel_max (too slow a cap, not an oscillation): e decays
+    # slowly from 50 %, the wall drifts at the cap -> index above the limit but drift ~ 1
+    n = 200
+    t = np.arange(n) * 1e-4
+    e = 0.5 * np.exp(-t / 0.1)
+    x = 0.01 + 0.05 * t
+    ch = servo_chatter(e, x, t, vel_max=0.05, kp=10.0)
+    assert ch["index"] > SERVO_CHATTER_LIMIT and ch["drift"] == pytest.approx(1.0, rel=1e-9)
+    assert not ch["chatter"]
+
+
+def test_quiet_servo_index_is_its_demand():
+    # a servo following smoothly with a 0.1 % error at kp = 10: index = 0.01 (the measured default)
+    t = np.arange(50) * 1e-4
+    ch = servo_chatter(np.full(50, 1e-3), 0.01 + 1e-3 * t, t, vel_max=0.1, kp=10.0)
+    assert ch["index"] == pytest.approx(0.01, rel=1e-12) and not ch["chatter"]
+
+
+# --- on a 300-grain cell --------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    if not HAVE_LIGGGHTS:
+        pytest.skip("liggghts binary not installed")
+    from multiscale.dem import DEMCell, DEMParams
+    return DEMCell.prepare(tmp_path_factory.mktemp("stab") / "cell", DEMParams(n_particles=300), seed=3)
+
+
+@pytest.mark.dem
+@needs_liggghts
+def test_chatter_index_low_at_defaults(cell, tmp_path):
+    rec = cell.clone(tmp_path / "c").probe([0, 0, -1e-3], (True, True, False))
+    idx = max(rec["servo_chatter"][:2])
+    assert rec["servo_chatter"][2] == 0.0          # z is strain controlled: no index
+    # measured 0.010 (seed 3) in the stability suite; 0.05 leaves 5x for other seeds/platforms and is
+    # still 10x below the limit
+    assert 0.0 < idx < 0.05, idx
+
+
+@pytest.mark.dem
+@needs_liggghts
+def test_chatter_detected_when_forced(cell, tmp_path):
+    c = cell.clone(tmp_path / "c")
+    before = cell_digest(c)
+    c.params.kp = 100.0          # 10x the default gain: period-2 limit cycle (index 3.6 in the sweep)
+    c.params.relax_chunks = 1    # the chatter is there from the first rows; no need to relax long
+    with pytest.raises(DEMError, match=r"chatters: chatter index .*lower kp \(now 100\) or vel_max") as e:
+        c.probe([0, 0, -1e-3], (True, True, False))
+    idx = float(str(e.value).split("chatter index ")[1].split()[0])
+    # the cycle amplitude is ~k vel_max dt / F ~ 3.6 % here, so the index kp * amplitude ~ 3.6 (measured
+    # 3.64); any saturated cycle has index >= 1; assert > 2 (4x the limit), well clear of both
+    assert idx > 4 * SERVO_CHATTER_LIMIT
+    assert cell_digest(c) == before               # nothing committed
+
+
+@pytest.mark.dem
+@needs_liggghts
+def test_non_quasi_static_motions_refused(cell, tmp_path):
+    c = cell.clone(tmp_path / "c")
+    p = c.params
+    pr = -np.trace(c.stress) / 3.0
+    r_limit = 1e-3 / (p.d_mean * math.sqrt(p.density / pr))        # I = 1e-3 at the state's pressure
+    runs = len(list((c.workdir / "runs").iterdir()))
+    with pytest.raises(DEMError, match=r"inertial number I = 0.002 > 0.001: not quasi-static.*lower the rate"):
+        c.probe([0, 0, -1e-3], rate=2 * r_limit)
+    with pytest.raises(DEMError, match="inertial number"):
+        c.advance([0, 0, -1e-3], rate=2 * r_limit)
+    with pytest.raises(DEMError, match=r"triaxial: .*not quasi-static"):
+        c.triaxial(0.01, rate=5 * r_limit)
+    # refused before any LIGGGHTS run was started
+    assert len(list((c.workdir / "runs").iterdir())) == runs
+    # just below the limit the probe runs and reports the largest inertial number it imposed: at the
+    # start, with the state's pressure; the step count is rounded up (101 steps: < 1 % slower), so 1 %
+    rec = c.probe([0, 0, -1e-3], rate=0.95 * r_limit)
+    assert rec["inertial_number"] == pytest.approx(0.95e-3, rel=0.01) and rec["quasi_static"]
+
+
+def test_inertial_target_validated_in_scenarios():
+    from multiscale.dem.params import DEMParams
+    from multiscale.scenario import Table
+    with pytest.raises(ScenarioError, match=r"inertial_target: must be <= 1e-3.*got 0.005"):
+        DEMParams.from_table(Table({"inertial_target": 5e-3}, "x.toml", "cell"))
+    assert DEMParams.from_table(Table({"inertial_target": 1e-3}, "x.toml", "cell")).inertial_target == 1e-3
+
+
+# --- return maps at their limits (not in test_return_maps.py) ----------------------------------------
+
+def _iso(n):
+    s = np.zeros((n, 6))
+    s[:, :3] = -P0
+    return s
+
+
+def test_mn_tension_far_beyond_apex_returns_exactly_to_zero():
+    m = MatsuokaNakai(E, NU)
+    de = np.array([[1e3, 1e3, 1e3, 0, 0, 0], [1.0, 0.2, -0.1, 0.3, 0, 0]])   # eps_v 3000 and 1.1
+    r = m.integrate(_iso(2), de, np.radians(35), np.radians(10))
+    assert r.apex.all() and np.abs(r.stress).max() == 0.0 and np.all(np.isfinite(r.tangent))
+
+
+@pytest.mark.parametrize("mag", [1.0, 10.0])
+def test_mn_huge_increment_lands_on_the_cone(mag):
+    # a deviatoric increment 1e3-1e4 times the yield strain: the local Newton still converges (4 its
+    # measured) and the stress is on the yield surface to round-off (|F| <= 1e-12 |sigma|; the local
+    # tolerance is 1e-12 relative)
+    m = MatsuokaNakai(E, NU)
+    de = np.array([[0.5 * mag, 0.5 * mag, -mag, 0, 0, 0], [0.3 * mag, -0.1 * mag, -mag, 0.2 * mag, 0.1 * mag, 0]])
+    phi = np.radians(35)
+    r = m.integrate(_iso(2), de, phi, np.radians(10))
+    assert r.plastic.all() and not r.apex.any() and r.iterations <= 10
+    F = m.yield_function(r.stress, np.full(2, phi))
+    assert np.max(np.abs(F)) <= 1e-12 * np.abs(r.stress).max()
+
+
+@pytest.mark.parametrize("cls", [DruckerPrager, MatsuokaNakai])
+def test_zero_friction_gives_a_deviator_free_state(cls):
+    # friction 0: the cone degenerates to the hydrostatic axis; the return keeps p and removes q
+    # (q/p at round-off, 1e-14) with a finite tangent
+    m = cls(E, NU)
+    r = m.integrate(_iso(1), np.array([[1e-3, 1e-3, -2e-3, 0, 0, 0]]), 0.0, 0.0)
+    q, p = inv.q_invariant(r.stress)[0], abs(r.stress[0, :3].mean())
+    assert r.plastic[0] and q / p < 1e-14 and np.all(np.isfinite(r.tangent))
+    assert p == pytest.approx(P0, rel=1e-12)        # the increment is isochoric, beta = 0
+
+
+def test_dp_contractive_beta_beyond_3G_over_K_eta_rejected():
+    m = DruckerPrager(E, NU)
+    beta = -3 * m.elastic.G / (m.elastic.K * 1.1) - 0.1
+    from multiscale.errors import ParameterError
+    with pytest.raises(ParameterError, match=r"3G \+ K eta beta must be positive"):
+        m.integrate(_iso(1), np.zeros((1, 6)), 1.1, beta)
+
+
+def test_mn_right_angle_friction_rejected():
+    from multiscale.errors import ParameterError
+    with pytest.raises(ParameterError, match="below pi/2"):
+        MatsuokaNakai(E, NU).integrate(_iso(1), np.zeros((1, 6)), math.pi / 2, 0.0)
+
+
+# --- FE Newton with post-peak softening (not in test_fem_newton.py) -----------------------------------
+
+def _softening_biaxial(top=-0.04):
+    pytest.importorskip("dolfinx")
+    from mpi4py import MPI
+    from multiscale.fem import compat
+    from multiscale.fem.mesh import cells_in_box, rectangle
+    from multiscale.fem.problem import Dirichlet, History, MechanicsProblem, Traction
+    from multiscale.fem.quadrature import Region
+    mesh = rectangle(MPI.COMM_WORLD, [0, 0], [1, 2], [8, 16], "quadrilateral")
+    nc = compat.num_owned_cells(mesh)
+    weak = cells_in_box(mesh, [0, 0.75], [0.25, 1.0])
+    weak = weak[weak < nc]
+    m = DruckerPrager(40e6, 0.2)
+    soft = par.Table([0.0, 0.002, 0.02], [0.3, 0.1, 0.0], [1.1, 1.1, 0.7], measure="gamma_p")
+    soft_weak = par.Table([0.0, 0.002, 0.02], [0.2, 0.1, 0.0], [0.8, 0.8, 0.5], measure="gamma_p")
+    regs = [Region("weak", weak, m, soft_weak), Region("sand", np.setdiff1d(np.arange(nc), weak), m, soft)]
+    bcs = [Dirichlet("ymin", 0), Dirichlet("ymin", 1), Dirichlet("ymax", 0),
+           Dirichlet("ymax", 1, History(top, ramp=True))]
+    tr = [Traction("xmin", pressure=History(100e3)), Traction("xmax", pressure=History(100e3))]
+    pb = MechanicsProblem(mesh, regs, dirichlet=bcs, tractions=tr)
+    pb.qmap.set_initial_stress(np.array([-1e5, -1e5, -1e5, 0, 0, 0]))
+    return pb
+
+
+def test_post_peak_softening_needs_no_cutback_with_frozen_parameters():
+    """Friction falls from 1.1 to 0.7 with gamma_p; within a step the parameters are frozen, so Newton
+    solves a perfectly plastic problem every step: no cut-back, yet the load passes a peak and drops
+    (measured 26 %) while gamma_p concentrates in the weak zone (max/mean 3.3)."""
+    from multiscale.fem.newton import LoadStepper, NewtonOptions, StepperOptions
+    pb = _softening_biaxial()
+    st = LoadStepper(pb, NewtonOptions(), StepperOptions(dt=1.0 / 40))
+    s = []
+    st.on_step = lambda k, t, r: s.append(-pb.qmap.average("stress")[1])
+    st.run(1.0)
+    s = np.array(s)
+    assert st.cutbacks == 0 and abs(pb.t - 1.0) < 1e-14
+    k = int(np.argmax(s))
+    assert 0 < k < len(s) - 5                      # an interior peak
+    assert s[-1] < 0.85 * s[k]                     # softening: > 15 % drop (26 % measured)
+    gp = pb.qmap.committed["gamma_p"]
+    assert gp.max() > 2.0 * gp.mean()              # localized plastic strain (3.3 measured)
+
+
+def test_softening_without_room_to_cut_back_stops_with_the_cause():
+    from multiscale.fem.newton import LoadStepper, NewtonOptions, StepperOptions
+    pb = _softening_biaxial()
+    st = LoadStepper(pb, NewtonOptions(max_iterations=5), StepperOptions(dt=0.1, dt_min=0.05))
+    with pytest.raises(ConvergenceError, match=r"below the minimum step 0.05.*limit load"):
+        st.run(1.0)
+    assert 0.1 < pb.t < 1.0 and st.cutbacks >= 1    # failed mid-way, after a cut-back (t = 0.85 measured)
