@@ -181,3 +181,32 @@ def test_path_following_raises_when_the_controlled_quantity_cannot_grow():
     with pytest.raises(ConvergenceError, match="does not respond"):
         fol.advance(1.0)
     assert fol.cutbacks == 3 and pb.t == 0.0
+
+
+def test_petsc_error_in_the_linear_solve_is_a_failed_iteration():
+    """A PETSc error raised inside the solve (a MUMPS factorisation failing on an indefinite tangent
+    raises PETSc error 76 instead of returning a negative converged reason) must come back as a failed
+    Newton step with the reason, not as an exception out of the solver, so the stepper can cut back."""
+    from petsc4py import PETSc
+
+    pb = biaxial(n=2)
+
+    class FailingKSP:          # the real KSP, whose solve raises as MUMPS does
+        def __init__(self, ksp):
+            self._ksp, self.resets = ksp, 0
+
+        def solve(self, b, x):
+            raise PETSc.Error(76)
+
+        def reset(self):
+            self.resets += 1
+
+        def __getattr__(self, name):
+            return getattr(self._ksp, name)
+
+    pb.ksp = FailingKSP(pb.ksp)
+    pb.set_time(0.5)
+    from multiscale.fem.newton import newton_step
+    r = newton_step(pb, NewtonOptions())
+    assert not r.converged
+    assert "failed inside PETSc (error 76)" in r.reason and pb.ksp.resets == 1

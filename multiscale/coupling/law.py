@@ -23,6 +23,11 @@ friction that is too high for the cell's current state cannot freeze them elasti
 from its committed state (a DEM failure leaves that state intact); a second failure stops the run with
 the cell's error (deck path and log tail).
 
+Adaptive groups (``grouping``, an :class:`multiscale.coupling.adaptive.AdaptiveGrouping`): before the
+cells run in a step, the grouping is revisited with the step's converged strains; a point (or a set of
+points) that leaves its group gets a new cell, a clone of the group cell's committed state (the state
+before this step), which inherits the group's last measurable dilatancy. Then every cell runs as above.
+
 Strains are tension positive, the cell's increments are logarithmic principal strains; stresses in Pa.
 """
 from __future__ import annotations
@@ -40,7 +45,7 @@ from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel, to_mandel
 from ..errors import DEMError, ParameterError
 from ..dem.measures import plastic_increments
-from .upscaling import measurable, parameters_from_probe
+from .upscaling import measurable, parameters_from_probe, plastic_alignment
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -101,8 +106,10 @@ class CellLawConfig:
 class CellLog:
     """What the law did in one update, for progress lines and histories."""
 
-    n_advanced: int = 0
-    n_probed: int = 0
+    n_advanced: int = 0             # cells that ran in the step (advance only, or advance + probe)
+    n_probed: int = 0               # of those, cells probed (the others unloaded: advance only)
+    n_cells: int = 0                # cells in existence after the step
+    n_new: int = 0                  # cells created in the step (adaptive splits: clones)
     probes: list = field(default_factory=list)
     advance_s: float = 0.0          # advance-only runs (unloading cells), summed over cells
     advance_probe_s: float = 0.0    # fused advance + probe runs, summed over cells
@@ -113,15 +120,29 @@ class CellLog:
         for k in ("beta_total", "plastic_fraction", "stress_ratio"):
             v = [p[k] for p in self.probes]
             out[f"cell_{k}"] = float(np.mean(v)) if v else float("nan")
+        out.update(dem_cells=float(self.n_cells), dem_cells_new=float(self.n_new),
+                   dem_cells_advanced_only=float(self.n_advanced - self.n_probed))
         return out
 
 
 class DEMCellLaw:
-    """Friction and dilatancy from DEM cells; ``groups[i]`` are the point indices served by ``cells[i]``."""
+    """Friction and dilatancy from DEM cells; ``groups[i]`` are the point indices served by ``cells[i]``.
 
-    def __init__(self, cfg: CellLawConfig, cells, groups, n_points: int, initial=None):
+    ``grouping`` (optional, :class:`multiscale.coupling.adaptive.AdaptiveGrouping`) makes the groups
+    adaptive: it must start with the groups given, and the new cells of its splits are made by
+    ``new_cell(parent_cell, index)`` (default: a clone into ``g{index:05d}`` beside the first cell).
+    """
+
+    def __init__(self, cfg: CellLawConfig, cells, groups, n_points: int, initial=None, grouping=None,
+                 new_cell=None):
         if len(cells) != len(groups):
             raise ParameterError("one group of points per cell")
+        if grouping is not None:
+            if grouping.n != n_points or grouping.n_groups != len(groups) or any(
+                    not np.array_equal(a, b) for a, b in zip(grouping.groups, groups)):
+                raise ParameterError("the adaptive grouping must start with the law's groups")
+        self.grouping = grouping
+        self._new_cell = new_cell
         if cfg.dilatancy == "plastic" and cfg.elastic is None:
             raise ParameterError("dilatancy = 'plastic' needs the elastic moduli (K, G) of the continuum")
         self.cfg, self.cells, self.groups, self.n = cfg, list(cells), [np.asarray(g) for g in groups], n_points
@@ -133,7 +154,7 @@ class DEMCellLaw:
         self.prev_ratio = np.zeros(n_points)
         self.beta = np.zeros(len(cells))     # last measurable plastic dilatancy of each cell (0 at start)
         self._initial = initial
-        self.log = CellLog()
+        self.log = CellLog(n_cells=len(self.cells))
         self.records: list[list[dict]] = []
 
     # -- the law interface --------------------------------------------------------------------------
@@ -160,6 +181,7 @@ class DEMCellLaw:
         ratio = inv.stress_ratio(np.asarray(stress, float))
         unloading = (dgam <= 0.0) & (ratio <= self.prev_ratio + 1e-12)
         fr, di = np.array(friction, float, copy=True), np.array(dilatancy, float, copy=True)
+        n_new = self._regroup(strain) if self.grouping is not None else 0
 
         def job(i):
             g = self.groups[i]
@@ -190,8 +212,10 @@ class DEMCellLaw:
             recs.append({"cell": i, "beta": rec["beta_used"], "friction": f, "dilatancy": d,
                          "stress": rec["stress"], "beta_total": float(rec["beta"]),
                          "plastic_fraction": float(rec.get("plastic_fraction", np.nan)),
+                         "measured": bool(rec.get("measured", True)),
                          "stress_ratio": float(inv.stress_ratio(to_mandel(np.asarray(rec["stress"]))[None])[0])})
-        self.log = CellLog(n_advanced=len(self.cells), n_probed=len(recs), probes=recs,
+        self.log = CellLog(n_advanced=len(self.cells), n_probed=len(recs), n_cells=len(self.cells), n_new=n_new,
+                           probes=recs,
                            advance_s=float(times[:, 0].sum()), advance_probe_s=float(times[:, 1].sum()))
         self.records.append(recs)
         self.prev_strain = strain.copy()
@@ -200,6 +224,22 @@ class DEMCellLaw:
         return fr, di
 
     # -- internals ----------------------------------------------------------------------------------
+    def _regroup(self, strain) -> int:
+        """Adaptive splits for this step, before any cell runs: clones of the parents' committed states."""
+        splits = self.grouping.regroup(strain)
+        for sp in splits:
+            if sp.child != len(self.cells):
+                raise ParameterError(f"adaptive grouping numbered a new group {sp.child}, expected {len(self.cells)}")
+            parent = self.cells[sp.parent]
+            if self._new_cell is not None:
+                cell = self._new_cell(parent, sp.child)
+            else:
+                cell = parent.clone(Path(self.cells[0].workdir).parent / f"g{sp.child:05d}")
+            self.cells.append(cell)
+            self.beta = np.append(self.beta, self.beta[sp.parent])
+        self.groups = [np.asarray(g) for g in self.grouping.groups]
+        return len(splits)
+
     def _map(self, fn):
         idx = range(len(self.cells))
         if self.cfg.workers > 1 and len(self.cells) > 1:
@@ -234,9 +274,12 @@ class DEMCellLaw:
             K, G = self.cfg.elastic
             evp, esp, es = plastic_increments(rec["deps"], rec["dsigma"], K, G)
             rec["plastic_fraction"] = esp / es if es > 0 else 0.0
-            if measurable(esp, es, self.cfg.min_plastic_fraction):
+            rec["plastic_alignment"] = plastic_alignment(rec["deps"], rec["dsigma"], rec["stress"], K, G)
+            rec["measured"] = measurable(esp, es, self.cfg.min_plastic_fraction, rec["plastic_alignment"])
+            if rec["measured"]:
                 self.beta[i] = evp / esp
-            # else: a nearly elastic probe; its plastic dilatancy is noise and the last value is kept
+            # else: a nearly elastic probe (its plastic dilatancy is noise) or one that unloads the cell
+            # (plastic strain against the stress deviator): the last value is kept
         else:
             self.beta[i] = rec["beta"]
         beta = self.beta[i]
@@ -250,21 +293,44 @@ class DEMCellLaw:
         """Snapshot the law and every cell's committed state into ``folder``."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
+        extra = {}
+        if self.grouping is not None:
+            extra = {f"grouping_{k}": v for k, v in self.grouping.state().items()}
         np.savez(folder / "law.npz", prev_strain=self.prev_strain, prev_gamma=self.prev_gamma, beta=self.beta,
-                 prev_ratio=self.prev_ratio)
+                 prev_ratio=self.prev_ratio, **extra)
         for i, c in enumerate(self.cells):
             c.clone(folder / f"cell{i}")
         (folder / "law.json").write_text(json.dumps({"n_cells": len(self.cells),
                                                      "workdirs": [str(c.workdir) for c in self.cells]}))
 
     def load(self, folder: Path):
-        """Restore a snapshot written by :meth:`save`: cells go back to their workdirs."""
+        """Restore a snapshot written by :meth:`save`: cells go back to their workdirs (an adaptive law
+        also gets back its groups, and the cells created after the snapshot are dropped)."""
         from ..dem.cell import DEMCell
         folder = Path(folder)
         d = np.load(folder / "law.npz")
         self.prev_strain, self.prev_gamma, self.beta = d["prev_strain"], d["prev_gamma"], d["beta"]
         self.prev_ratio = d["prev_ratio"]
-        for i, c in enumerate(self.cells):
-            wd = Path(c.workdir)
+        info = json.loads((folder / "law.json").read_text())
+        if self.grouping is not None:
+            from .adaptive import AdaptiveGrouping
+            self.grouping = AdaptiveGrouping.from_state(
+                {k[len("grouping_"):]: d[k] for k in d.files if k.startswith("grouping_")})
+            self.groups = [np.asarray(g) for g in self.grouping.groups]
+        elif info["n_cells"] != len(self.cells):
+            raise ParameterError(f"snapshot {folder} holds {info['n_cells']} cells, this law has {len(self.cells)}")
+        for i, saved in enumerate(info["workdirs"]):
+            # the law's own workdirs; cells created after start-up go beside the first, under their saved names
+            if i < len(self.cells):
+                wd = Path(self.cells[i].workdir)
+            else:
+                wd = Path(self.cells[0].workdir).parent / Path(saved).name
             shutil.rmtree(wd, ignore_errors=True)
-            self.cells[i] = DEMCell.load(folder / f"cell{i}").clone(wd)
+            cell = DEMCell.load(folder / f"cell{i}").clone(wd)
+            if i < len(self.cells):
+                self.cells[i] = cell
+            else:
+                self.cells.append(cell)
+        for c in self.cells[info["n_cells"]:]:
+            shutil.rmtree(Path(c.workdir), ignore_errors=True)
+        del self.cells[info["n_cells"]:]

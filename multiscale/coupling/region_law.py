@@ -7,7 +7,9 @@
     E = 5.6e6
     nu = 0.11
     [material.band.dem]
-    mapping = "element"          # "gauss", "element" or "region" (one shared cell)
+    mapping = "element"          # "gauss", "element", "region" (one shared cell) or "adaptive"
+    tolerance = 0.05             # adaptive only: allowed deviation of a point's strain history from its
+                                 # cell's, relative to the region's largest strain (multiscale.coupling.adaptive)
     mode = "independent"         # or "stress_dilatancy" (then critical_friction under [material.band])
     prepared = "cells/base"      # optional: a prepared cell to clone (else one is prepared)
     seed = 1
@@ -24,6 +26,20 @@ dilatancy uses the region's E and nu. Under MPI each rank runs the cells of the 
 ``region`` cell spanning ranks is run by rank 0 on the all-reduced mean strain increment and its
 parameters are broadcast, so the result does not depend on the partition.
 
+``adaptive``: all points of the region start in one cell; after each converged step, before the cells
+run, points whose accumulated strain leaves their cell's path by more than ``tolerance`` times the
+region's largest accumulated strain get cells of their own, clones of their group cell's committed
+state (:mod:`multiscale.coupling.adaptive` defines the rule; groups never merge). ``tolerance = 0``
+reproduces ``gauss``, a tolerance of 2 or more ``region``. Under MPI the grouping is decided on the
+gathered histories of all the region's points: rank 0 gathers the converged states, runs every cell
+of the region (``workers`` threads) and scatters the parameters back. The result then does not depend
+on the partition, except that the points are numbered rank by rank, which can change which of two
+equally good seeds a cluster forms around.
+
+Cell log: after every update rank 0 appends a row to ``OUT/cells/REGION/cells.csv`` (cells in
+existence, new cells, cells run, cells probed, DEM seconds; summed over ranks) and prints one line
+``[dem REGION] update k: ...``.
+
 Limitation: ``--resume`` of an FE run with DEM regions is refused (the FE checkpoints do not yet carry
 the cells' committed states); the section 5.2 scenario (``dem_multiscale_triaxial``) does resume.
 """
@@ -34,9 +50,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScenarioError
+from ..output import write_csv
+from .adaptive import AdaptiveGrouping
 from .law import AXES, CellLawConfig, DEMCellLaw
 from .mapping import MODES as MAPPINGS
 from .mapping import groups as make_groups
+
+
+DEFAULT_TOLERANCE = 0.05   # adaptive: <= 1.2 % error at 0.32-0.41 of the gauss cell runs (benchmarks/bench_adaptive.py)
 
 
 class DEMRegionLaw:
@@ -50,6 +71,12 @@ class DEMRegionLaw:
         t = table
         self.name, self.model_name, self.model = name, model_name, model
         self.mapping = t.string("mapping", "element", choices=MAPPINGS)
+        if self.mapping == "adaptive":
+            self.tolerance = t.number("tolerance", DEFAULT_TOLERANCE, nonnegative=True)
+        elif t.has("tolerance"):
+            raise t.error("tolerance", f"only used with mapping = \"adaptive\" (mapping is {self.mapping!r})")
+        else:
+            self.tolerance = None
         self.mode = t.string("mode", "independent", choices=("independent", "stress_dilatancy"))
         if self.mode == "stress_dilatancy" and critical_friction is None:
             raise t.error("mode", "stress_dilatancy needs critical_friction in the material table")
@@ -72,6 +99,8 @@ class DEMRegionLaw:
         self.out = None
         self.comm = None
         self.inner = None
+        self.shared = self.gathered = False
+        self.cell_log: dict[str, list] = {}
 
     def bind(self, n_cells: int, out: Path, comm):
         """Called by the FE scenario once the region's owned cells and the output folder are known."""
@@ -100,7 +129,19 @@ class DEMRegionLaw:
         base_path, fr0, di0 = comm.bcast(init, root=0)
         base = DEMCell.load(base_path)
         nq = n // self.n_cells if self.n_cells else 1
-        if self.mapping == "region" and comm.size > 1:
+        if self.mapping == "adaptive":
+            # serial: this rank's points; MPI: every point of the region, gathered on rank 0
+            self.gathered = comm.size > 1
+            self.counts = comm.allgather(int(n)) if self.gathered else [int(n)]
+            ntot = sum(self.counts)
+            if comm.rank == 0:
+                grouping = AdaptiveGrouping(ntot, self.tolerance)
+                cells = [base.clone(root / "rank0" / "g00000")] if ntot else []
+                self.inner = DEMCellLaw(self.cfg, cells, make_groups(np.arange(ntot), nq, "adaptive"), ntot,
+                                        initial=(fr0, di0), grouping=grouping)
+            else:
+                self.inner = None
+        elif self.mapping == "region" and comm.size > 1:
             # one shared cell, run on rank 0
             self.shared = True
             cells = [base.clone(root / "shared")] if comm.rank == 0 else []
@@ -116,8 +157,51 @@ class DEMRegionLaw:
         return np.full(n, fr0), np.full(n, di0)
 
     def update(self, strain, stress, gamma_p, friction, dilatancy):
-        if not self.shared:
-            return self.inner.update(strain, stress, gamma_p, friction, dilatancy)
+        if self.gathered:
+            f, d = self._update_gathered(strain, stress, gamma_p, friction, dilatancy)
+        elif self.shared:
+            f, d = self._update_shared(strain, stress, gamma_p, friction, dilatancy)
+        else:
+            f, d = self.inner.update(strain, stress, gamma_p, friction, dilatancy)
+        self._log_step()
+        return f, d
+
+    def _update_gathered(self, strain, stress, gamma_p, friction, dilatancy):
+        """Adaptive cells under MPI: rank 0 runs the whole region on the gathered states."""
+        comm = self.comm
+        parts = comm.gather(tuple(np.asarray(a, float) for a in (strain, stress, gamma_p, friction, dilatancy)),
+                            root=0)
+        if comm.rank == 0:
+            cat = [np.concatenate([p[j] for p in parts]) for j in range(5)]
+            f, d = self.inner.update(*cat)
+            cuts = np.cumsum(self.counts)[:-1]
+            res = list(zip(np.split(np.asarray(f), cuts), np.split(np.asarray(d), cuts)))
+        else:
+            res = None
+        return comm.scatter(res, root=0)
+
+    def _log_step(self):
+        """One row of OUT/cells/REGION/cells.csv and one progress line (rank 0), counts summed over ranks."""
+        log = self.log
+        loc = np.zeros(6)
+        if log is not None:
+            loc[:] = (log.n_cells, log.n_new, log.n_advanced, log.n_probed, log.advance_s, log.advance_probe_s)
+        tot = np.asarray(self.comm.allreduce(loc)) if self.comm.size > 1 else loc
+        if self.comm.rank != 0:
+            return
+        k = len(self.cell_log.get("update", [])) + 1
+        row = {"update": k, "cells": int(tot[0]), "new_cells": int(tot[1]), "cells_run": int(tot[2]),
+               "cells_probed": int(tot[3]), "advance_s": float(tot[4]), "advance_probe_s": float(tot[5])}
+        for key, v in row.items():
+            self.cell_log.setdefault(key, []).append(v)
+        write_csv(self.out / "cells" / self.name / "cells.csv", self.cell_log,
+                  [f"DEM cells of region {self.name} (mapping {self.mapping}"
+                   + (f", tolerance {self.tolerance:g}" if self.tolerance is not None else "") + ") per update;"
+                   " cells_run = advance only + advance and probe; wall seconds of the cell runs, summed over cells"])
+        print(f"[dem {self.name}] update {k}: cells {row['cells']} (+{row['new_cells']} new), ran {row['cells_run']}"
+              f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s", flush=True)
+
+    def _update_shared(self, strain, stress, gamma_p, friction, dilatancy):
         comm = self.comm
         # region mean of the converged state (sums and counts over ranks), run on rank 0
         loc = [np.asarray(strain).sum(0), np.asarray(stress).sum(0), float(np.sum(gamma_p)), len(strain)]

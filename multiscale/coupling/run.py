@@ -103,12 +103,14 @@ def run_steps(stepper, law, steps: int, out: Path, row: Callable[[int, object, n
             if hasattr(log, key):
                 r[f"dem_{key}"] = getattr(log, key)
         r.update({"continuum_wall_s": t1 - t0, "law_wall_s": t2 - t1,
-                  "n_probes": getattr(log, "n_probed", 0), "newton_iterations": getattr(stepper, "iterations", 0)})
+                  "n_probes": getattr(log, "n_probed", 0), "n_cells_run": getattr(log, "n_advanced", 0),
+                  "newton_iterations": getattr(stepper, "iterations", 0)})
         rows.append(_floats(r))
         _commit(ck, k, stepper, law, fr, di, rows)
         write_csv(out / "history.csv", _columns(rows), comments)
         pl.step(k, f"eps_zz {r.get('eps_zz', float('nan')):+.4e} stress_ratio {r.get('stress_ratio', float('nan')):.4f} "
-                   f"newton {r['newton_iterations']} dem {t2 - t1:.2f}s probes {r['n_probes']}")
+                   f"newton {r['newton_iterations']} dem {t2 - t1:.2f}s cells run {r['n_cells_run']:.0f} "
+                   f"probes {r['n_probes']:.0f}")
         if stop_after is not None and k >= stop_after:
             break
     pl.close()

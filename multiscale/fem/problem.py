@@ -291,13 +291,25 @@ class MechanicsProblem:
         self.A.assemble()
         self.timers["assemble_matrix"] += time.perf_counter() - t0
 
+    def _ksp_solve(self, b, x):
+        """``ksp.solve`` with PETSc errors (e.g. a MUMPS factorisation failing on a singular or
+        indefinite tangent, PETSc error 76) reported as :class:`LinearSolveFailure`, so that Newton
+        treats them as a failed iteration and the stepper cuts back instead of crashing."""
+        try:
+            self.ksp.solve(b, x)
+        except PETSc.Error as e:
+            self.ksp.reset()
+            raise LinearSolveFailure(f"linear solver {self.linear_solver} failed inside PETSc (error "
+                                     f"{getattr(e, 'ierr', e)}): the tangent is singular or indefinite, "
+                                     "e.g. a softening or strongly non-associative state") from None
+
     def solve_increment(self) -> int:
         """Solve J du = -R; add du to u. Returns the KSP iteration count (raises on failure)."""
         import time
         t0 = time.perf_counter()
         self.b.scale(-1.0)
         self.ksp.setOperators(self.A)
-        self.ksp.solve(self.b, self.dx_vec)
+        self._ksp_solve(self.b, self.dx_vec)
         reason = self.ksp.getConvergedReason()
         if self.follow and reason >= 0:
             # J = K + a h^T with a = -g: du = y - z (h.y) / (1 + h.z), K y = -R, K z = a
@@ -310,7 +322,7 @@ class MechanicsProblem:
             a = self._g.copy()
             a.scale(-1.0)
             z = a.duplicate()
-            self.ksp.solve(a, z)
+            self._ksp_solve(a, z)
             hy, hz = self._h.dot(self.dx_vec), self._h.dot(z)
             self.dx_vec.axpy(-hy / (1.0 + hz), z)
             reason = min(reason, self.ksp.getConvergedReason())
