@@ -26,8 +26,9 @@ so its CPU time is its own; the study resumes (finished variants are skipped).
     .venv/bin/python benchmarks/study_speed_accuracy.py --out results/speed_accuracy          # ~25 min
     .venv/bin/python benchmarks/study_speed_accuracy.py --out results/speed_accuracy --only default,steps_10
 
-Writes ``speed_accuracy.csv``, ``speed_accuracy.png`` (error against cost, Pareto front marked) and prints the
-table and the Pareto front. SI units; tension positive inside, axial strain reported as shortening.
+Writes ``speed_accuracy.csv``, ``speed_accuracy.png`` (error against cost, Pareto front marked),
+``speed_accuracy.md`` (the table for docs/performance.md) and prints the table and the Pareto front.
+SI units; tension positive inside, axial strain reported as shortening.
 """
 from __future__ import annotations
 
@@ -295,6 +296,17 @@ def main(argv=None):
     if not recs:
         return 1
     fronts = chart(a.out, recs)
+    dns = recs[0]
+    lines = ["| variant | family | cells | CPU s | wall s | CPU / DNS | max stress-ratio error | eps_v error |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in recs:
+        lines.append(f"| {r['name']} | {r['family']} | {r['n_cells']} | {r['cpu_s']:.1f} | {r['wall_s']:.1f} | "
+                     f"{r['cpu_s'] / r['dns_cpu_s']:.2f} | {r['stress_ratio_error']:.4f} | "
+                     f"{100 * r['eps_v_error_relative']:.1f} % |")
+    lines.append(f"\nDNS (100 kPa, 1000 grains): CPU {dns['dns_cpu_s']:.1f} s, wall {dns['dns_wall_s']:.1f} s.")
+    for k, f in fronts.items():
+        lines.append(f"Pareto front ({k}): {' -> '.join(f)}.")
+    (a.out / "speed_accuracy.md").write_text("\n".join(lines) + "\n")
     print(f"\n{'variant':22s} {'cpu s':>7s} {'wall s':>7s} {'SR err':>8s} {'eps_v err':>9s}")
     for r in recs:
         print(f"{r['name']:22s} {r['cpu_s']:7.1f} {r['wall_s']:7.1f} {r['stress_ratio_error']:8.4f} "

@@ -1,8 +1,10 @@
 """The plane-strain band specimen with its material from DEM cells (kind shear_band with [dem], issue 6).
 
-One tiny run (20 elements, 150-grain cells, 3 load steps of 5e-5 with smooth platens) through the CLI:
+One tiny run (20 elements, 150-grain cells, 3 load steps of 2e-4 with smooth platens) through the CLI:
 the cell count and their mapping to elements, the parameters the FE state carries against what the cells
-reported, the consolidated cell state, and the elastic first step against its closed form."""
+reported, the consolidated cell state, the continuum elasticity taken from the cell and the elastic first
+step against its closed form. Without DEM: the unloading-probe gate of the dilatancy (on a probe recorded
+in the demo) and the dilatancy-above-friction guard."""
 import json
 
 import numpy as np
@@ -14,9 +16,9 @@ from conftest import run_cli
 
 pytestmark = pytest.mark.dem
 
-E, NU = 4.0e7, 0.2
+E, NU = 4.0e7, 0.2     # [material]: the tables reference's (the DEM run takes the cells' by default)
 SA, SL = -210e3, -105e3
-STEP = 5e-5            # nominal axial strain of one load step
+STEP = 2e-4            # nominal axial strain of one load step (E, nu of the cells: step 1 elastic, 3 plastic)
 
 SCENARIO = """kind = "shear_band"
 mode = "band"
@@ -77,6 +79,8 @@ def test_one_cell_per_band_element_and_one_outside(tiny):
     for k in ("dem_wall_time_s", "dem_cpu_time_s", "wall_time_s", "cpu_time_s", "peak_stress_ratio"):
         assert np.isfinite(s[k]), k
     assert s["dem_wall_time_s"] <= s["wall_time_s"]     # a part of the whole (consistency, not speed)
+    # the tiny run's cells give beta ~ -0.5 against eta ~ 0.77: no point needs the beta > eta guard
+    assert np.all(c["inadmissible_kept"] == 0) and run["inadmissible_kept"] == 0
 
 
 def test_fe_parameters_are_what_the_cells_reported(tiny):
@@ -114,15 +118,37 @@ def test_cell_consolidated_to_the_specimen_stress(tiny):
     assert s["base_cell"]["consolidation_advances"] == c["advance"].size
 
 
+def test_continuum_elasticity_is_the_cells(tiny, tmp_path):
+    """E = nu = "cell" (the default): the DEM run's E, nu are those of an all-strain-controlled -1e-5 probe
+    along y of the consolidated cell. Re-probing a clone of that cell runs the same deck from the same
+    restart (the DEM runs are deterministic: bit-identical histories), so 1e-9; K, G, E, nu obey the
+    isotropic relations to round-off; and the cells are far softer than the tables version's 40 MPa."""
+    from multiscale.dem.cell import DEMCell
+    from multiscale.shear_band.dem_source import cell_elasticity
+    s = json.loads((tiny / "summary.json").read_text())
+    el = s["elasticity"]
+    assert el["source"] == "cell" and el["probe"] == -1e-5
+    assert s["tables_elasticity"] == {"E": E, "nu": NU}
+    K, G = el["K"], el["G"]
+    assert el["E"] == pytest.approx(9 * K * G / (3 * K + G), rel=1e-12)
+    assert el["nu"] == pytest.approx((3 * K - 2 * G) / (2 * (3 * K + G)), rel=1e-12)
+    assert el["M"] == pytest.approx(K + 4 * G / 3, rel=1e-12)
+    assert 0.5e6 < el["E"] < 0.5 * E and 0.0 <= el["nu"] < 0.5
+    again = cell_elasticity(DEMCell.load(tiny / "cells" / "base").clone(tmp_path / "c"), 1e-5)
+    assert again["E"] == pytest.approx(el["E"], rel=1e-9) and again["nu"] == pytest.approx(el["nu"], rel=1e-9)
+
+
 def test_elastic_first_step_matches_the_closed_form(tiny):
     """Smooth platens, every point elastic in step 1 (the cells' friction, from a 1e-3 probe, is above the
-    FE's q/p after a 5e-5 step): plane strain gives sigma_yy = sigma_a - E/(1 - nu^2) eps,
-    sigma_zz = sigma_l + nu d sigma_yy, and the global -I2/I1 of diag(sigma_l, sigma_yy, sigma_zz).
-    The Newton tolerance is 1e-10 relative: 1e-8."""
+    FE's q/p after a 2e-4 step): plane strain gives sigma_yy = sigma_a - E/(1 - nu^2) eps,
+    sigma_zz = sigma_l + nu d sigma_yy, and the global -I2/I1 of diag(sigma_l, sigma_yy, sigma_zz), with
+    the cells' E and nu (summary elasticity). The Newton tolerance is 1e-10 relative: 1e-8."""
     h = read_csv(tiny / "history_20_elements.csv")
+    el = json.loads((tiny / "summary.json").read_text())["elasticity"]
+    e, nu = el["E"], el["nu"]
     assert h["plastic_points"][1] == 0
-    dsy = -E / (1 - NU ** 2) * STEP
-    syy, szz = SA + dsy, SL + NU * dsy
+    dsy = -e / (1 - nu ** 2) * STEP
+    syy, szz = SA + dsy, SL + nu * dsy
     assert h["sig_yy"][1] == pytest.approx(syy, rel=1e-8)
     assert h["sig_zz"][1] == pytest.approx(szz, rel=1e-8)
     # the paper's ratio -I2/I1 with I1 = tr sigma, I2 = |dev sigma| (multiscale.constitutive.invariants)
@@ -132,6 +158,22 @@ def test_elastic_first_step_matches_the_closed_form(tiny):
     assert h["stress_ratio"][1] == pytest.approx(-I2 / I1, rel=1e-8)
     # the later steps are plastic: the cells' friction governs them
     assert h["plastic_points"][-1] > 0
+
+
+def test_region_laws_correct_the_dilatancy_with_the_continuum_moduli(tiny):
+    """The elastic correction of the cells' plastic dilatancy uses the model's K, G, i.e. the cells' own
+    when E = nu = "cell" (exact: the same floats through Elasticity)."""
+    from multiscale.constitutive.drucker_prager import DruckerPrager
+    from multiscale.shear_band.dem_source import DEMSource, make_laws
+    from multiscale.scenario import Table
+    from mpi4py import MPI
+    el = json.loads((tiny / "summary.json").read_text())["elasticity"]
+    src = DEMSource.from_table(Table({}, "dem"), tiny, SL)
+    assert src.E is None and src.nu is None          # "cell" is the default
+    laws = make_laws(src, np.array([1] * 4 + [0] * 16), DruckerPrager(el["E"], el["nu"]), "drucker_prager",
+                     tiny / "cells" / "base", tiny / "unused", MPI.COMM_WORLD)
+    for law in laws.values():
+        assert law.cfg.elastic == pytest.approx((el["K"], el["G"]), rel=1e-12)
 
 
 def test_a_consolidated_cell_is_not_consolidated_again(tiny, tmp_path):
@@ -156,6 +198,8 @@ def run_inprocess(f, out):
     ('prepared = "."', "not a DEM cell"),
     ('inside = "everything"', "must be one of"),
     ('typo = 1', "unknown key"),
+    ('E = "soft"', 'must be "cell"'),
+    ('nu = -0.1', "nu"),
 ])
 def test_bad_dem_tables_are_refused_before_any_work(tmp_path, extra, message):
     from multiscale.errors import ScenarioError
@@ -187,3 +231,72 @@ def test_shipped_demo_reads():
     assert dem.inside == "element" and dem.outside == "region" and dem.stress_axes == ["x"]
     assert dem.cell["confining"] == -load_.sigma_lateral == 105e3
     assert inside is not None        # the tables reference curve
+
+
+def test_explicit_elasticity_does_not_probe():
+    """Numbers in [dem] replace the cell's: no cell is touched (None stands for it)."""
+    from multiscale.scenario import Table
+    from multiscale.shear_band.dem_source import DEMSource, continuum_elasticity
+    src = DEMSource.from_table(Table({"E": 4.0e7, "nu": 0.2}, "dem"), ".", SL)
+    assert continuum_elasticity(src, None) == {"source": "explicit", "E": 4.0e7, "nu": 0.2}
+
+
+# The outside cell's last two probes in the demo with the tables' E = 40 MPa (it stopped at 4.23 %): step 42
+# loads the cell (y shortened), step 43 is the outside region's elastic rebound (y lengthened by 2.1e-4,
+# 52 of its 64 points unloading, 10 still plastic by the band). deps principal, dsigma and stress 3x3 [Pa].
+PROBE_LOADING = dict(deps=[8.172724355702054e-05, -0.00025044045547029017, 0.0],
+                     dsigma=np.diag([-468.97101016498345, -928.6452757880907, -399.624541049503]),
+                     stress=np.diag([-112960.34792325323, -300573.71932810533, -154982.2458390818]))
+PROBE_REBOUND = dict(deps=[-9.17011673531565e-06, 0.0002116493324029203, 0.0],
+                     dsigma=np.diag([275.22034285924747, 1559.6805850847159, 279.92293147018063]),
+                     stress=np.diag([-112315.61624532143, -296114.11322564154, -154027.3272386558]))
+K_FE, G_FE = 4.0e7 / (3 * (1 - 2 * 0.2)), 4.0e7 / (2 * 1.2)
+K_CELL, G_CELL = 4.326e6, 5.926e6        # the demo's consolidated cell (elastic probe -1e-5 along y)
+
+
+@pytest.mark.parametrize("K, G", [(K_FE, G_FE), (K_CELL, G_CELL)])
+def test_an_unloading_probe_gives_no_dilatancy(K, G):
+    """The rebound probe reported beta = 1.44 > eta = 0.89 (the DP return map refused it). Its plastic
+    fraction passes the 0.1 gate with either moduli (0.82 with the FE's, 0.50 with the cell's), so the
+    gate alone does not catch it; its "plastic" shear runs against the stress deviator (cosine -0.98,
+    -0.99), so it is not measurable, while the loading probe before it is (cosine 0.999, 0.997; all 217 probes
+    of that run that loaded their cell had >= 0.936). Margins: 0.5 on either side."""
+    from multiscale.coupling.upscaling import measurable, plastic_alignment
+    from multiscale.dem.measures import plastic_increments
+    for probe, loading in ((PROBE_LOADING, True), (PROBE_REBOUND, False)):
+        evp, esp, es = plastic_increments(probe["deps"], probe["dsigma"], K, G)
+        a = plastic_alignment(probe["deps"], probe["dsigma"], probe["stress"], K, G)
+        assert measurable(esp, es, 0.1)                  # the fraction gate lets both through
+        assert (a > 0.5) if loading else (a < -0.5)
+        assert measurable(esp, es, 0.1, a) == loading
+
+
+def test_plastic_alignment_closed_forms():
+    """Exact elastic increment: no plastic part, cosine 0 (not measurable); a plastic increment along the
+    stress deviator added: +1; against it: -1 (to round-off)."""
+    from multiscale.coupling.upscaling import measurable, plastic_alignment
+    K, G = 4e6, 6e6
+    s = np.diag([-100e3, -200e3, -120e3])
+    ds = np.array([-100.0, -500.0, -150.0])
+    m = ds.mean()
+    de_el = m / (3 * K) + (ds - m) / (2 * G)
+    n = np.diag(s) - np.trace(s) / 3
+    assert plastic_alignment(de_el, np.diag(ds), s, K, G) == pytest.approx(0.0, abs=1e-9)
+    dp = 1e-4 * n / np.linalg.norm(n)
+    assert plastic_alignment(de_el + dp, np.diag(ds), s, K, G) == pytest.approx(1.0, abs=1e-12)
+    assert plastic_alignment(de_el - dp, np.diag(ds), s, K, G) == pytest.approx(-1.0, abs=1e-12)
+    assert not measurable(1.0, 1.0, 0.1, 0.0) and measurable(1.0, 1.0, 0.1, 0.3)
+
+
+def test_dilatancy_above_friction_keeps_the_previous_parameters(capsys):
+    """The guard of TimedRegionLaw: a point whose cell gives beta > eta (DP) keeps its previous pair,
+    the others take the new one, and the step is printed."""
+    from multiscale.shear_band.dem_source import TimedRegionLaw
+    law = TimedRegionLaw.__new__(TimedRegionLaw)        # only the guard's attributes are needed
+    law.name, law.model_name, law.steps = "outside", "drucker_prager", [{}]
+    f, d, kept = law._admissible([0.90, 0.89, 0.95], [0.10, 1.44, 0.95], [0.88, 0.88, 0.80], [0.05, -0.74, 0.02])
+    assert kept == 1
+    assert f.tolist() == [0.90, 0.88, 0.95] and d.tolist() == [0.10, -0.74, 0.95]   # beta = eta is admissible
+    assert "dilatancy above friction" in capsys.readouterr().out
+    law.model_name = "matsuoka_nakai"                    # MN has no such restriction here
+    assert law._admissible([0.5], [0.9], [0.4], [0.1])[2] == 0

@@ -23,9 +23,29 @@ from ..errors import ParameterError
 MODES = ("independent", "stress_dilatancy")
 
 
-def measurable(esp: float, es: float, min_fraction: float) -> bool:
-    """True when the plastic shear is at least ``min_fraction`` of the total shear of the increment."""
-    return es > 0 and esp >= min_fraction * es
+def measurable(esp: float, es: float, min_fraction: float, alignment: float = 1.0) -> bool:
+    """True when the plastic shear is at least ``min_fraction`` of the total shear of the increment and
+    goes the way of the stress (``alignment`` > 0, :func:`plastic_alignment`; default: not checked)."""
+    return es > 0 and esp >= min_fraction * es and alignment > 0.0
+
+
+def plastic_alignment(deps3, dsig33, stress33, K: float, G: float) -> float:
+    """Cosine of the angle between the deviator of a probe's plastic strain increment and the deviator of
+    the cell stress (principal/cell axes, diagonals only; elastic split as
+    :func:`multiscale.dem.measures.plastic_increments`, K, G in Pa). About 1 for a loading probe
+    (0.94-0.99 in the DEM band's 217 probes); negative when the probe *unloads* the cell and its
+    "plastic" part is reverse flow or the error of the elastic split, whose d eps_v^p / d eps_s^p is no
+    dilatancy of the cell's yield surface (the shared outside cell of the DEM band, when the outside
+    region rebounds: -0.99, beta 1.44 > eta 0.89). 0 when either deviator vanishes."""
+    de = np.asarray(deps3, float).reshape(3)
+    ds = np.diag(np.asarray(dsig33, float))
+    m = ds.mean()
+    dp = de - (m / (3.0 * K) + (ds - m) / (2.0 * G))
+    dp = dp - dp.mean()
+    s = np.diag(np.asarray(stress33, float))
+    s = s - s.mean()
+    n = np.linalg.norm(dp) * np.linalg.norm(s)
+    return float(np.dot(dp, s) / n) if n > 0 else 0.0
 
 
 def psi_from_ratio(stress, ratio, tol=1e-10):

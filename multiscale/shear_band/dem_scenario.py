@@ -16,7 +16,8 @@ Outputs (beside the tables version's ``history_<n>_elements.csv``, ``stress_rati
   region), the friction eta and dilatancy beta it gave;
 * ``consolidation.csv``: the committed stress path of the base cell;
 * ``dem_parameters.png/.csv``; ``stress_ratio_dem_vs_tables.png/.csv`` (with ``[tables]``);
-* ``summary.json``: ``n_cells``, ``dem_wall_time_s``, ``dem_cpu_time_s``, ``wall_time_s``, ``cpu_time_s``,
+* ``summary.json``: ``n_cells``, ``elasticity`` (the DEM run's E, nu and where they came from),
+  ``dem_wall_time_s``, ``dem_cpu_time_s``, ``wall_time_s``, ``cpu_time_s``,
   ``peak_stress_ratio`` (first mesh) and per-run details.
 
 SI units, tension positive; times in seconds; CPU times are user + system.
@@ -31,7 +32,7 @@ from mpi4py import MPI
 
 from ..constitutive.drucker_prager import DruckerPrager
 from ..output import write_csv, write_summary
-from .dem_source import REGION_NAMES, base_cell, children_cpu_s, make_laws, self_cpu_s
+from .dem_source import REGION_NAMES, base_cell, children_cpu_s, continuum_elasticity, make_laws, self_cpu_s
 from .mesh import band_mesh
 from .run import run_case
 
@@ -43,10 +44,15 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
     out = Path(out)
     t0 = time.perf_counter() if t0 is None else t0
     cpu0 = self_cpu_s() + children_cpu_s()
-    E, nu, crit = material
+    E_tab, nu_tab, crit = material          # the [material] elasticity: the [tables] reference run's
     comm = MPI.COMM_WORLD
-    model = DruckerPrager(E, nu)
     base, base_info = base_cell(src, out / "cells" / "base", load.sigma_axial, load.sigma_lateral)
+    elastic = continuum_elasticity(src, base)     # the DEM run's: by default the consolidated cell's
+    E, nu = elastic["E"], elastic["nu"]
+    print(f"[dem] continuum elasticity ({elastic['source']}): E = {E:.4g} Pa, nu = {nu:.3f}"
+          + (f" (cell probe {elastic['probe']:g}: K = {elastic['K']:.4g} Pa, G = {elastic['G']:.4g} Pa)"
+             if "K" in elastic else ""), flush=True)
+    model = DruckerPrager(E, nu)
     write_csv(out / "consolidation.csv", _path_columns(base_info["consolidation_path"]), [
         "committed stress path of the base DEM cell: x and z hold their wall stress, y shortened by deps_yy "
         "(log strain, tension positive); sig_* Love-Weber, wall_* wall stresses [Pa]; wall_s per advance [s]"])
@@ -64,7 +70,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
         _add_dem_columns(res, laws)
         if tables is not None:
             clock = [0.0]
-            ref_runs[name] = run_case(mesh, tags, geom.width, geom.height, tables(clock), load, E=E, nu=nu,
+            ref_runs[name] = run_case(mesh, tags, geom.width, geom.height, tables(clock), load, E=E_tab, nu=nu_tab,
                                       lvdt_heights=geom.lvdt_heights(), clock_ref=clock)
     for n, res in runs.items():
         write_csv(out / f"history_{n}.csv", res.columns, S.HISTORY_COMMENTS + [
@@ -78,10 +84,11 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
     _element_csv(out, runs, elements_of)
     summary = {"kind": "shear_band", "mode": "band", "material_source": "dem", "dem_mode": src.mode,
                "mappings": {"band": src.inside, "outside": src.outside}, "stress_axes": src.stress_axes,
-               "base_cell": base_info, "runs": {}}
+               "base_cell": base_info, "elasticity": elastic,
+               "tables_elasticity": {"E": E_tab, "nu": nu_tab}, "runs": {}}
     n_cells_total = 0
-    dem_wall = base_info["prepare_wall_s"] + base_info.get("consolidation_wall_s", 0.0)
-    dem_cpu = base_info["prepare_cpu_s"] + base_info.get("consolidation_cpu_s", 0.0)
+    dem_wall = base_info["prepare_wall_s"] + base_info.get("consolidation_wall_s", 0.0) + elastic.get("wall_s", 0.0)
+    dem_cpu = base_info["prepare_cpu_s"] + base_info.get("consolidation_cpu_s", 0.0) + elastic.get("cpu_s", 0.0)
     for n, res in runs.items():
         laws = laws_of[n]
         nc = {REGION_NAMES[t]: laws[t].cells_used for t in laws}
@@ -91,6 +98,10 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
                     band_elements=int(laws[1].n_cells), outside_elements=int(laws[0].n_cells),
                     dem_wall_time_s=w, dem_cpu_time_s=c,
                     dem_probes=int(sum(s["probed"] for law in laws.values() for s in law.steps)),
+                    unmeasured_probes={REGION_NAMES[t]: int(sum(s.get("unmeasured", 0) for s in laws[t].steps))
+                                       for t in laws},
+                    inadmissible_kept=int(sum(s.get("inadmissible_kept", 0) for law in laws.values()
+                                              for s in law.steps)),
                     initial_friction=laws[1].steps[0]["params"][0][0],
                     initial_dilatancy=laws[1].steps[0]["params"][0][1])
         summary["runs"][n] = info
@@ -176,7 +187,8 @@ def _element_csv(out, runs, elements_of):
 
 def _cells_csv(out, runs, laws_of, elements_of):
     a = {k: [] for k in ("mesh_cells", "step", "axial_strain", "region", "cells", "probed", "advanced",
-                         "dem_wall_s", "dem_cpu_s", "cells_advance_s", "cells_advance_probe_s")}
+                         "dem_wall_s", "dem_cpu_s", "cells_advance_s", "cells_advance_probe_s", "unmeasured",
+                         "inadmissible_kept")}
     b = {k: [] for k in ("mesh_cells", "step", "axial_strain", "region", "cell", "element", "mesh_element",
                          "friction", "dilatancy")}
     for n, res in runs.items():
@@ -197,6 +209,8 @@ def _cells_csv(out, runs, laws_of, elements_of):
                 a["dem_cpu_s"].append(s["cpu_s"])
                 a["cells_advance_s"].append(s["advance_s"])
                 a["cells_advance_probe_s"].append(s["advance_probe_s"])
+                a["unmeasured"].append(s.get("unmeasured", 0))
+                a["inadmissible_kept"].append(s.get("inadmissible_kept", 0))
                 for i, (f, d) in enumerate(s["params"]):
                     b["mesh_cells"].append(mc)
                     b["step"].append(k)
@@ -211,7 +225,9 @@ def _cells_csv(out, runs, laws_of, elements_of):
         "DEM cells per mesh, load step and region (1 band, 0 outside); step 0 = the initial probe",
         "cells: cells of the region; probed: cells probed (unloading cells are only advanced); dem_wall_s: "
         "wall time of the region's update; dem_cpu_s: CPU time of its LIGGGHTS processes; cells_advance*_s: "
-        "summed per-cell run times (> dem_wall_s when cells run concurrently) [s]"])
+        "summed per-cell run times (> dem_wall_s when cells run concurrently) [s]; unmeasured: probes whose "
+        "plastic dilatancy was not measurable (nearly elastic, or unloading the cell: the last value kept); "
+        "inadmissible_kept: points whose cell gave dilatancy > friction, kept at their previous parameters"])
     write_csv(out / "cell_parameters.csv", b, [
         "friction eta and dilatancy beta (Drucker-Prager) each DEM cell gave its points after the step; "
         "element = index of the element among the region's elements, mesh_element its mesh cell index "

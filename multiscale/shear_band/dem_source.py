@@ -21,6 +21,9 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       probe_scale = 1.0
       workers = 2               # cells run concurrently
       min_plastic_fraction = 0.1
+      E = "cell"                # continuum elasticity of the DEM run: "cell" (default, elastic probe of the
+      nu = "cell"               # consolidated cell, cell_elasticity) or numbers [Pa], [-]
+      elastic_probe = 1e-5      # axial log strain of that probe
       [dem.cell]                # DEMParams of the prepared cell; confining defaults to -sigma_lateral
 
 * prepares one cell (isotropic at ``-sigma_lateral``) and **preconditions** it to the specimen's
@@ -30,13 +33,21 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
   within the tolerance (:func:`consolidate`). Every region cell is a clone of that consolidated cell, so
   cells and continuum start from the same stress; the initial friction and dilatancy come from one probe
   of it;
+* takes the continuum's elasticity from the consolidated cell (``E = nu = "cell"``, the default;
+  :func:`cell_elasticity`): an uncommitted all-strain-controlled probe of ``-elastic_probe`` along y, the
+  specimen's driven axis, x and z held at zero strain (the plane-strain specimen's constrained modulus in
+  the loading direction of the anisotropic packing). The FE elasticity and the elastic correction of the
+  cells' plastic dilatancy (``DEMRegionLaw`` uses the model's K, G) are then the cells' own; explicit
+  numbers replace either. The ``[material]`` E, nu stay those of the ``[tables]`` reference run;
 * chooses the plane-strain probe: the cell axes are the principal axes of each increment, ordered to
   match x, y, z (:func:`multiscale.coupling.law.principal_frame`). In the x-y plane-strain specimen z is
   always a principal direction with a zero increment, so it stays cell axis z and is strain controlled
   with a zero increment; ``stress_axes = ["x"]`` holds the in-plane lateral axis at its stress, as the
   lateral faces of the specimen hold 105 kPa;
 * records per step what the cells cost (:class:`TimedRegionLaw`: cells advanced and probed, wall time of
-  the update, CPU time of the LIGGGHTS children) and the parameters each cell gave.
+  the update, CPU time of the LIGGGHTS children) and the parameters each cell gave, and keeps every
+  point's dilatancy at most its friction (Drucker-Prager): a point whose cell reports more keeps its
+  previous parameters, and the step is printed and counted (``TimedRegionLaw._admissible``).
 
 SI units, tension positive (consolidation stresses negative); cell increments are logarithmic principal
 strains; friction/dilatancy are the Drucker-Prager ``eta`` and ``beta``.
@@ -87,6 +98,9 @@ class DEMSource:
     probe_scale: float = 1.0
     workers: int = 1
     min_plastic_fraction: float = 0.1
+    E: float | None = None          # None: from the consolidated cell (cell_elasticity)
+    nu: float | None = None
+    elastic_probe: float = 1e-5
     cell: dict = field(default_factory=dict)      # raw [dem.cell] table (DEMParams keys)
     source: str = "scenario"
 
@@ -117,6 +131,16 @@ class DEMSource:
         s.probe_scale = t.number("probe_scale", 1.0, positive=True)
         s.workers = t.integer("workers", 1, lo=1)
         s.min_plastic_fraction = t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0)
+        for key, hi in (("E", None), ("nu", 0.499)):
+            v = t.raw(key, "cell")
+            if v == "cell":
+                v = None
+            elif isinstance(v, str):
+                raise t.error(key, f'must be "cell" (from the consolidated cell) or a number, got {v!r}')
+            else:
+                v = t.number(key, positive=(key == "E"), nonnegative=(key == "nu"), hi=hi)
+            setattr(s, key, v)
+        s.elastic_probe = t.number("elastic_probe", 1e-5, positive=True, hi=1e-3)
         ct = t.table("cell", None)
         s.cell = dict(ct.data) if ct is not None else {}
         s.cell.setdefault("confining", -float(sigma_lateral))
@@ -136,6 +160,56 @@ class DEMSource:
                 "probe_scale": self.probe_scale, "workers": self.workers,
                 "min_plastic_fraction": self.min_plastic_fraction}
         return Table(data, f"dem ({REGION_NAMES[tag]})", self.source)
+
+
+def cell_elasticity(cell, de: float = 1e-5) -> dict:
+    """Isotropic elastic constants [Pa, -] of ``cell`` from an uncommitted, all-strain-controlled probe of
+    ``-de`` (log strain, shortening) along y with x and z held at zero strain.
+
+    That probe gives the constrained modulus ``M = d sig_yy / d eps_yy`` and the lateral coefficient
+    ``lam = d sig_lat / d eps_yy`` (mean of x and z), so ``K = (M + 2 lam)/3``, ``G = (M - lam)/2``
+    (as :func:`multiscale.coupling.triaxial.elastic_probe` does for the section 5.2 cell along z).
+    Along y because y is the specimen's driven axis and the consolidated packing is anisotropic (x, for
+    comparison, gives an M about 12 % lower at 400 grains); compression because that is the loading path; 1e-5 because
+    it is elastic: at 400 grains a +1e-5 probe gives the same M within 3 % and a 1e-4 probe one 45 % lower
+    (plastic). The lateral increments are small (a few Pa against ~120 Pa axially), so nu is the
+    least certain number (0.02-0.05 measured); a negative nu is refused. Returns
+    ``{"E", "nu", "K", "G", "M", "lam", "probe"}``.
+    """
+    rec = cell.probe([0.0, -float(de), 0.0], (False, False, False))
+    ds = np.asarray(rec["dsigma"], float)
+    d = float(rec["deps"][1])
+    M = ds[1, 1] / d
+    lam = 0.5 * (ds[0, 0] + ds[2, 2]) / d
+    K, G = (M + 2.0 * lam) / 3.0, (M - lam) / 2.0
+    if not (K > 0 and G > 0):
+        raise DEMError(f"DEM cell {cell.workdir}: the elastic probe ({-de:g} along y) gave K = {K:.4g} Pa, "
+                       f"G = {G:.4g} Pa (not positive): give [dem] E and nu explicitly")
+    E = 9.0 * K * G / (3.0 * K + G)
+    nu = (3.0 * K - 2.0 * G) / (2.0 * (3.0 * K + G))
+    if not 0.0 <= nu < 0.5:
+        raise DEMError(f"DEM cell {cell.workdir}: the elastic probe gave nu = {nu:.4g} (outside [0, 0.5), the "
+                       f"lateral stress increments are round-off sized): give [dem] nu explicitly")
+    return {"E": float(E), "nu": float(nu), "K": float(K), "G": float(G), "M": float(M), "lam": float(lam),
+            "probe": -float(de)}
+
+
+def continuum_elasticity(src: DEMSource, cell) -> dict:
+    """``{"E", "nu", "source", ...}`` of the DEM run's continuum: the ``[dem]`` numbers, or (``"cell"``)
+    those of :func:`cell_elasticity` of the consolidated ``cell``."""
+    info = {"source": "explicit"}
+    if src.E is None or src.nu is None:
+        w0, c0 = time.perf_counter(), children_cpu_s()
+        info = dict(cell_elasticity(cell, src.elastic_probe), source="cell",
+                    wall_s=time.perf_counter() - w0, cpu_s=children_cpu_s() - c0)
+        info["cell_E"], info["cell_nu"] = info["E"], info["nu"]
+    if src.E is not None:
+        info["E"] = float(src.E)
+    if src.nu is not None:
+        info["nu"] = float(src.nu)
+    if src.E is not None or src.nu is not None:
+        info["source"] = "explicit" if (src.E is not None and src.nu is not None) else "cell+explicit"
+    return info
 
 
 def consolidate(cell, sigma_axial: float, sigma_lateral: float, *, max_increment=2.5e-3, tol=0.01,
@@ -270,12 +344,33 @@ class TimedRegionLaw(DEMRegionLaw):
     def update(self, strain, stress, gamma_p, friction, dilatancy):
         w0, c0 = time.perf_counter(), children_cpu_s()
         f, d = super().update(strain, stress, gamma_p, friction, dilatancy)
+        f, d, kept = self._admissible(f, d, friction, dilatancy)
         log = self.inner.log
         self.steps.append({"call": len(self.steps), "cells": len(self.inner.cells), "probed": log.n_probed,
                            "advanced": log.n_advanced, "wall_s": time.perf_counter() - w0,
                            "cpu_s": children_cpu_s() - c0, "advance_s": log.advance_s,
-                           "advance_probe_s": log.advance_probe_s, "params": self._cells_params(f, d)})
+                           "advance_probe_s": log.advance_probe_s, "params": self._cells_params(f, d),
+                           "unmeasured": sum(1 for p in log.probes if not p.get("measured", True)),
+                           "inadmissible_kept": kept})
         return f, d
+
+    def _admissible(self, f, d, f_prev, d_prev):
+        """Drucker-Prager needs dilatancy <= friction (the return map refuses more). Points whose cell
+        reports more keep their previous (admissible) friction and dilatancy for the next step; each
+        such step is printed. Returns ``(f, d, number of points kept)``. Since unloading probes no
+        longer update the dilatancy (:func:`multiscale.coupling.upscaling.plastic_alignment`) this did
+        not happen in the demo; it stays as the explicit guard."""
+        f, d = np.array(f, float, copy=True), np.array(d, float, copy=True)
+        if self.model_name != "drucker_prager":
+            return f, d, 0
+        bad = d > f + 1e-12
+        if np.any(bad):
+            worst = float(np.max(d[bad] - f[bad]))
+            f[bad] = np.asarray(f_prev, float)[bad]
+            d[bad] = np.asarray(d_prev, float)[bad]
+            print(f"[dem {self.name}] update {len(self.steps)}: {int(bad.sum())} point(s) got dilatancy above "
+                  f"friction (by up to {worst:.3g}); they keep their previous parameters", flush=True)
+        return f, d, int(bad.sum())
 
     @property
     def cells_used(self) -> int:
