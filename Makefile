@@ -1,5 +1,5 @@
 # The two commands of the README. Both set everything up first (tools/setup.sh, idempotent).
-#   make demo   run the shipped default scenario, results in results/demo/
+#   make demo   run the shipped default scenario afresh, results in results/demo/ (replaced)
 #   make test   run the whole test suite
 DEMO ?= demos/dem_triaxial_multiscale.toml
 OUT  ?= results/demo
@@ -10,6 +10,7 @@ setup:
 	@bash tools/setup.sh
 
 demo: setup
+	rm -rf $(OUT)
 	$(PY) -m multiscale run $(DEMO) --out $(OUT)
 
 test: setup

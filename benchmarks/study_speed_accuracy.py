@@ -11,7 +11,8 @@ for the other along the axes a user can turn:
 * load-step size (10 ... 100 steps);
 * cell mapping on the brick: one shared cell (the exact choice, homogeneous test) against one per Gauss point;
 * cell boundary: rigid servo walls (default) and, when available, the periodic cell;
-* relaxation of the cell after each motion (old default) against none once in equilibrium (default);
+* relaxation of the cell after each motion (old default) against none once in equilibrium (default), and
+  the relaxation chunk (``relax_fraction``; ``demo_settings`` is the shipped demo: 25 steps, 0.25);
 * independent against stress-dilatancy mode;
 * the baseline a user would otherwise pick: a phenomenological Drucker-Prager hardening law (friction and
   plastic dilatancy as piecewise-linear functions of the deviatoric strain) fitted to the DNS. In-sample its
@@ -49,9 +50,11 @@ AXIAL = 0.10
 
 #: name -> (family, options); options override DEFAULT
 DEFAULT = {"n": 1000, "steps": 50, "probe_scale": 1.0, "mode": "independent", "mapping": "region",
-           "boundary": "walls", "relax": False, "confining": CONFINING, "model": "multiscale"}
+           "boundary": "walls", "relax": False, "relax_fraction": 1.0, "confining": CONFINING,
+           "model": "multiscale"}
 VARIANTS = {
     "default": ("default", {}),
+    "demo_settings": ("default", {"steps": 25, "relax_fraction": 0.25}),   # demos/dem_triaxial_multiscale.toml
     "steps_10": ("load-step size", {"steps": 10}),
     "steps_25": ("load-step size", {"steps": 25}),
     "steps_100": ("load-step size", {"steps": 100}),
@@ -78,9 +81,9 @@ def _options(name):
     return fam, d
 
 
-def _dem_params(n, boundary, relax, confining):
+def _dem_params(n, boundary, relax, confining, relax_fraction=1.0):
     from multiscale.dem.params import DEMParams
-    p = DEMParams(n_particles=n, confining=confining)
+    p = DEMParams(n_particles=n, confining=confining, relax_fraction=relax_fraction)
     p.advance_skip_relax = not relax
     p.probe_skip_relax = not relax
     if boundary != "walls":
@@ -182,13 +185,14 @@ def run_one(name: str, out: Path) -> dict:
     c0, t0 = _cpu(), time.perf_counter()
     if o["model"] == "multiscale":
         from multiscale.dem.cell import DEMCell
-        p = _dem_params(o["n"], o["boundary"], o["relax"], conf)
+        p = _dem_params(o["n"], o["boundary"], o["relax"], conf, o["relax_fraction"])
         n_cells = 1 if o["mapping"] == "region" else stepper.n_points
         cells = []
         for i in range(n_cells):
             c = base.clone(d / f"cell_{i}")
             # the relaxation switches are run-time parameters of the (cloned) cell
             c.params.advance_skip_relax, c.params.probe_skip_relax = p.advance_skip_relax, p.probe_skip_relax
+            c.params.relax_fraction = p.relax_fraction
             c._save_meta()
             cells.append(c)
         groups = [np.arange(stepper.n_points)] if n_cells == 1 else [np.array([i]) for i in range(n_cells)]

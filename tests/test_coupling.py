@@ -119,3 +119,18 @@ def test_brick_equals_material_point_when_coupled(coupling_cell, tmp_path):
         res[name] = run_steps(st, law, 3, tmp_path / name, row, progress=False)
     for k in ("stress_ratio", "eps_v", "mu", "beta"):
         assert np.allclose(res["brick"][k], res["point"][k], rtol=1e-9, atol=1e-12), k
+
+
+def test_triaxial_scenario_refuses_to_overwrite_a_previous_run(tmp_path):
+    """Running the section 5.2 scenario into a folder that holds a run (without --resume) must stop
+    before any DEM work instead of silently mixing the old prepared cell / DNS with new settings."""
+    from multiscale.errors import ScenarioError
+    from multiscale.runners import runner
+    from multiscale.scenario import load
+    f = tmp_path / "s.toml"
+    f.write_text('kind = "dem_multiscale_triaxial"\n[cell]\nn_particles = 300\n')
+    out = tmp_path / "out"
+    (out / "dns").mkdir(parents=True)
+    with pytest.raises(ScenarioError, match="--resume"):
+        runner("dem_multiscale_triaxial")(load(f), out)
+    assert not (out / "prepared").exists()

@@ -200,6 +200,7 @@ def run_inprocess(f, out):
     ('typo = 1', "unknown key"),
     ('E = "soft"', 'must be "cell"'),
     ('nu = -0.1', "nu"),
+    ('tolerance = 0.1', "only used with an \"adaptive\" mapping"),
 ])
 def test_bad_dem_tables_are_refused_before_any_work(tmp_path, extra, message):
     from multiscale.errors import ScenarioError
@@ -300,3 +301,13 @@ def test_dilatancy_above_friction_keeps_the_previous_parameters(capsys):
     assert "dilatancy above friction" in capsys.readouterr().out
     law.model_name = "matsuoka_nakai"                    # MN has no such restriction here
     assert law._admissible([0.5], [0.9], [0.4], [0.1])[2] == 0
+
+
+def test_adaptive_tolerance_reaches_the_region_law():
+    """``[dem] tolerance`` is the adaptive mapping's single knob: it must be what the band's
+    DEMRegionLaw table carries (and no other region's)."""
+    from multiscale.scenario import Table
+    from multiscale.shear_band.dem_source import DEMSource
+    src = DEMSource.from_table(Table({"inside": "adaptive", "tolerance": 0.2}, "dem"), ".", SL)
+    assert src.region_table(1, ".").data["tolerance"] == 0.2
+    assert "tolerance" not in src.region_table(0, ".").data

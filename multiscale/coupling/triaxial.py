@@ -154,6 +154,9 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
     root.finish()
 
     t0 = time.perf_counter()
+    if resume is None and any((out / d).exists() for d in ("prepared", "dns", *modes)):
+        raise ScenarioError(f"{out} already holds a run of this scenario; continue it with --resume {out}, "
+                            "or give another --out (or remove the folder) to start afresh")
     out.mkdir(parents=True, exist_ok=True)
     base_dir = out / "prepared"
     if (base_dir / "cell.json").exists():

@@ -10,6 +10,7 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       [dem]
       inside = "element"        # mapping of the band: "element" (one cell per element), "gauss" or "region"
       outside = "region"        # mapping of the outside region: one shared cell
+      tolerance = 0.05          # for an "adaptive" mapping: see multiscale.coupling.adaptive
       mode = "independent"      # or "stress_dilatancy" (eta_cv = [material] critical_friction, eq. 2.9)
       seed = 1
       prepared = "path/to/cell" # optional: start from this prepared cell instead of preparing one
@@ -98,6 +99,7 @@ class DEMSource:
     probe_scale: float = 1.0
     workers: int = 1
     min_plastic_fraction: float = 0.1
+    tolerance: float = 0.05         # adaptive mappings only (multiscale.coupling.adaptive)
     E: float | None = None          # None: from the consolidated cell (cell_elasticity)
     nu: float | None = None
     elastic_probe: float = 1e-5
@@ -131,6 +133,10 @@ class DEMSource:
         s.probe_scale = t.number("probe_scale", 1.0, positive=True)
         s.workers = t.integer("workers", 1, lo=1)
         s.min_plastic_fraction = t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0)
+        if t.has("tolerance") and "adaptive" not in (s.inside, s.outside):
+            raise t.error("tolerance", f'only used with an "adaptive" mapping (inside = {s.inside!r}, '
+                                       f'outside = {s.outside!r})')
+        s.tolerance = t.number("tolerance", 0.05, nonnegative=True)
         for key, hi in (("E", None), ("nu", 0.499)):
             v = t.raw(key, "cell")
             if v == "cell":
@@ -159,6 +165,8 @@ class DEMSource:
                 "initial_probe": list(self.initial_probe), "stress_axes": list(self.stress_axes),
                 "probe_scale": self.probe_scale, "workers": self.workers,
                 "min_plastic_fraction": self.min_plastic_fraction}
+        if data["mapping"] == "adaptive":
+            data["tolerance"] = self.tolerance
         return Table(data, f"dem ({REGION_NAMES[tag]})", self.source)
 
 
