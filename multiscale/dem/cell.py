@@ -160,22 +160,25 @@ class DEMCell:
         c = params.confining
         plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, c], kp=params.kp,
                              vel_max=min(5.0 * float(hi[0] - lo[0]), 0.4 * skin / (2 * dt)))
-        run = "\n".join([
-            deck.converge("A", params.chunk, params.max_chunks),
-            deck.friction(params.mu),
-            deck.converge("B", params.chunk, params.max_chunks),
-            deck.write_restart_cmd("out.restart"),
-        ])
-        res, rundir = cell._run("prepare", plan, deck.read_data_cmd(str((workdir / "data.txt").resolve())),
+        return cell._consolidate(plan, lambda tag: deck.converge(tag, params.chunk, params.max_chunks),
+                                 "consolidation")
+
+    def _consolidate(self, plan: deck.WallPlan, converge, label: str) -> "DEMCell":
+        """The two consolidation stages of a preparation from ``data.txt``: A with ``mu_prep``, then B
+        with ``mu`` (``converge(tag)`` gives each stage's deck block); DEMError unless both reach
+        equilibrium; commits the prepared state."""
+        params = self.params
+        run = "\n".join([converge("A"), deck.friction(params.mu), converge("B"),
+                         deck.write_restart_cmd("out.restart")])
+        res, rundir = self._run("prepare", plan, deck.read_data_cmd(str((self.workdir / "data.txt").resolve())),
                                 params.mu_prep, run)
         for tag in ("A", "B"):
             if res.converged.get(tag) != 1:
-                raise DEMError(f"consolidation stage {tag} did not reach equilibrium in "
+                raise DEMError(f"{label} stage {tag} did not reach equilibrium in "
                                f"{params.max_chunks} x {params.chunk} steps (servo/ufr/ke criteria)\n"
                                f"deck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
-        rec = cell._record(res.thermo, None)
-        cell._commit(rundir, rec, "prepare")
-        return cell
+        self._commit(rundir, self._record(res.thermo, None), "prepare")
+        return self
 
     @classmethod
     def load(cls, workdir) -> "DEMCell":
@@ -437,22 +440,9 @@ class DEMCell:
         servo = [c, c, c]
         plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, kp=params.kp, remap="x",   # homogeneous compaction
                              vel_max=min(5.0 * float(hi[0] - lo[0]), 0.4 * skin / (2 * dt)))
-        run = "\n".join([
-            deck.periodic_converge("A", params.chunk, params.max_chunks, servo),
-            deck.friction(params.mu),
-            deck.periodic_converge("B", params.chunk, params.max_chunks, servo),
-            deck.write_restart_cmd("out.restart"),
-        ])
-        res, rundir = cell._run("prepare", plan, deck.read_data_cmd(str((workdir / "data.txt").resolve())),
-                                params.mu_prep, run)
-        for tag in ("A", "B"):
-            if res.converged.get(tag) != 1:
-                raise DEMError(f"periodic consolidation stage {tag} did not reach equilibrium in "
-                               f"{params.max_chunks} x {params.chunk} steps (servo/ufr/ke criteria)\n"
-                               f"deck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
-        rec = cell._record(res.thermo, None)
-        cell._commit(rundir, rec, "prepare")
-        return cell
+        return cell._consolidate(
+            plan, lambda tag: deck.periodic_converge(tag, params.chunk, params.max_chunks, servo),
+            "periodic consolidation")
 
     def _run_periodic(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str,
                       thermo_every=None):
