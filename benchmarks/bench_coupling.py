@@ -3,8 +3,9 @@
 1. Wall time per coupled step split into continuum (FE brick), DEM advance + probe (one LIGGGHTS
    process, see DEMCell.advance_and_probe; the DEM-level split is in bench_dem_overhead.py) and the
    rest (checkpoint, history, upscaling), on the section 5.2 element in independent mode.
-2. Cell pool speed-up: one update of ``n_cells`` cells (different strain histories), 1 worker against
-   ``--workers`` (target >= 1.8 on 2 cores; LIGGGHTS runs are subprocesses, so threads suffice).
+2. Cell pool speed-up: three updates of ``--cells`` cells (default 4; different strain histories, equally
+   long motions; how long each cell relaxes afterwards varies, so with only one cell per worker the
+   slowest cell sets the time), 1 worker against ``--workers`` (target >= 1.8 on 2 cores; LIGGGHTS runs are subprocesses, so threads suffice).
 3. Error against load-step size: the same coupled test with 10, 20 and 40 steps to the same strain.
    The reference is the 80-step run (self-convergence: the scheme's own discretisation error) and the
    DNS (the modelling error, which does not vanish with the step).
@@ -54,6 +55,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=300)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--cells", type=int, default=4, help="cells of the pool test (default 4: two per worker)")
     ap.add_argument("--axial", type=float, default=0.04)
     ap.add_argument("--quick", action="store_true", help="skip the step-size study")
     a = ap.parse_args()
@@ -75,18 +77,23 @@ def main():
               f"FE {fe / n * 1e3:.0f} ms, DEM advance+probe (one process) {fused / n * 1e3:.0f} ms, "
               f"DEM advance only (unloading) {adv / n * 1e3:.0f} ms, other {rest / n * 1e3:.0f} ms")
 
-        strain = np.zeros((a.workers, 6)); strain[:, 2] = -2e-3 * (1 + np.arange(a.workers) / a.workers)
-        strain[:, 0] = strain[:, 1] = -0.15 * strain[:, 2]
-        stress = np.zeros((a.workers, 6)); stress[:, :3] = -1e5
+        # the cells get different strain histories (lateral ratios) of the same largest component, so
+        # that their motions are equally long
+        ratio = 0.1 + 0.1 * np.arange(a.cells)
         times = {}
         for w in (1, a.workers):
-            cells = [base.clone(tmp / f"pool{w}" / f"c{i}") for i in range(a.workers)]
+            cells = [base.clone(tmp / f"pool{w}" / f"c{i}") for i in range(a.cells)]
             law = DEMCellLaw(CellLawConfig(model="drucker_prager", elastic=(K, G), workers=w), cells,
-                             [np.array([i]) for i in range(a.workers)], a.workers, initial=(0.5, 0.0))
+                             [np.array([i]) for i in range(a.cells)], a.cells, initial=(0.5, 0.0))
+            stress = np.zeros((a.cells, 6)); stress[:, :3] = -1e5
             t = time.perf_counter()
-            law.update(strain, stress, np.full(a.workers, 1e-4), np.full(a.workers, 0.5), np.zeros(a.workers))
+            for k in range(1, 4):           # three updates: one is too short to time on 300 grains
+                strain = np.zeros((a.cells, 6)); strain[:, 2] = -2e-3 * k
+                strain[:, 0] = strain[:, 1] = -ratio * strain[:, 2]
+                law.update(strain, stress, np.full(a.cells, 1e-4 * k), np.full(a.cells, 0.5),
+                           np.zeros(a.cells))
             times[w] = time.perf_counter() - t
-        print(f"2. pool: {a.workers} cells, 1 worker {times[1]:.2f} s, {a.workers} workers {times[a.workers]:.2f} s, "
+        print(f"2. pool: {a.cells} cells x 3 updates, 1 worker {times[1]:.2f} s, {a.workers} workers {times[a.workers]:.2f} s, "
               f"speed-up {times[1] / times[a.workers]:.2f} (target >= 1.8 on 2 cores)")
 
         if not a.quick:
