@@ -17,6 +17,7 @@ from multiscale.coupling.adaptive import ROUND_OFF, AdaptiveGrouping, cluster
 from multiscale.output import read_csv
 
 from conftest import ROOT, mpirun_cmd, mpirun_env, run_cli
+from test_coupling_fem import SCENARIO as COUPLING_FEM_SCENARIO
 
 A = np.array([1e-4, 1e-4, -1e-3, 0.0, 0.0, 0.0])     # a homogeneous increment (triaxial-like)
 B = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1e-3])        # a shear mode, orthogonal to A
@@ -163,49 +164,10 @@ def test_tolerance_key_is_checked():
 
 
 # -- FE runs with 300-grain cells ---------------------------------------------------------------------
-HOMOGENEOUS = """kind = "fem"
-[mesh]
-type = "box"
-lower = [0.0, 0.0, 0.0]
-upper = [1.0, 1.0, 2.0]
-cells = [1, 1, 2]
-cell = "hexahedron"
-[material]
-model = "drucker_prager"
-E = 5.6e6
-nu = 0.11
-allow_dilatancy_above_friction = true
-[material.dem]
-{mapping}
-prepared = "{prepared}"
-initial_probe = [0.0, 0.0, -2e-3]
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "xmin"
-component = "x"
-[[dirichlet]]
-boundary = "ymin"
-component = "y"
-[[dirichlet]]
-boundary = "zmin"
-component = "z"
-[[dirichlet]]
-boundary = "zmax"
-component = "z"
-value = -0.012
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[[traction]]
-boundary = "ymax"
-pressure = 100e3
-[stepping]
-steps = 3
-[output]
-xdmf = false
-"""
+# the homogeneous two-brick scenario of test_coupling_fem, with the whole mapping line (and tolerance) as
+# the placeholder
+HOMOGENEOUS = COUPLING_FEM_SCENARIO.replace('mapping = "{mapping}"', "{mapping}")
+assert "{mapping}" in HOMOGENEOUS
 
 # plane strain, 4 P1 triangles (one Gauss point each, so "gauss" = "element"), rough platens and a top
 # that moves sideways as it compresses: the points' strain histories differ, and a stiff continuum

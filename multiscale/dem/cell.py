@@ -143,18 +143,26 @@ class DEMCell:
                           f"in {len(trials)} trials; using {phi:.4f} (mu_prep = {mu_best:.4g})")
         return cell
 
-    @classmethod
-    def _prepare_once(cls, workdir: Path, params: DEMParams, seed: int) -> "DEMCell":
-        if params.boundary == "periodic":
-            return cls._prepare_once_periodic(workdir, params, seed)
+    @staticmethod
+    def _new_packing(workdir: Path, params: DEMParams, seed: int):
+        """The seeded loose packing of a new cell (:func:`make_packing`) and its meta data (time step
+        [s], neighbour skin [m], radii statistics), with the cell's folders made:
+        ``(x, r, lo, hi, meta)``; the caller sets ``meta["box"]`` (and the boundary)."""
         (workdir / "states").mkdir(parents=True, exist_ok=True)
         (workdir / "runs").mkdir(exist_ok=True)
         x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed)
         dt = params.dt_factor * M.rayleigh_time(r.min(), params.density, params.E, params.nu)
-        skin = 0.3 * params.d_min
-        meta = {"seed": int(seed), "dt": dt, "skin": skin, "r_mean": float(r.mean()), "r_min": float(r.min()),
-                "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": 1.6 * float(hi[0])}
-        box = meta["box"]
+        meta = {"seed": int(seed), "dt": dt, "skin": 0.3 * params.d_min, "r_mean": float(r.mean()),
+                "r_min": float(r.min()), "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": None}
+        return x, r, lo, hi, meta
+
+    @classmethod
+    def _prepare_once(cls, workdir: Path, params: DEMParams, seed: int) -> "DEMCell":
+        if params.boundary == "periodic":
+            return cls._prepare_once_periodic(workdir, params, seed)
+        x, r, lo, hi, meta = cls._new_packing(workdir, params, seed)
+        dt, skin = meta["dt"], meta["skin"]
+        meta["box"] = box = 1.6 * float(hi[0])
         deck.write_data(workdir / "data.txt", x, r, params.density, -box * np.ones(3), box * np.ones(3))
         cell = cls(workdir, params, meta)
         c = params.confining
@@ -427,13 +435,9 @@ class DEMCell:
         periodic cell; all three lengths are servoed to ``confining`` (stage A with ``mu_prep``, stage
         B with ``mu``), each stage until every pressure component is within ``stress_tol`` and the
         ufr / KE criteria hold."""
-        (workdir / "states").mkdir(parents=True, exist_ok=True)
-        (workdir / "runs").mkdir(exist_ok=True)
-        x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed)
-        dt = params.dt_factor * M.rayleigh_time(r.min(), params.density, params.E, params.nu)
-        skin = 0.3 * params.d_min
-        meta = {"seed": int(seed), "dt": dt, "skin": skin, "r_mean": float(r.mean()), "r_min": float(r.min()),
-                "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": None, "boundary": "periodic"}
+        x, r, lo, hi, meta = cls._new_packing(workdir, params, seed)
+        dt, skin = meta["dt"], meta["skin"]
+        meta.update(box=None, boundary="periodic")
         deck.write_data(workdir / "data.txt", x, r, params.density, lo, hi)   # the lattice cell is the box
         cell = cls(workdir, params, meta)
         c = params.confining

@@ -237,6 +237,12 @@ def conv_cmd(servo, *, stress_tol: float, ufr_tol: float, ke_tol: float) -> str:
     return "variable conv equal " + "*".join(terms)
 
 
+def _skip_if_converged(tag: str) -> str:
+    """Deck lines jumping past a relaxation (to its ``done<tag>`` label) when ``v_conv`` already holds."""
+    return (f"# already in equilibrium after the motion: no relaxation\n"
+            f'if              "${{conv}} == 1" then "jump SELF done{tag}"\n')
+
+
 def converge(tag: str, chunk, max_chunks: int, check_first: bool = False) -> str:
     """Run in chunks until ``v_conv`` is 1; prints ``MULTISCALE converged<tag> = 0|1``.
     ``chunk`` is a step count or a deck reference such as ``${name}``. With ``check_first`` the flag
@@ -245,8 +251,7 @@ def converge(tag: str, chunk, max_chunks: int, check_first: bool = False) -> str
     text = render(template("converge.in"), tag=tag, chunk=chunk if isinstance(chunk, str) else int(chunk),
                   max_chunks=int(max_chunks))
     if check_first:
-        text = (f"# already in equilibrium after the motion: no relaxation\n"
-                f'if              "${{conv}} == 1" then "jump SELF done{tag}"\n' + text)
+        text = _skip_if_converged(tag) + text
     return text
 
 
@@ -371,12 +376,21 @@ def split_fused_log(log_text: str) -> tuple[str, str]:
     return log_text[:k], log_text[k:]
 
 
-def cell_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,
-              walls_block: str, measures_block: str, run_block: str, rolling_model: str = "epsd") -> str:
+def _deck(name: str, *, title: str, start: str, skin: float, materials_block: str, dt: float,
+          measures_block: str, run_block: str, rolling_model: str, **boundary) -> str:
+    """A whole deck from template ``name``; ``boundary`` is the template's boundary block
+    (``walls=`` or ``box=``)."""
     if rolling_model not in ROLLING_MODELS:
         raise ValueError(f"rolling_model must be one of {ROLLING_MODELS}, got {rolling_model!r}")
-    return render(template("cell.in"), title=title, start=start, skin=g(skin), materials=materials_block,
-                  dt=g(dt), walls=walls_block, measures=measures_block, run=run_block, rolling=rolling_model)
+    return render(template(name), title=title, start=start, skin=g(skin), materials=materials_block,
+                  dt=g(dt), measures=measures_block, run=run_block, rolling=rolling_model, **boundary)
+
+
+def cell_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,
+              walls_block: str, measures_block: str, run_block: str, rolling_model: str = "epsd") -> str:
+    return _deck("cell.in", title=title, start=start, skin=skin, materials_block=materials_block, dt=dt,
+                 measures_block=measures_block, run_block=run_block, rolling_model=rolling_model,
+                 walls=walls_block)
 
 
 def read_data_cmd(path: str) -> str:
@@ -543,18 +557,16 @@ def periodic_converge(tag: str, chunk, max_chunks: int, servo, check_first: bool
     text = render(template("periodic_converge.in"), tag=tag, prerun=pre,
                   chunk=chunk if isinstance(chunk, str) else int(chunk), max_chunks=int(max_chunks))
     if check_first:
-        text = (f"# already in equilibrium after the motion: no relaxation\n"
-                f'if              "${{conv}} == 1" then "jump SELF done{tag}"\n' + text)
+        text = _skip_if_converged(tag) + text
     return text
 
 
 def periodic_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,
                   box_block: str, measures_block: str, run_block: str, rolling_model: str = "epsd") -> str:
     """A periodic-cell deck from ``liggghts_templates/periodic_cell.in``."""
-    if rolling_model not in ROLLING_MODELS:
-        raise ValueError(f"rolling_model must be one of {ROLLING_MODELS}, got {rolling_model!r}")
-    return render(template("periodic_cell.in"), title=title, start=start, skin=g(skin), materials=materials_block,
-                  dt=g(dt), box=box_block, measures=measures_block, run=run_block, rolling=rolling_model)
+    return _deck("periodic_cell.in", title=title, start=start, skin=skin, materials_block=materials_block,
+                 dt=dt, measures_block=measures_block, run_block=run_block, rolling_model=rolling_model,
+                 box=box_block)
 
 
 def contact_dump(path: str) -> str:
