@@ -210,3 +210,61 @@ def test_petsc_error_in_the_linear_solve_is_a_failed_iteration():
     r = newton_step(pb, NewtonOptions())
     assert not r.converged
     assert "failed inside PETSc (error 76)" in r.reason and pb.ksp.resets == 1
+
+
+def _step_increments(pb, stepper_like):
+    """Record after every committed step the largest |principal| strain increment over the points."""
+    from multiscale.constitutive.tensors import from_mandel
+    last = [pb.qmap.committed["strain"].copy()]
+    incs = []
+
+    def on(step, t, r):
+        d = pb.qmap.committed["strain"] - last[0]
+        incs.append(float(np.abs(np.linalg.eigvalsh(from_mandel(d))).max()))
+        last[0] = pb.qmap.committed["strain"].copy()
+    stepper_like.on_step = on
+    return incs
+
+
+def test_strain_increment_limit_bounds_every_committed_step():
+    """StepperOptions.max_strain_increment: four nominal steps strain the weak zone by ~4e-3 each; with a
+    1e-3 bound every committed step stays within it (steps redone at 0.9 x limit / measured), the run
+    still ends at t = 1, and it needs at least (largest accumulated principal strain) / 1e-3 steps."""
+    from multiscale.constitutive.tensors import from_mandel
+    free = biaxial(n=4)
+    st0 = LoadStepper(free, NewtonOptions(), StepperOptions(dt=0.25))
+    inc0 = _step_increments(free, st0)
+    st0.run(1.0)
+    assert max(inc0) > 3e-3 and st0.increment_cutbacks == 0
+    pb = biaxial(n=4)
+    st = LoadStepper(pb, NewtonOptions(), StepperOptions(dt=0.25, dt_min=1e-4, max_strain_increment=1e-3))
+    incs = _step_increments(pb, st)
+    st.run(1.0)
+    assert abs(pb.t - 1.0) < 1e-14
+    assert max(incs) <= 1e-3 and st.increment_cutbacks >= 4
+    total = float(np.abs(np.linalg.eigvalsh(from_mandel(pb.qmap.committed["strain"]))).max())
+    assert len(incs) >= total / 1e-3
+    # the same end state to the path-dependence of plasticity: the accumulated strains agree closely
+    e, e0 = pb.qmap.committed["strain"], free.qmap.committed["strain"]
+    assert np.abs(e - e0).max() < 0.05 * np.abs(e0).max()
+
+
+def test_strain_increment_limit_that_no_step_meets_raises_naming_it():
+    pb = biaxial(n=2)
+    st = LoadStepper(pb, NewtonOptions(), StepperOptions(dt=0.25, dt_min=0.05, max_strain_increment=1e-7))
+    with pytest.raises(ConvergenceError, match="max_strain_increment"):
+        st.run(1.0)
+    assert pb.t == 0.0
+
+
+def test_path_following_strain_increment_limit():
+    """PathOptions.max_strain_increment: controlled steps on the bulging that strain a point by more are
+    redone smaller, and every committed step stays within the bound."""
+    from multiscale.fem.path_following import PathFollower, PathOptions
+    pb = biaxial(n=4)
+    fol = PathFollower(pb, _lateral_node_functional(pb),
+                       PathOptions(increment=2e-3, min_increment=1e-7, max_strain_increment=1e-3))
+    incs = _step_increments(pb, fol)
+    for _ in range(4):
+        fol.advance()
+    assert max(incs) <= 1e-3 and fol.increment_cutbacks >= 1 and pb.t > 0

@@ -141,6 +141,7 @@ def _write(tmp_path, text):
     (lambda s: s.replace("sigma_axial = -210e3", "sigma_axial = 210e3"), "compressive"),
     (lambda s: s.replace("steps = 70", "steps = 70\nfoo = 1"), "foo"),
     (lambda s: s.replace('control = "band_slip"', 'control = "arc_length"'), "control"),
+    (lambda s: s.replace("steps = 70", "steps = 70\nmax_strain_increment = -0.01"), "max_strain_increment"),
 ])
 def test_bad_scenarios_fail_clearly(tmp_path, edit, msg):
     p = _write(tmp_path, edit)
@@ -246,3 +247,22 @@ def test_displacement_control_stops_at_a_snap_back():
     assert attempt(ck["t"] - dt)                 # the top moved back one step: equilibrium
     assert not attempt(ck["t"] + dt)             # moved on: none
     assert attempt(ck["t"] + dt, at_strain=0.035)  # the previous parameters: no snap-back yet
+
+
+def test_strain_increment_limit_resolves_the_snap_back(demo):
+    """[loading] max_strain_increment = 0.008 on the coarse tables specimen to 4 %: the steps of the snap-back
+    that strain a band point by more are redone smaller (measured to 7 %: 37 redone, 239 steps instead of
+    105), and the curve along the band slip stays that of the unbounded run (measured 1.6 % at most to 7 %,
+    the bounded run's tables see their global-axial abscissa in finer steps; asserted 3 %)."""
+    from multiscale.shear_band.run import compare_curves
+    _, _, hist = demo
+    mesh, tags = band_mesh(MPI.COMM_WORLD, G, 1)
+    clock = [0.0]
+    res = run_case(mesh, tags, G.width, G.height, _laws(clock),
+                   Loading(axial_strain=0.04, steps=40, control="band_slip", max_strain_increment=0.008),
+                   lvdt_heights=G.lvdt_heights(), clock_ref=clock)
+    info = res.info
+    assert info["stopped"] is None and info["increment_cutbacks"] > 0
+    assert info["switched_to_band_slip"]["axial_strain"] == pytest.approx(0.036)
+    d = compare_curves(hist["20_elements"], res.columns)
+    assert d["compared_along"] == "band_slip" and d["max_relative_difference"] < 0.03, d

@@ -95,6 +95,11 @@ class StepperOptions:
     grow: float = 1.5
     grow_after: int = 3       # consecutive converged steps with <= easy_iterations before growing
     easy_iterations: int = 6
+    #: a converged step whose largest principal strain increment at any point
+    #: (:meth:`~multiscale.fem.quadrature.QuadratureMap.max_strain_increment`) exceeds this is redone with a
+    #: step scaled to about 0.9 of the limit (at least a tenfold cut): the bound on what one step may ask of a
+    #: DEM cell, whose parameters stay frozen within the step. None: no bound
+    max_strain_increment: float | None = None
 
 
 class LoadStepper:
@@ -109,6 +114,7 @@ class LoadStepper:
         self.dt = stepping.dt
         self.dt_max = stepping.dt_max or stepping.dt
         self.cutbacks = 0
+        self.increment_cutbacks = 0     # converged steps redone for StepperOptions.max_strain_increment
         self.iterations = 0
         self.step = 0
         self._easy = 0
@@ -132,14 +138,29 @@ class LoadStepper:
             res = self.newton_solver(pb, self.newton, self.log)
             self.timers["newton"] += time.perf_counter() - t0
             self.iterations += res.iterations
-            if not res.converged:
+            limit = self.opts.max_strain_increment
+            big = pb.qmap.max_strain_increment() if res.converged and limit else 0.0
+            if not res.converged or (limit and big > limit):
                 pb.restore(ck)
-                self.cutbacks += 1
                 self._easy = 0
-                new = dt * self.opts.cutback
+                if res.converged:      # converged, but the step strains some point too much
+                    self.increment_cutbacks += 1
+                    new = dt * max(0.1, min(self.opts.cutback, 0.9 * limit / big))
+                    why = f"strain increment {big:.3g} > max_strain_increment {limit:.3g}"
+                else:
+                    self.cutbacks += 1
+                    new = dt * self.opts.cutback
+                    why = res.reason
                 if self.log:
-                    self.log(f"  step at t = {t_new:.6g} failed ({res.reason}); cut back dt {dt:.3g} -> {new:.3g}")
+                    self.log(f"  step at t = {t_new:.6g} failed ({why}); cut back dt {dt:.3g} -> {new:.3g}")
                 if new < self.opts.dt_min:
+                    if res.converged:
+                        raise ConvergenceError(
+                            f"at t = {t_new:.6g} every step down to {dt:.3g} strains a point by more than "
+                            f"max_strain_increment = {limit:.3g} (last: {big:.3g}): the response runs away at fixed "
+                            "load (a snap-through, or a snap-back that needs another control variable); use path "
+                            "following (e.g. [loading] control = \"band_slip\"), raise the limit, or lower the "
+                            "minimum step.")
                     raise ConvergenceError(
                         f"FE Newton failed at t = {t_new:.6g} ({res.reason}) and the step {new:.3g} would be "
                         f"below the minimum step {self.opts.dt_min:.3g}. The load may exceed the limit load "

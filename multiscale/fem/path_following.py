@@ -40,7 +40,7 @@ from petsc4py import PETSc
 
 from . import compat
 from .newton import NewtonOptions, NewtonResult
-from .problem import MechanicsProblem
+from .problem import LinearSolveFailure, MechanicsProblem
 
 
 #: the bordered solve (two solutions combined with the load-factor correction) stagnates slightly above the
@@ -169,11 +169,14 @@ def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctiona
         ksp.setOperators(pb.A)
         rhs = pb.b.copy()
         rhs.scale(-1.0)
-        ksp.solve(rhs, da)
-        ok = ksp.getConvergedReason()
         q.scale(-1.0)
-        ksp.solve(q, db)
-        ok = min(ok, ksp.getConvergedReason())
+        try:        # a PETSc error (MUMPS on a singular bordered tangent) is a failed iteration: cut back
+            pb.ksp_solve(rhs, da)
+            ok = ksp.getConvergedReason()
+            pb.ksp_solve(q, db)
+            ok = min(ok, ksp.getConvergedReason())
+        except LinearSolveFailure as e:
+            return ControlResult(False, it, res, str(e), pb.t, functional.value())
         if ok < 0:
             return ControlResult(False, it, res, f"linear solver failed (PETSc reason {ok})", pb.t,
                                  functional.value())
@@ -231,6 +234,9 @@ class PathOptions:
     easy_iterations: int = 8
     max_dt: float | None = None
     end_tolerance: float = 1e-9     # a controlled step may end this far past t_end
+    #: as StepperOptions.max_strain_increment: a converged step straining a point by more (largest absolute
+    #: principal increment) is redone with a smaller increment; None: no bound
+    max_strain_increment: float | None = None
 
 
 @dataclass
@@ -250,7 +256,8 @@ class PathFollower:
     on_step: Callable | None = None
     step: int = 0
     iterations: int = 0
-    cutbacks: int = 0
+    cutbacks: int = 0                  # every redone step, whatever the reason
+    increment_cutbacks: int = 0        # of which redone for PathOptions.max_strain_increment
     finish_solver: Callable | None = None
 
     def __post_init__(self):
@@ -285,10 +292,15 @@ class PathFollower:
             dt = pb.t - ck["t"]
             too_far = res.converged and o.max_dt is not None and abs(dt) > 1.5 * o.max_dt
             past = res.converged and t_end is not None and pb.t > t_end + o.end_tolerance
-            if res.converged and not too_far and not past:
+            big = pb.qmap.max_strain_increment() if res.converged and o.max_strain_increment else 0.0
+            strained = big > (o.max_strain_increment or 0.0)
+            if res.converged and not too_far and not past and not strained:
                 break
             pb.restore(ck)
-            if past and not too_far and not tried_finish:
+            if strained:
+                shrink = max(0.1, min(o.cutback, 0.9 * o.max_strain_increment / big))
+                self.increment_cutbacks += 1
+            elif past and not too_far and not tried_finish:
                 tried_finish = True
                 pb.set_time(t_end)
                 fin = (self.finish_solver or newton_step)(pb, self.newton, self.log)
@@ -309,8 +321,9 @@ class PathFollower:
             self._easy = 0
             new = self.increment * shrink
             if self.log:
-                why = (res.reason if not res.converged else f"load-factor change {dt:.3g} > {o.max_dt:.3g}"
-                       if too_far else f"past t_end = {t_end:.6g}")
+                why = (res.reason if not res.converged else
+                       f"strain increment {big:.3g} > {o.max_strain_increment:.3g}" if strained else
+                       f"load-factor change {dt:.3g} > {o.max_dt:.3g}" if too_far else f"past t_end = {t_end:.6g}")
                 self.log(f"  controlled step failed ({why}); increment {self.increment:.3g} -> {new:.3g}")
             if abs(new) < o.min_increment:
                 raise ConvergenceError(

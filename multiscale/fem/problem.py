@@ -291,7 +291,7 @@ class MechanicsProblem:
         self.A.assemble()
         self.timers["assemble_matrix"] += time.perf_counter() - t0
 
-    def _ksp_solve(self, b, x):
+    def ksp_solve(self, b, x):
         """``ksp.solve`` with PETSc errors (e.g. a MUMPS factorisation failing on a singular or
         indefinite tangent, PETSc error 76) reported as :class:`LinearSolveFailure`, so that Newton
         treats them as a failed iteration and the stepper cuts back instead of crashing."""
@@ -309,7 +309,7 @@ class MechanicsProblem:
         t0 = time.perf_counter()
         self.b.scale(-1.0)
         self.ksp.setOperators(self.A)
-        self._ksp_solve(self.b, self.dx_vec)
+        self.ksp_solve(self.b, self.dx_vec)
         reason = self.ksp.getConvergedReason()
         if self.follow and reason >= 0:
             # J = K + a h^T with a = -g: du = y - z (h.y) / (1 + h.z), K y = -R, K z = a
@@ -322,7 +322,7 @@ class MechanicsProblem:
             a = self._g.copy()
             a.scale(-1.0)
             z = a.duplicate()
-            self._ksp_solve(a, z)
+            self.ksp_solve(a, z)
             hy, hz = self._h.dot(self.dx_vec), self._h.dot(z)
             self.dx_vec.axpy(-hy / (1.0 + hz), z)
             reason = min(reason, self.ksp.getConvergedReason())

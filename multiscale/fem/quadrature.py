@@ -28,8 +28,10 @@ from typing import Any
 import numpy as np
 import ufl
 from dolfinx import fem
+from mpi4py import MPI
 
 from ..constitutive import invariants as inv
+from ..constitutive.tensors import from_mandel
 from . import compat
 
 SQ2 = np.sqrt(2.0)
@@ -228,6 +230,13 @@ class QuadratureMap:
         w = self.dV.reshape(self.ncells, self.nq)
         a = a.reshape((self.ncells, self.nq) + a.shape[1:])
         return np.einsum("cq,cq...->c...", w, a) / w.sum(1).reshape((-1,) + (1,) * (a.ndim - 2))
+
+    def max_strain_increment(self) -> float:
+        """The largest absolute principal value of the step's strain increment (trial - committed) over
+        all points of all ranks [-]: what a DEM cell driven by a point would be strained in this step."""
+        d = self.trial["strain"] - self.committed["strain"]
+        loc = float(np.abs(np.linalg.eigvalsh(from_mandel(d))).max()) if self.n else 0.0
+        return float(self.comm.allreduce(loc, op=MPI.MAX))
 
     def global_counts(self) -> dict:
         return {"points": self.comm.allreduce(self.n),

@@ -51,6 +51,12 @@ class Loading:
     #: is found); "band_slip": where displacement control fails, continue by indirect displacement control
     #: on the slip across the band (multiscale.fem.path_following), the top displacement becoming an unknown
     control: str = "displacement"
+    #: the largest principal strain increment a step may give any Gauss point [-] (None: no bound). A
+    #: converged step beyond it is redone smaller; under displacement control a runaway that no step down
+    #: to 1/8 of the nominal one keeps below it switches a "band_slip" run to the slip control, whose
+    #: steps keep below it too. For DEM cells, whose friction and dilatancy are frozen within a step, it
+    #: bounds the step's strain (the frozen-parameter error is first order in it)
+    max_strain_increment: float | None = None
 
 
 @dataclass
@@ -217,8 +223,9 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
         orig_commit(hook)
 
     pb.commit = commit
-    stepper = LoadStepper(pb, NewtonOptions(max_iterations=40), StepperOptions(dt=1.0 / loading.steps,
-                                                                              dt_min=1e-2 / loading.steps))
+    stepper = LoadStepper(pb, NewtonOptions(max_iterations=40),
+                          StepperOptions(dt=1.0 / loading.steps, dt_min=1e-2 / loading.steps,
+                                         max_strain_increment=loading.max_strain_increment))
 
     def on_step(step, t, res):
         record(step, t, res.iterations, pending["det"], pending["det_h"])
@@ -270,6 +277,8 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
         "probe_point": [float(v) for v in xyz[k_probe]] if k_probe >= 0 else None,
         "lvdt_heights": [float(h) for h in lvdt_heights],
         "steps": len(rows["step"]) - 1, "cutbacks": stepper.cutbacks, "newton_iterations": stepper.iterations,
+        "max_strain_increment": loading.max_strain_increment,
+        "increment_cutbacks": stepper.increment_cutbacks + (follower.increment_cutbacks if follower else 0),
         "control": loading.control, "switched_to_band_slip": switched,
         "controlled_steps": follower.step if follower else 0,
         "controlled_iterations": follower.iterations if follower else 0,
@@ -341,7 +350,8 @@ def follow_band_slip(pb, slip, loading, rows, on_step, log=None):
     if not inc0 > 0.0:
         inc0 = 1e-3 * max(abs(float(s[-1])), 1e-9)
     opts = PathOptions(increment=0.5 * inc0, min_increment=1e-4 * inc0, max_increment=50.0 * inc0,
-                       max_dt=1.0 / loading.steps, end_tolerance=1e-3 / loading.steps)
+                       max_dt=1.0 / loading.steps, end_tolerance=1e-3 / loading.steps,
+                       max_strain_increment=loading.max_strain_increment)
     first = int(rows["step"][-1])
     fol = PathFollower(pb, slip, opts, NewtonOptions(max_iterations=40), log=None,
                        on_step=lambda step, t, res: on_step(first + step, t, res),

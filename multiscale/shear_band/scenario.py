@@ -13,7 +13,9 @@
                  run on the same meshes as the reference curve of the comparison plot
     [loading]    sigma_axial, sigma_lateral [Pa, tension positive], axial_strain (compression positive),
                  steps, platens = "rough" | "smooth", top_sliding = true,
-                 control = "displacement" | "band_slip" (path following past a snap-back, see run.py)
+                 control = "displacement" | "band_slip" (path following past a snap-back, see run.py),
+                 max_strain_increment = 0.01 (optional: the largest principal strain increment of a
+                 step at any Gauss point; larger converged steps are redone smaller, see run.Loading)
     [output]     xdmf = true, png = true
 """
 from __future__ import annotations
@@ -77,7 +79,8 @@ def _read(root: Table):
                    steps=ld.integer("steps", 70, lo=1),
                    platens=ld.string("platens", "rough", choices=("rough", "smooth")),
                    top_sliding=ld.boolean("top_sliding", True),
-                   control=ld.string("control", "displacement", choices=CONTROLS))
+                   control=ld.string("control", "displacement", choices=CONTROLS),
+                   max_strain_increment=ld.number("max_strain_increment", None, positive=True, hi=1.0))
     ld.finish()
     imp = None
     if mode == "imperfection":
