@@ -238,37 +238,17 @@ def group_return_maps(S: Suite):
 # ======================================================================================================
 # FE Newton
 # ======================================================================================================
-def _biaxial(law_sand, law_weak, n=8, top=-0.02, m=None):
-    """Plane-strain specimen 1 x 2 with a weak square (as tests/test_fem_newton.py), given laws."""
-    from mpi4py import MPI
-    from multiscale.fem import compat
-    from multiscale.fem.mesh import cells_in_box, rectangle
-    from multiscale.fem.problem import Dirichlet, History, MechanicsProblem, Traction
-    from multiscale.fem.quadrature import Region
-    mesh = rectangle(MPI.COMM_WORLD, [0, 0], [1, 2], [n, 2 * n], "quadrilateral")
-    nc = compat.num_owned_cells(mesh)
-    weak = cells_in_box(mesh, [0, 0.75], [0.25, 1.0])
-    weak = weak[weak < nc]
-    m = m or DruckerPrager(40e6, 0.2)
-    regs = [Region("weak", weak, m, law_weak), Region("sand", np.setdiff1d(np.arange(nc), weak), m, law_sand)]
-    bcs = [Dirichlet("ymin", 0), Dirichlet("ymin", 1), Dirichlet("ymax", 0),
-           Dirichlet("ymax", 1, History(top, ramp=True))]
-    tr = [Traction("xmin", pressure=History(100e3)), Traction("xmax", pressure=History(100e3))]
-    pb = MechanicsProblem(mesh, regs, dirichlet=bcs, tractions=tr)
-    pb.qmap.set_initial_stress(np.array([-1e5, -1e5, -1e5, 0, 0, 0]))
-    return pb
-
-
 def group_newton(S: Suite):
     g = "newton"
     try:
+        from multiscale.fem.drivers import biaxial_weak_square
         from multiscale.fem.newton import LoadStepper, NewtonOptions, StepperOptions
     except ImportError as e:  # dolfinx missing
         S.case(g, "all", "-", lambda: (f"stopped: dolfinx not importable ({e})", {}))
         return
 
     def cutback():
-        pb = _biaxial(par.Constant(1.1, 0.3), par.Constant(0.8, 0.2))
+        pb = biaxial_weak_square(law_weak=par.Constant(0.8, 0.2), law_sand=par.Constant(1.1, 0.3))
         st = LoadStepper(pb, NewtonOptions(max_iterations=4), StepperOptions(dt=1.0, grow_after=2))
         st.run(1.0)
         pb.update_state()
@@ -305,7 +285,7 @@ def group_newton(S: Suite):
         def f():
             soft = par.Table([0.0, 0.002, 0.02], [0.3, 0.1, 0.0], [1.1, 1.1, 0.7], measure="gamma_p")
             weak = par.Table([0.0, 0.002, 0.02], [0.2, 0.1, 0.0], [0.8, 0.8, 0.5], measure="gamma_p")
-            pb = _biaxial(soft, weak, top=-0.04)
+            pb = biaxial_weak_square(top=-0.04, law_weak=weak, law_sand=soft)
             st = LoadStepper(pb, NewtonOptions(max_iterations=max_it), StepperOptions(dt=1.0 / steps, dt_min=dt_min))
             fy = []
 

@@ -4,34 +4,14 @@ import numpy as np
 import pytest
 
 pytest.importorskip("dolfinx")
-from mpi4py import MPI
 
 from multiscale import parameters as par
 from multiscale.constitutive.drucker_prager import DruckerPrager
 from multiscale.errors import ConvergenceError
-from multiscale.fem import compat
-from multiscale.fem.drivers import element_drive, specimen
-from multiscale.fem.mesh import cells_in_box, rectangle
+from multiscale.fem.drivers import biaxial_weak_square as biaxial, element_drive, specimen
 from multiscale.fem.newton import LoadStepper, NewtonOptions, StepperOptions
 from multiscale.fem.problem import Dirichlet, History, MechanicsProblem, Traction
 from multiscale.fem.quadrature import Region
-
-
-def biaxial(n=8, top=-0.02):
-    """Plane-strain specimen 1 x 2 with a weak square: heterogeneous plastic zones, a real BVP."""
-    mesh = rectangle(MPI.COMM_WORLD, [0, 0], [1, 2], [n, 2 * n], "quadrilateral")
-    nc = compat.num_owned_cells(mesh)
-    weak = cells_in_box(mesh, [0, 0.75], [0.25, 1.0])
-    weak = weak[weak < nc]
-    m = DruckerPrager(40e6, 0.2)
-    regs = [Region("weak", weak, m, par.Constant(0.8, 0.2)),
-            Region("sand", np.setdiff1d(np.arange(nc), weak), m, par.Constant(1.1, 0.3))]
-    bcs = [Dirichlet("ymin", 0), Dirichlet("ymin", 1), Dirichlet("ymax", 0),
-           Dirichlet("ymax", 1, History(top, ramp=True))]
-    tr = [Traction("xmin", pressure=History(100e3)), Traction("xmax", pressure=History(100e3))]
-    pb = MechanicsProblem(mesh, regs, dirichlet=bcs, tractions=tr)
-    pb.qmap.set_initial_stress(np.array([-1e5, -1e5, -1e5, 0, 0, 0]))
-    return pb
 
 
 def convergence_orders(r, floor):

@@ -191,26 +191,12 @@ def test_mn_right_angle_friction_rejected():
 # --- FE Newton with post-peak softening (not in test_fem_newton.py) -----------------------------------
 
 def _softening_biaxial(top=-0.04):
+    """The biaxial specimen with a weak square (8 x 16 quads) with softening friction tables."""
     pytest.importorskip("dolfinx")
-    from mpi4py import MPI
-    from multiscale.fem import compat
-    from multiscale.fem.mesh import cells_in_box, rectangle
-    from multiscale.fem.problem import Dirichlet, History, MechanicsProblem, Traction
-    from multiscale.fem.quadrature import Region
-    mesh = rectangle(MPI.COMM_WORLD, [0, 0], [1, 2], [8, 16], "quadrilateral")
-    nc = compat.num_owned_cells(mesh)
-    weak = cells_in_box(mesh, [0, 0.75], [0.25, 1.0])
-    weak = weak[weak < nc]
-    m = DruckerPrager(40e6, 0.2)
+    from multiscale.fem.drivers import biaxial_weak_square
     soft = par.Table([0.0, 0.002, 0.02], [0.3, 0.1, 0.0], [1.1, 1.1, 0.7], measure="gamma_p")
     soft_weak = par.Table([0.0, 0.002, 0.02], [0.2, 0.1, 0.0], [0.8, 0.8, 0.5], measure="gamma_p")
-    regs = [Region("weak", weak, m, soft_weak), Region("sand", np.setdiff1d(np.arange(nc), weak), m, soft)]
-    bcs = [Dirichlet("ymin", 0), Dirichlet("ymin", 1), Dirichlet("ymax", 0),
-           Dirichlet("ymax", 1, History(top, ramp=True))]
-    tr = [Traction("xmin", pressure=History(100e3)), Traction("xmax", pressure=History(100e3))]
-    pb = MechanicsProblem(mesh, regs, dirichlet=bcs, tractions=tr)
-    pb.qmap.set_initial_stress(np.array([-1e5, -1e5, -1e5, 0, 0, 0]))
-    return pb
+    return biaxial_weak_square(8, top, law_weak=soft_weak, law_sand=soft)
 
 
 def test_post_peak_softening_needs_no_cutback_with_frozen_parameters():

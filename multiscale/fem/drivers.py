@@ -4,14 +4,19 @@
 prescribed axial displacement on ``zmax`` and confining pressure on the lateral faces, starting from the
 isotropic stress ``-confining``; its history columns are those of
 :func:`multiscale.material_point.drive` (volume averages), so the two can be compared column by column.
+
+:func:`biaxial_weak_square` is the plane-strain biaxial specimen with a weak square used by the Newton
+tests and the stability suite (a heterogeneous boundary value problem with real plastic zones).
 """
 from __future__ import annotations
 
 import numpy as np
 from mpi4py import MPI
 
+from .. import parameters as par
 from ..constitutive import invariants as inv
-from .mesh import box, rectangle
+from ..constitutive.drucker_prager import DruckerPrager
+from .mesh import box, cells_in_box, rectangle
 from .newton import LoadStepper, NewtonOptions, StepperOptions
 from .problem import Dirichlet, History, MechanicsProblem, Traction
 from .quadrature import Region
@@ -53,6 +58,34 @@ def specimen(model, law, path: str, confining: float, axial_strain: float, b: fl
     s0 = np.zeros(6)
     s0[:3] = -confining
     pb.qmap.set_initial_stress(s0)
+    return pb
+
+
+def biaxial_weak_square(n: int = 8, top: float = -0.02, law_weak=None, law_sand=None, model=None,
+                        comm=MPI.COMM_WORLD) -> MechanicsProblem:
+    """Plane-strain biaxial specimen 1 x 2 (x by y) with a weak square, as a :class:`MechanicsProblem`.
+
+    Units SI (m, Pa), stresses and strains tension positive. The mesh is ``n x 2n`` quadrilaterals on
+    ``[0, 1] x [0, 2]``; the cells inside the box ``[0, 0.75] - [0.25, 1.0]`` form region ``"weak"``
+    (law ``law_weak``, default ``par.Constant(0.8, 0.2)``: friction eta 0.8, dilatancy beta 0.2), the
+    rest region ``"sand"`` (``law_sand``, default ``par.Constant(1.1, 0.3)``), in that order, both with
+    the one ``model`` (default ``DruckerPrager(E=40e6 Pa, nu=0.2)``). Rough platens: ``ymin`` fixed in
+    x and y, ``ymax`` fixed in x and moved in y by ``top`` (m, negative = compression) ramped linearly
+    over t in [0, 1]; 100 kPa pressure on ``xmin`` and ``xmax``; initial stress -100 kPa isotropic.
+    Boundary conditions in the order ymin x, ymin y, ymax x, ymax y."""
+    mesh = rectangle(comm, [0, 0], [1, 2], [n, 2 * n], "quadrilateral")
+    nc = compat.num_owned_cells(mesh)
+    weak = cells_in_box(mesh, [0, 0.75], [0.25, 1.0])
+    weak = weak[weak < nc]
+    m = model if model is not None else DruckerPrager(40e6, 0.2)
+    law_weak = law_weak if law_weak is not None else par.Constant(0.8, 0.2)
+    law_sand = law_sand if law_sand is not None else par.Constant(1.1, 0.3)
+    regs = [Region("weak", weak, m, law_weak), Region("sand", np.setdiff1d(np.arange(nc), weak), m, law_sand)]
+    bcs = [Dirichlet("ymin", 0), Dirichlet("ymin", 1), Dirichlet("ymax", 0),
+           Dirichlet("ymax", 1, History(top, ramp=True))]
+    tr = [Traction("xmin", pressure=History(100e3)), Traction("xmax", pressure=History(100e3))]
+    pb = MechanicsProblem(mesh, regs, dirichlet=bcs, tractions=tr)
+    pb.qmap.set_initial_stress(np.array([-1e5, -1e5, -1e5, 0, 0, 0]))
     return pb
 
 
