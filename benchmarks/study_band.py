@@ -10,7 +10,8 @@ reference, 140 steps per Gauss point, is the variant ``gauss_steps_140``):
 * cell mapping of the band: ``element`` (one cell per element, the shipped demo), ``adaptive`` at several
   tolerances (``multiscale.coupling.adaptive``), ``region`` (one cell for the whole band);
 * load-step size (35, 140 steps), probe strain increment (``probe_scale`` 0.5, 2), cell size (200 grains,
-  its own packing prepared with the same seed), all with the element mapping;
+  its own packing prepared with the same seed), cell boundary (the periodic cell of ``docs/dem.md``, its own
+  packing), all with the element mapping;
 * the phenomenological baseline a user would otherwise pick: the ``[tables]`` run of the same scenario,
   friction and dilatancy tables of the global axial strain (the ILLUSTRATIVE tables shipped with the
   demo, *not* fitted to these cells; its error says how far an unfitted hardening law is, not how good a
@@ -25,8 +26,9 @@ late there is a large vertical difference at the same axial strain but a small o
 
 with the variant interpolated linearly in slip over the common range. The same measure along the nominal
 axial strain is printed beside it (``error_axial``), and both up to the peak only (``*_to_peak``).
-Cost: the CPU time of every LIGGGHTS process of the run (``dem_cpu_time_s`` of its summary.json) relative to
-the reference's; the whole run's CPU (FE, Python and the [tables] reference included) is also written.
+Cost: the CPU time of every LIGGGHTS process of the run's load steps (``runs.*.dem_cpu_time_s`` of its
+summary.json; the cell's preparation and consolidation, paid once per packing, apart) relative to the
+reference's; the whole run's CPU (FE, Python, preparation and the [tables] reference included) is also written.
 
     .venv/bin/python benchmarks/study_band.py --out results/study_band               # ~45 min on 2 cores
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only element,adaptive_0.1
@@ -71,7 +73,9 @@ VARIANTS = {
     "steps_140": ("load-step size", {"loading.steps": 140}),
     "probe_0.5": ("probe increment", {"dem.probe_scale": 0.5}),
     "probe_2": ("probe increment", {"dem.probe_scale": 2.0}),
+    "adaptive_0.075": ("mapping", {"dem.inside": "adaptive", "dem.tolerance": 0.075}),
     "n_200": ("cell size", {"dem.cell.n_particles": 200}),
+    "periodic": ("cell boundary", {"dem.cell.boundary": "periodic"}),
     "gauss_steps_140": ("reference refinement", {"dem.inside": "gauss", "loading.steps": 140}),
 }
 #: variants that are not run by default (their cost is that of several others together)
@@ -123,6 +127,12 @@ def n_particles(name: str) -> int:
     return int(variant_scenario(name, None)["dem"].get("cell", {}).get("n_particles", 400))
 
 
+def cell_key(name: str) -> str:
+    """Variants with the same key (their [dem.cell] table and seed) start from the same prepared cell."""
+    dem = variant_scenario(name, None)["dem"]
+    return json.dumps([dem.get("cell", {}), dem.get("seed", 0)], sort_keys=True)
+
+
 # -- running ------------------------------------------------------------------------------------------
 def _children_cpu() -> float:
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -135,11 +145,11 @@ def run_variant(name: str, out: Path, log) -> dict | None:
     if res.exists():
         return json.loads(res.read_text())
     n = n_particles(name)
-    # the prepared cell of this size: the first finished run of that size prepared it
+    # the prepared cell of these cell parameters: the first finished run with them prepared it
     prepared = None
     for other in VARIANTS:
-        base = out / "runs" / other / "cells" / "base"
-        if other != name and (out / "runs" / other / "result.json").exists() and n_particles(other) == n \
+        base = out / "runs" / other / "run" / "cells" / "base"
+        if other != name and (out / "runs" / other / "result.json").exists() and cell_key(other) == cell_key(name) \
                 and (base / "cell.json").exists():
             prepared = base
             break
@@ -159,14 +169,9 @@ def run_variant(name: str, out: Path, log) -> dict | None:
     if r.returncode:
         log(f"[study_band] {name} FAILED (rc {r.returncode}); see {d / 'log.txt'}:\n{r.stderr[-1500:]}")
         return None
-    summ = json.loads((run_dir / "summary.json").read_text())
-    run = next(iter(summ["runs"].values()))
     rec = {"name": name, "family": VARIANTS[name][0], "n_particles": n, "wall_s": wall, "cpu_s": cpu,
-           "dem_cpu_s": summ["dem_cpu_time_s"], "dem_wall_s": summ["dem_wall_time_s"],
-           "cells_end": run["n_cells"], "band_cells_end": run["cells_per_region"]["band"],
-           "dem_probes": run["dem_probes"], "steps": run["steps"], "peak_stress_ratio": run["peak_stress_ratio"],
-           "peak_axial_strain": run["peak_axial_strain"],
-           "overrides": VARIANTS[name][1], "prepared_from": str(prepared) if prepared else None}
+           "overrides": VARIANTS[name][1], "prepared_from": str(prepared) if prepared else None,
+           **run_costs(run_dir)}
     res.write_text(json.dumps(rec, indent=1))
     # the phenomenological baseline comes with every run: the [tables] curve of the same mesh
     if not (out / "runs" / "tables").exists() and list(run_dir.glob("history_tables_*.csv")):
@@ -174,6 +179,19 @@ def run_variant(name: str, out: Path, log) -> dict | None:
         t = next(run_dir.glob("history_tables_*.csv"))
         (out / "runs" / "tables" / "history.csv").write_bytes(t.read_bytes())
     return rec
+
+
+def run_costs(run_dir: Path) -> dict:
+    """What the run's summary.json says it cost: the DEM CPU and wall time of the load steps (the cells'
+    preparation and consolidation, shared by variants with the same cell, excluded; given apart)."""
+    summ = json.loads((run_dir / "summary.json").read_text())
+    run = next(iter(summ["runs"].values()))
+    base = summ.get("base_cell", {})
+    return {"dem_cpu_s": run["dem_cpu_time_s"], "dem_wall_s": run["dem_wall_time_s"],
+            "prepare_cpu_s": base.get("prepare_cpu_s", 0.0) + base.get("consolidation_cpu_s", 0.0),
+            "cells_end": run["n_cells"], "band_cells_end": run["cells_per_region"]["band"],
+            "dem_probes": run["dem_probes"], "steps": run["steps"], "peak_stress_ratio": run["peak_stress_ratio"],
+            "peak_axial_strain": run["peak_axial_strain"], "stopped": run.get("stopped")}
 
 
 def history(out: Path, name: str) -> dict:
@@ -209,7 +227,7 @@ def errors(ref: dict, other: dict) -> dict:
 def report(out: Path, recs: list[dict]):
     from multiscale.output import pyplot, write_csv
     keys = ["name", "family", "n_particles", "steps", "cells_end", "band_cells_end", "dem_probes", "wall_s",
-            "cpu_s", "dem_cpu_s", "cost", "error", "error_axial", "error_to_peak", "error_axial_to_peak",
+            "cpu_s", "dem_cpu_s", "prepare_cpu_s", "cost", "error", "error_axial", "error_to_peak", "error_axial_to_peak",
             "peak_stress_ratio", "peak_axial_strain"]
     cols = {k: [r.get(k, float("nan")) for r in recs] for k in keys}
     cols = {k: (np.array(v, float) if all(isinstance(x, (int, float)) for x in v) else v) for k, v in cols.items()}
@@ -292,7 +310,7 @@ def main(argv=None):
         log("[study_band] the reference did not run; nothing to compare")
         return 1
     ref = history(a.out, REFERENCE)
-    ref_rec = json.loads((a.out / "runs" / REFERENCE / "result.json").read_text())
+    ref_cpu = run_costs(a.out / "runs" / REFERENCE / "run")["dem_cpu_s"]
     recs = []
     for n in list(VARIANTS) + ["tables"]:
         if n == "tables":
@@ -304,7 +322,8 @@ def main(argv=None):
             if not p.exists():
                 continue
             rec = json.loads(p.read_text())
-            rec["cost"] = rec["dem_cpu_s"] / ref_rec["dem_cpu_s"]
+            rec.update(run_costs(a.out / "runs" / n / "run"))
+            rec["cost"] = rec["dem_cpu_s"] / ref_cpu
         rec.update(errors(ref, history(a.out, n)))
         recs.append(rec)
     report(a.out, recs)
