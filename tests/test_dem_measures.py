@@ -70,3 +70,16 @@ def test_parse_thermo_drops_repeated_rows():
     text = "\n".join([hdr, rows(0), rows(10), "Loop time of 1", hdr, rows(10), rows(20), "Loop time"])
     th = parse_thermo(text)
     assert list(th["step"]) == [0.0, 10.0, 20.0]
+
+
+def test_parse_thermo_reads_through_a_warning_inside_a_table():
+    """LIGGGHTS prints warnings between thermo rows of a run (seen: "Building an occasional neighobr list
+    when atoms may have moved too far" in a periodic cell strained 29 % in one advance); the rows after
+    it belong to the same run and the last one is the state the record must hold."""
+    n = len(THERMO)
+    hdr = "Step " + " ".join(f"c{i}" for i in range(n - 1))
+    rows = lambda s: " ".join([str(s)] + ["1.5"] * (n - 1))
+    warn = "WARNING: Building an occasional neighobr list when atoms may have moved too far (./src/neighbor.cpp:1615)"
+    text = "\n".join([hdr, rows(0), rows(10), warn, rows(20), rows(30), "Loop time of 1", "WARNING: after", rows(40)])
+    th = parse_thermo(text)
+    assert list(th["step"]) == [0.0, 10.0, 20.0, 30.0]

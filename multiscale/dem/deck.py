@@ -595,7 +595,8 @@ def parse_contacts(path) -> np.ndarray:
 
 def parse_thermo(log_text: str) -> dict[str, np.ndarray]:
     """All thermo rows of a log (every ``run``), duplicate step rows dropped, as float columns
-    (:data:`THERMO`, or :data:`PERIODIC_THERMO` for a periodic cell's table, told by its header)."""
+    (:data:`THERMO`, or :data:`PERIODIC_THERMO` for a periodic cell's table, told by its header).
+    ``WARNING`` lines inside a table are skipped; a table ends at ``Loop time`` or any other line."""
     names = [n for n, _ in THERMO]
     rows, seen = [], set()
     in_table = False
@@ -607,6 +608,10 @@ def parse_thermo(log_text: str) -> dict[str, np.ndarray]:
                 names = [n for n, _ in PERIODIC_THERMO]
             continue
         if in_table:
+            if line.startswith("WARNING"):
+                # printed mid-run (e.g. "Building an occasional neighobr list when atoms may have moved
+                # too far"): the table goes on after it; ending it here kept a stale last row
+                continue
             if line.startswith("Loop time") or len(s) != len(names):
                 in_table = False
                 continue
