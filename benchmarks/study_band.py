@@ -32,6 +32,7 @@ reference's; the whole run's CPU (FE, Python, preparation and the [tables] refer
 
     .venv/bin/python benchmarks/study_band.py --out results/study_band               # ~45 min on 2 cores
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only element,adaptive_0.1
+    .venv/bin/python benchmarks/study_band.py --out results/study_band_seed2 --seed 2 --only adaptive_0.1
 
 Writes ``study_band.csv``, ``study_band.png`` (error against DEM cost, Pareto front marked, the issue's
 target box), ``study_band.md`` (the table for docs/performance.md) and prints both. Finished variants are
@@ -105,13 +106,17 @@ def dump_toml(d: dict, prefix: str = "") -> str:
     return "\n".join(lines)
 
 
+#: overrides applied to every variant (``--seed``: another packing of the same cell parameters)
+COMMON: dict = {}
+
+
 def variant_scenario(name: str, prepared: Path | None) -> dict:
     """The demo scenario with ``name``'s overrides; relative paths made absolute; ``prepared`` (a prepared
     cell of the same size, or None to prepare one)."""
     sc = tomllib.loads(SCENARIO.read_text())
     for key in ("inside", "outside"):
         sc["tables"][key] = str((SCENARIO.parent / sc["tables"][key]).resolve())
-    for dotted, v in VARIANTS[name][1].items():
+    for dotted, v in {**COMMON, **VARIANTS[name][1]}.items():
         *tables, key = dotted.split(".")
         t = sc
         for tt in tables:
@@ -293,8 +298,11 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "study_band")
     ap.add_argument("--only", default="", help="comma-separated variant names (default: all but "
                                                f"{', '.join(OPTIONAL)}); the reference always runs first")
+    ap.add_argument("--seed", type=int, default=None, help="packing seed of every variant (default: the demo's)")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.seed is not None:
+        COMMON["dem.seed"] = a.seed
     names = [n for n in (a.only.split(",") if a.only else [v for v in VARIANTS if v not in OPTIONAL]) if n]
     for n in names:
         if n not in VARIANTS:
