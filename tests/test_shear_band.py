@@ -266,3 +266,39 @@ def test_strain_increment_limit_resolves_the_snap_back(demo):
     assert info["switched_to_band_slip"]["axial_strain"] == pytest.approx(0.036)
     d = compare_curves(hist["20_elements"], res.columns)
     assert d["compared_along"] == "band_slip" and d["max_relative_difference"] < 0.03, d
+
+
+def test_a_failing_cell_stops_the_run_at_its_last_committed_step():
+    """A law whose cells fail a step (here the band's table raising DEMError at its 4th update, as a DEM
+    cell that lost particles does after its retries) ends the run at the last step every law committed:
+    the history holds exactly the steps before, the FE state is that step's (its stress is the recorded
+    one), and info["stopped"] names the failure; no band-slip switch is tried for a DEM failure."""
+    from multiscale.errors import DEMError
+    clock = [0.0]
+    laws = _laws(clock)
+
+    class Failing:
+        def __init__(self, law, at):
+            self.law, self.at, self.calls = law, at, 0
+
+        def __getattr__(self, name):
+            return getattr(self.law, name)
+
+        def update(self, *a):
+            self.calls += 1
+            if self.calls == self.at:
+                raise DEMError("cell 1 failed 2 times: LIGGGHTS failed: lost particles")
+            return self.law.update(*a)
+
+    laws[1] = Failing(laws[1], 4)
+    mesh, tags = band_mesh(MPI.COMM_WORLD, G, 1)
+    res = run_case(mesh, tags, G.width, G.height, laws, Loading(axial_strain=0.01, steps=10, control="band_slip"),
+                   lvdt_heights=G.lvdt_heights(), clock_ref=clock)
+    c, info = res.columns, res.info
+    assert "DEM cells failed" in info["stopped"] and "lost particles" in info["stopped"]
+    assert info["switched_to_band_slip"] is None
+    assert list(c["step"]) == [0, 1, 2, 3] and info["final_axial_strain"] == pytest.approx(0.003)
+    pb = res.problem
+    assert pb.t == pytest.approx(0.3)
+    F = pb.boundary_forces()["ymax"]
+    assert F[1] / G.width == pytest.approx(c["sig_yy"][-1], rel=1e-12)

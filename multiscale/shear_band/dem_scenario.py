@@ -66,6 +66,8 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
         res = run_case(mesh, tags, geom.width, geom.height, laws, load, E=E, nu=nu,
                        lvdt_heights=geom.lvdt_heights())
         runs[name], laws_of[name] = res, laws
+        if res.info["stopped"]:
+            print(f"[dem] {name} stopped: {res.info['stopped']}", flush=True)
         elements_of[name] = {tag: np.nonzero(own == tag)[0] for tag in laws}
         _add_dem_columns(res, laws)
         if tables is not None:
@@ -147,6 +149,9 @@ def _add_dem_columns(res, laws):
     """History columns from the laws' per-call records (row k = call k: 0 initial, then one per step)."""
     n = len(res.columns["step"])
     band, outside = laws[1].steps, laws[0].steps
+    if res.info["stopped"]:
+        # a run stopped by failing cells: a region updated before the failing one has a record of that step
+        band, outside = band[:n], outside[:n]
     if len(band) != n or len(outside) != n:
         raise RuntimeError(f"DEM law calls ({len(band)}, {len(outside)}) do not match the {n} history rows")
     cols = res.columns

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..constitutive import invariants as inv
 from ..constitutive.drucker_prager import DruckerPrager
+from ..errors import ConvergenceError, DEMError
 from ..localization import continuum_tangent, min_det
 
 
@@ -100,7 +101,8 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
     ``clock_ref``: a one-element list the global-axial-strain laws read (set to the nominal axial strain
     before every parameter update). ``stop_on_failure``: a ConvergenceError (no equilibrium found even with
     line search and initial-stiffness iterations, in practice once the band point loses ellipticity) ends
-    the run at the last converged step instead of raising; ``info["stopped"]`` says so."""
+    the run at the last converged step instead of raising, and so does a DEMError of the laws' cells (the
+    FE state is put back to the last step the cells committed); ``info["stopped"]`` says so."""
     from ..fem import compat
     from ..fem.newton import LoadStepper, NewtonOptions, StepperOptions
     from ..fem.problem import Dirichlet, History, MechanicsProblem, Traction
@@ -220,7 +222,14 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
         # displacement control; held while a controlled step moves the top back, i.e. during a snap-back)
         clock[0] = max(clock[0], loading.axial_strain * pb.t)
         pending["det_h"] = localization_table_h()
-        orig_commit(hook)
+        try:
+            orig_commit(hook)
+        except DEMError:
+            # the cells could not follow the step: back to the last step they committed, whose history
+            # rows are written; the run stops there (below)
+            pb.restore(last_committed[0])
+            raise
+        last_committed[0] = pb.checkpoint()
 
     pb.commit = commit
     stepper = LoadStepper(pb, NewtonOptions(max_iterations=40),
@@ -236,9 +245,9 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
     stepper.on_step = on_step
     q.update(pb.u)     # elastic trial of the initial state (plastic flags false)
     record(0, 0.0, 0, (1.0, np.array([1.0, 0.0, 0.0]), 1.0, False))
+    last_committed = [pb.checkpoint()]
     t0 = time.perf_counter()
     stepper.newton_solver = newton_line_search
-    from ..errors import ConvergenceError
     if loading.control not in CONTROLS:
         raise ValueError(f"control must be one of {CONTROLS}, got {loading.control!r}")
     if slip is not None:
@@ -246,6 +255,7 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
         stepper.opts.dt_min = 0.99 * stepper.opts.dt * stepper.opts.cutback ** 3
     stopped = switched = None
     follower = None
+    dem_failed = False
     try:
         for k in range(loading.steps):
             stepper.advance((k + 1) / loading.steps)
@@ -253,7 +263,11 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
         if slip is None and not stop_on_failure:
             raise
         stopped = str(e)
-    if slip is not None and stopped is not None:
+    except DEMError as e:
+        if not stop_on_failure:
+            raise
+        stopped, dem_failed = _dem_stop(e, loading, pb, log), True
+    if slip is not None and stopped is not None and not dem_failed:
         switched = {"axial_strain": float(loading.axial_strain * pb.t), "reason": stopped}
         stopped = None
         mode["control"] = 1
@@ -265,6 +279,10 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
             if not stop_on_failure:
                 raise
             stopped = str(e)
+        except DEMError as e:
+            if not stop_on_failure:
+                raise
+            stopped = _dem_stop(e, loading, pb, log)
     wall = time.perf_counter() - t0
     cols = {k: np.asarray(v) for k, v in rows.items()}
     nb = np.asarray(band_normal)
@@ -300,6 +318,16 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
 
 
 CONTROLS = ("displacement", "band_slip")
+
+
+def _dem_stop(err, loading, pb, log) -> str:
+    """The reason a run stops when its DEM cells fail a step (lost particles, a servo that missed its
+    target, LIGGGHTS killed...): the outputs cover the steps before, every cell keeps that committed state."""
+    why = (f"DEM cells failed the step after {100 * loading.axial_strain * pb.t:.3f} % axial strain; the run "
+           f"stops at its last committed step (outputs up to there). Cause: {err}")
+    if log:
+        log(f"  {why}")
+    return why
 
 
 def band_slip_functional(pb, tags, width, tol=1e-9):
@@ -342,7 +370,6 @@ def follow_band_slip(pb, slip, loading, rows, on_step, log=None):
     step; a step may change the load factor by at most 1/steps (the output resolution of the prescribed
     run); the last one ends within 1e-3/steps of t = 1. Returns the follower (its step, iteration and cut-back
     counts)."""
-    from ..errors import ConvergenceError
     from ..fem.newton import NewtonOptions
     from ..fem.path_following import PathFollower, PathOptions
     s = np.asarray(rows["band_slip"], float)
