@@ -196,7 +196,8 @@ def run_costs(run_dir: Path) -> dict:
             "prepare_cpu_s": base.get("prepare_cpu_s", 0.0) + base.get("consolidation_cpu_s", 0.0),
             "cells_end": run["n_cells"], "band_cells_end": run["cells_per_region"]["band"],
             "dem_probes": run["dem_probes"], "steps": run["steps"], "peak_stress_ratio": run["peak_stress_ratio"],
-            "peak_axial_strain": run["peak_axial_strain"], "stopped": run.get("stopped")}
+            "peak_axial_strain": run["peak_axial_strain"], "final_axial_strain": run["final_axial_strain"],
+            "stopped": run.get("stopped")}
 
 
 def history(out: Path, name: str) -> dict:
@@ -275,17 +276,19 @@ def report(out: Path, recs: list[dict]):
     fig.savefig(out / "study_band.png", dpi=120)
     plt.close(fig)
     names = [pts[i]["name"] for i in front]
-    lines = ["| variant | family | band cells (end) | steps | DEM CPU s | cost | error (slip) | error (axial) "
-             "| error to the peak (slip) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| variant | family | band cells (end) | steps | ends at | DEM CPU s | cost | error (slip) | error (axial) "
+             "| error to the peak (slip) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in recs:
         if r["name"] == "tables":
-            lines.append(f"| tables | baseline | – | – | 0 | 0 | {100 * r['error']:.1f} % | "
+            lines.append(f"| tables | baseline | – | – | – | 0 | 0 | {100 * r['error']:.1f} % | "
                          f"{100 * r['error_axial']:.1f} % | {100 * r['error_to_peak']:.1f} % |")
             continue
-        lines.append(f"| {r['name']} | {r['family']} | {r['band_cells_end']} | {r['steps']} | {r['dem_cpu_s']:.0f} | "
+        end = f"{100 * r['final_axial_strain']:.2f} %" + (" (stopped)" if r.get("stopped") else "")
+        lines.append(f"| {r['name']} | {r['family']} | {r['band_cells_end']} | {r['steps']} | {end} | {r['dem_cpu_s']:.0f} | "
                      f"{r['cost']:.2f} | {100 * r['error']:.2f} % | {100 * r['error_axial']:.2f} % | "
                      f"{100 * r['error_to_peak']:.2f} % |")
-    lines.append(f"\nPareto front (error along the slip against DEM cost): {' -> '.join(names)}.")
+    lines.append("\nRuns that stopped early are compared over the range they share with the reference.")
+    lines.append(f"Pareto front (error along the slip against DEM cost): {' -> '.join(names)}.")
     met = [r["name"] for r in pts if r["cost"] <= 0.25 and r["error"] <= 0.02]
     lines.append(f"Within the issue's target (cost <= 1/4, error <= 2 %): {', '.join(met) if met else 'none'}.")
     (out / "study_band.md").write_text("\n".join(lines) + "\n")
