@@ -235,7 +235,8 @@ class PathOptions:
     max_dt: float | None = None
     end_tolerance: float = 1e-9     # a controlled step may end this far past t_end
     #: as StepperOptions.max_strain_increment: a converged step straining a point by more (largest absolute
-    #: principal increment) is redone with a smaller increment; None: no bound
+    #: principal increment) is redone with a smaller increment; None: no bound. The prescribed-t step that
+    #: lands :meth:`PathFollower.advance` on ``t_end`` is not checked against it
     max_strain_increment: float | None = None
 
 
