@@ -318,16 +318,6 @@ def group_newton(S: Suite):
 # ======================================================================================================
 # DEM
 # ======================================================================================================
-def _digest(cell) -> str:
-    import hashlib
-    h = hashlib.sha256()
-    for p in sorted((cell.workdir / "states").iterdir()):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    h.update((cell.workdir / "cell.json").read_bytes())
-    return h.hexdigest()
-
-
 def _probe_vmax(cell, deps, sc, vfac):
     """One probe as :meth:`DEMCell.probe` runs it (the same setup, deck blocks, run and record), with the
     servo velocity cap multiplied by ``vfac`` (the cap is not a parameter: it follows the strain rate)."""
@@ -439,13 +429,13 @@ def group_dem(S: Suite):
     # -- particle loss -----------------------------------------------------------------------------
     def lost():
         c = fresh()
-        before = _digest(c)
+        before = c.digest()
         c.meta["dt"] *= 100
         try:
             c.probe([0, 0, -0.05], rate=r_qs * 1e-3 / p.inertial_target)
         except DEMError as e:
             c.meta["dt"] /= 100
-            intact = _digest(c) == before
+            intact = c.digest() == before
             rec = c.probe(deps)
             return f"stopped: {first_line(e)}", {"committed state intact": intact,
                                                  "next probe (dt restored) n_particles": rec["n_particles"]}
@@ -456,7 +446,7 @@ def group_dem(S: Suite):
     def killed():
         c = fresh()
         ref = fresh().probe([0, 0, -2e-2])
-        before = _digest(c)
+        before = c.digest()
         box = {}
 
         def work():
@@ -476,7 +466,7 @@ def group_dem(S: Suite):
         th.join()
         if "err" not in box:
             return "detected: the probe finished before it could be killed", {}
-        intact = _digest(c) == before
+        intact = c.digest() == before
         rec = c.probe([0, 0, -2e-2])
         same = bool(np.array_equal(np.asarray(rec["stress"]), np.asarray(ref["stress"])))
         return "retried", {"error": first_line(box["err"]), "committed state intact": intact,

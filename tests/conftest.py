@@ -52,14 +52,3 @@ def coupling_cell(tmp_path_factory):
     from multiscale.dem.cell import DEMCell
     from multiscale.dem.params import DEMParams
     return DEMCell.prepare(tmp_path_factory.mktemp("coupling") / "cell", DEMParams(n_particles=300), seed=3)
-
-
-def cell_digest(cell):
-    """sha256 of a DEM cell's committed states and metadata (to assert that nothing was committed)."""
-    import hashlib
-    h = hashlib.sha256()
-    for p in sorted((cell.workdir / "states").iterdir()):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    h.update((cell.workdir / "cell.json").read_bytes())
-    return h.hexdigest()

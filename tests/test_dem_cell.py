@@ -12,7 +12,6 @@ import textwrap
 import numpy as np
 import pytest
 
-from conftest import cell_digest
 
 from multiscale.dem import DEMCell, DEMParams
 from multiscale.dem import deck as deckmod
@@ -25,10 +24,6 @@ needs_liggghts = pytest.mark.skipif(not HAVE_LIGGGHTS, reason="liggghts binary n
 
 CONFINING = 1e5
 DEPS_Z = -1e-3
-
-
-def _digest(cell):
-    return cell_digest(cell)
 
 
 @pytest.fixture(scope="session")
@@ -105,13 +100,13 @@ def test_mixed_probe_holds_stress(cell):
 
 @needs_liggghts
 def test_repeated_probe_reproduces_and_leaves_state(cell):
-    before = _digest(cell)
+    before = cell.digest()
     a = cell.probe([0.0, 0.0, DEPS_Z], stress_controlled=(True, True, False))
     b = cell.probe([0.0, 0.0, DEPS_Z], stress_controlled=(True, True, False))
     # same restart, same deck, one process each: LIGGGHTS is deterministic, so bit-identical
     assert np.array_equal(a["stress"], b["stress"])
     assert np.array_equal(a["deps"], b["deps"])
-    assert _digest(cell) == before
+    assert cell.digest() == before
 
 
 @needs_liggghts
@@ -155,13 +150,13 @@ def test_error_missing_binary_at_prepare(tmp_path):
 
 @needs_liggghts
 def test_error_lost_particles_keeps_state(fresh):
-    before = _digest(fresh)
+    before = fresh.digest()
     # a time step 100x too large blows the packing apart: grains leave the box -> 'Lost atoms'
     fresh.meta["dt"] *= 100
     with pytest.raises(DEMError, match="(?i)lost") as e:
         fresh.probe([0, 0, -0.05], rate=5.0)   # I = 8e-4: a faster probe is refused as not quasi-static
     assert "in.lmp" in str(e.value) and "log tail" in str(e.value)
-    assert _digest(fresh) == before
+    assert fresh.digest() == before
 
 
 @needs_liggghts
@@ -171,28 +166,28 @@ def test_error_liggghts_syntax(fresh, tmp_path, monkeypatch):
     text = (bad / "cell.in").read_text().replace("neigh_modify    delay 0", "neigh_modify    delay 0\nbogus_command 1")
     (bad / "cell.in").write_text(text)
     monkeypatch.setattr(deckmod, "TEMPLATES", bad)
-    before = _digest(fresh)
+    before = fresh.digest()
     with pytest.raises(DEMError, match="Unknown command") as e:
         fresh.probe([0, 0, DEPS_Z])
     assert str(fresh.workdir) in str(e.value)
-    assert _digest(fresh) == before
+    assert fresh.digest() == before
 
 
 @needs_liggghts
 def test_error_timeout(fresh):
-    before = _digest(fresh)
+    before = fresh.digest()
     fresh.runner.timeout = 0.3   # s; the triaxial below needs ~10 s
     with pytest.raises(DEMError, match="timed out"):
         fresh.triaxial(0.05, n_records=5)
-    assert _digest(fresh) == before
+    assert fresh.digest() == before
 
 
 @needs_liggghts
 def test_error_nonconverged_servo(fresh):
-    before = _digest(fresh)
+    before = fresh.digest()
     # a servo that may move only 1e-9 m/s cannot follow a 1e-3 axial strain: stress drifts -> DEMError
     fresh.params.relax_chunks = 1
     fresh.params.kp = 1e-6
     with pytest.raises(DEMError, match="did not converge"):
         fresh.probe([0.0, 0.0, 5 * DEPS_Z], stress_controlled=(True, True, False))
-    assert _digest(fresh) == before
+    assert fresh.digest() == before

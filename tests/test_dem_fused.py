@@ -22,7 +22,6 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import cell_digest
 
 from multiscale.dem import DEMCell, DEMParams
 from multiscale.dem import deck as deckmod
@@ -37,10 +36,6 @@ RTOL = 1e-4            # probe: restart round-off (measured <= 3.3e-6), see the 
 ELASTIC = (5e6, 3e6)   # Pa, any (K, G): beta_plastic is compared as a number
 KEYS = ("stress", "stress_internal", "wall_stress", "wall_stress_hi", "wall_stress_lo", "deps", "lengths",
         "beta", "eta", "mn_phi", "p", "q", "coordination", "solid_fraction")
-
-
-def _digest(cell):
-    return cell_digest(cell)
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +90,7 @@ def test_fused_equals_advance_then_probe(cell, tmp_path, deps_a, deps_p, sc, rat
 @needs_liggghts
 def test_fused_probe_failure_commits_nothing(cell, tmp_path, monkeypatch):
     fresh = cell.clone(tmp_path / "c")
-    before = _digest(fresh)
+    before = fresh.digest()
     real = deckmod.fused_probe
 
     def broken(**kw):     # a LIGGGHTS error after the advance's restart was written
@@ -104,7 +99,7 @@ def test_fused_probe_failure_commits_nothing(cell, tmp_path, monkeypatch):
     monkeypatch.setattr(deckmod, "fused_probe", broken)
     with pytest.raises(DEMError, match="Unknown command"):
         fresh.advance_and_probe([0, 0, -1e-3], [0, 0, -1e-3], (True, True, False))
-    assert _digest(fresh) == before
+    assert fresh.digest() == before
     monkeypatch.setattr(deckmod, "fused_probe", real)
     # still usable afterwards: a retry of the same call commits exactly one state
     k0 = fresh.meta["state"]
@@ -115,12 +110,12 @@ def test_fused_probe_failure_commits_nothing(cell, tmp_path, monkeypatch):
 @needs_liggghts
 def test_fused_nonconverged_probe_servo_commits_nothing(cell, tmp_path):
     fresh = cell.clone(tmp_path / "c")
-    before = _digest(fresh)
+    before = fresh.digest()
     fresh.params.relax_chunks = 1
     fresh.params.kp = 1e-6    # the probe's servo cannot follow: DEMError, and the advance is not kept
     with pytest.raises(DEMError, match="did not converge"):
         fresh.advance_and_probe([0, 0, -1e-3], [0, 0, -5e-3], (True, True, False))
-    assert _digest(fresh) == before
+    assert fresh.digest() == before
 
 
 def test_fused_log_parsing():

@@ -10,7 +10,6 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import cell_digest
 
 from multiscale import parameters as par
 from multiscale.constitutive import invariants as inv
@@ -92,7 +91,7 @@ def test_chatter_index_low_at_defaults(cell, tmp_path):
 @needs_liggghts
 def test_chatter_detected_when_forced(cell, tmp_path):
     c = cell.clone(tmp_path / "c")
-    before = cell_digest(c)
+    before = c.digest()
     c.params.kp = 100.0          # 10x the default gain: period-2 limit cycle (index 3.6 in the sweep)
     c.params.relax_chunks = 1    # the chatter is there from the first rows; no need to relax long
     with pytest.raises(DEMError, match=r"chatters: chatter index .*lower kp \(now 100\) or vel_max") as e:
@@ -101,7 +100,7 @@ def test_chatter_detected_when_forced(cell, tmp_path):
     # the cycle amplitude is ~k vel_max dt / F ~ 3.6 % here, so the index kp * amplitude ~ 3.6 (measured
     # 3.64); any saturated cycle has index >= 1; assert > 2 (4x the limit), well clear of both
     assert idx > 4 * SERVO_CHATTER_LIMIT
-    assert cell_digest(c) == before               # nothing committed
+    assert c.digest() == before               # nothing committed
 
 
 @pytest.mark.dem

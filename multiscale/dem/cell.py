@@ -197,6 +197,17 @@ class DEMCell:
         d = json.loads(f.read_text())
         return cls(workdir, DEMParams.from_dict(d["params"]), d["meta"])
 
+    def digest(self) -> str:
+        """sha256 of the committed states and the metadata on disk: equal before and after a call exactly
+        when that call committed nothing (tests and the stability suite check failures with it)."""
+        import hashlib
+        h = hashlib.sha256()
+        for p in sorted((self.workdir / "states").iterdir()):
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+        h.update((self.workdir / "cell.json").read_bytes())
+        return h.hexdigest()
+
     def clone(self, new_workdir) -> "DEMCell":
         """Copy the committed state (only) into a new working directory and return that cell."""
         new = Path(new_workdir)
