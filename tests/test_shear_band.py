@@ -302,3 +302,31 @@ def test_a_failing_cell_stops_the_run_at_its_last_committed_step():
     assert pb.t == pytest.approx(0.3)
     F = pb.boundary_forces()["ymax"]
     assert F[1] / G.width == pytest.approx(c["sig_yy"][-1], rel=1e-12)
+
+
+def test_compare_curves_counts_a_drop_the_other_run_has_not_reached():
+    """Two band curves (stress ratio 0.25 rising to a peak, then a drop to 0.18 at slip 1.0 -> 1.1 mm): a run
+    that ends (at the same axial strain) before the drop, at slip 0.95 and stress ratio 0.26, differs from
+    the reference by the drop, 0.26 - 0.18 = 0.08 (its last value held along the reference's further slip);
+    a comparison over the common range only would give 0. Symmetric: swapping the runs gives the same
+    value. Cut at the common axial strain: records of the longer run past it are not compared."""
+    from multiscale.shear_band.run import compare_curves
+    ref = {"band_slip": np.array([0.0, 0.5, 1.0, 1.1, 1.3]), "axial_strain": np.array([0.0, 0.02, 0.04, 0.05, 0.06]),
+           "stress_ratio": np.array([0.25, 0.26, 0.26, 0.18, 0.18])}
+    late = {"band_slip": np.array([0.0, 0.5, 0.95]), "axial_strain": np.array([0.0, 0.03, 0.06]),
+            "stress_ratio": np.array([0.25, 0.26, 0.26])}
+    d = compare_curves(ref, late, "band_slip", relative_to="peak")
+    assert d["max_relative_difference"] == pytest.approx(0.08 / 0.26, rel=1e-12)
+    assert d["coverage"] == pytest.approx(0.95 / 1.3) and d["common_axial_strain"] == 0.06
+    assert compare_curves(late, ref, "band_slip", relative_to="peak")["max_relative_difference"] == \
+        pytest.approx(0.08 / 0.26, rel=1e-12)
+    assert compare_curves(ref, late, "band_slip", relative_to="peak", upto=0.9)["max_relative_difference"] == \
+        pytest.approx(0.0, abs=1e-15)
+    # pointwise relative (the default): over the reference's value where compared, 0.08 / 0.18
+    assert compare_curves(ref, late)["max_relative_difference"] == pytest.approx(0.08 / 0.18, rel=1e-12)
+    # the common end: a reference run on to 0.07 with a further drop is cut there
+    longer = {k: np.append(v, x) for (k, v), x in zip(ref.items(), (1.5, 0.07, 0.05))}
+    assert compare_curves(longer, late, "band_slip", relative_to="peak")["max_relative_difference"] == \
+        pytest.approx(0.08 / 0.26, rel=1e-12)
+    with pytest.raises(ValueError, match="relative_to"):
+        compare_curves(ref, late, relative_to="mean")

@@ -393,23 +393,68 @@ def follow_band_slip(pb, slip, loading, rows, on_step, log=None):
     return fol
 
 
-def compare_curves(ref: dict, other: dict) -> dict:
-    """Max over ``ref``'s points of ``|r_other - r_ref| / r_ref`` (``stress_ratio``) over the common range,
-    ``other`` interpolated linearly. Along ``band_slip`` when both runs have it strictly increasing (a
-    path-following run: the axial strain is not monotone across a snap-back), else along ``axial_strain``
-    (which must then increase strictly)."""
-    for key in ("band_slip", "axial_strain"):
-        a, b = np.asarray(ref[key], float), np.asarray(other[key], float)
-        if a.size > 1 and b.size > 1 and np.all(np.isfinite(a)) and np.all(np.isfinite(b)) \
-                and np.all(np.diff(a) > 0) and np.all(np.diff(b) > 0):
-            amax = min(a[-1], b[-1])
-            m = a <= amax + 1e-12 * abs(amax)
-            o = np.interp(a[m], b, other["stress_ratio"])
-            r = np.asarray(ref["stress_ratio"], float)[m]
-            return {"max_relative_difference": float(np.max(np.abs(o - r) / np.abs(r))), "compared_along": key,
-                    "compared_up_to": float(amax),
-                    "compared_up_to_axial_strain": float(np.max(np.asarray(ref["axial_strain"])[m]))}
-    raise ValueError("compare_curves: neither band_slip nor axial_strain increases strictly in both runs")
+def compare_curves(ref: dict, other: dict, along: str | None = None, *, relative_to: str = "point",
+                   upto: float | None = None) -> dict:
+    """Largest difference of the global stress ratio (``stress_ratio``) of two band runs.
+
+    Both runs are cut at the axial strain both reached (a run that stopped early: at its stop; the other one
+    interpolated linearly in axial strain to exactly there) and compared
+    along ``along``: ``"band_slip"`` or ``"axial_strain"``, which must increase strictly in both; by default
+    the slip when it does in both (a path-following run: the axial strain is not monotone across a
+    snap-back), else the axial strain. **Every record of both runs** is compared with the other run
+    interpolated linearly there; beyond the end of the shorter curve its last value is held, so a drop that
+    one run shows by the common end and the other not yet is counted in full (comparing over the common
+    range only would leave it out). ``upto`` cuts both along ``along`` (e.g. the reference's peak).
+
+    ``relative_to``: ``"point"``, each difference over |stress_ratio| of ``ref`` at that abscissa;
+    ``"peak"``, all over the largest stress ratio of ``ref``. Returns ``max_relative_difference``,
+    ``compared_along``, ``common_axial_strain`` (where both were cut), ``coverage`` (the abscissa ``other``
+    reached there over ``ref``'s, at most 1) and ``compared_up_to`` (the larger of the two ends).
+    """
+    def ok(x):
+        return x.size > 1 and np.all(np.isfinite(x)) and np.all(np.diff(x) > 0)
+
+    a_end = min(float(np.asarray(ref["axial_strain"], float)[-1]), float(np.asarray(other["axial_strain"], float)[-1]))
+
+    def cut(h, key):
+        """``key`` and the stress ratio of ``h`` up to the common end: the records up to the last one not
+        beyond it (1e-4 relative: the same end; under path following the axial strain goes back and forth
+        around a snap-back, so a run may pass the end and come back), and the state where it passes the end
+        for the last time, interpolated linearly in axial strain."""
+        e, x, r = (np.asarray(h[k], float) for k in ("axial_strain", key, "stress_ratio"))
+        inside = np.nonzero(e <= a_end * (1 + 1e-4))[0]
+        i = int(inside[-1]) if inside.size else 0
+        if i == e.size - 1:
+            return x, r
+        x, r = x[:i + 2].copy(), r[:i + 2].copy()
+        if e[i] < a_end * (1 - 1e-12):
+            w = (a_end - e[i]) / (e[i + 1] - e[i])
+            x[i + 1], r[i + 1] = x[i] + w * (x[i + 1] - x[i]), r[i] + w * (r[i + 1] - r[i])
+            return x, r
+        return x[:i + 1], r[:i + 1]
+
+    keys = [along] if along is not None else ["band_slip", "axial_strain"]
+    for key in keys:
+        if key not in ref or key not in other:
+            continue
+        (xa, ra), (xb, rb) = cut(ref, key), cut(other, key)
+        if not (ok(xa) and ok(xb)):
+            continue
+        coverage = float(min(1.0, xb[-1] / xa[-1])) if xa[-1] != 0 else 1.0
+        if upto is not None:
+            ka, kb = xa <= upto + 1e-12 * abs(upto), xb <= upto + 1e-12 * abs(upto)
+            xa, ra, xb, rb = xa[ka], ra[ka], xb[kb], rb[kb]
+        x = np.concatenate([xa, xb])
+        d = np.abs(np.concatenate([np.interp(xa, xb, rb) - ra, rb - np.interp(xb, xa, ra)]))
+        if relative_to == "point":
+            d = d / np.abs(np.interp(x, xa, ra))
+        elif relative_to == "peak":
+            d = d / float(np.max(np.abs(np.asarray(ref["stress_ratio"], float))))
+        else:
+            raise ValueError(f"compare_curves: relative_to must be 'point' or 'peak', got {relative_to!r}")
+        return {"max_relative_difference": float(np.max(d)), "compared_along": key,
+                "compared_up_to": float(max(xa[-1], xb[-1])), "common_axial_strain": a_end, "coverage": coverage}
+    raise ValueError(f"compare_curves: {' nor '.join(keys)} does not increase strictly in both runs")
 
 
 ELASTIC_FALLBACK = {"after": 15, "max_iterations": 120, "used": 0}
