@@ -12,30 +12,67 @@ reference, 140 steps per Gauss point, is the variant ``gauss_steps_140``):
 * load-step size (35, 140 steps), probe strain increment (``probe_scale`` 0.5, 2), cell size (200 grains,
   its own packing prepared with the same seed), cell boundary (the periodic cell of ``docs/dem.md``, its own
   packing), all with the element mapping;
-* the phenomenological baseline a user would otherwise pick: the ``[tables]`` run of the same scenario,
-  friction and dilatancy tables of the global axial strain (the ILLUSTRATIVE tables shipped with the
-  demo, *not* fitted to these cells; its error says how far an unfitted hardening law is, not how good a
-  fitted one could be).
+* coupling mode: ``stress_dilatancy`` (the demo, element mapping, with ``dem.mode = "stress_dilatancy"``:
+  friction ``eta = eta_cv + beta`` from each probe's plastic dilatancy, eq. 2.9) with ``[material]
+  critical_friction`` = the DP eta_cv of the element DNS below: the mean of q/p - beta (plastic) over its
+  last third, as ``multiscale.coupling.triaxial.critical_friction_from`` does for the triaxial DNS;
+* the phenomenological baseline a user would otherwise pick, twice:
+
+  - ``dp_hardening``: a Drucker-Prager hardening law *fitted* to the "DNS" of the band's material. That DNS
+    is a homogeneous plane-strain element test of the reference's consolidated base cell (a clone of
+    ``runs/gauss/run/cells/base``; ``band_fit.element_dns``): x holds its committed lateral wall stress
+    (-105 kPa), y is shortened by the demo's load step (-1e-3 log strain) 70 times, z strain controlled with
+    a zero increment; each step a committed, relaxed advance, recording the strains, stresses and the DP
+    friction the coupled law takes from a cell stress in independent mode (q/p). The fit is
+    ``study_speed_accuracy.fit_dp_hardening``: friction and plastic dilatancy (elastic part removed with the
+    reference's K, G) averaged over bins of 0.005 in the deviatoric strain eps_s, as piecewise-linear
+    tables against eps_s (``multiscale.parameters.Table``). One such material fills both regions of the
+    demo's mesh, with the reference's continuum E, nu (its cell's), the demo's loads and band-slip control
+    (``multiscale.shear_band.run.run_case``, in this process). The fit is in sample for the band's
+    material (the same cell, the same element path and step) but the band itself is never fitted. The
+    fitted law is also driven along the DNS's own path (one material point, the DP return map) and its
+    stress-ratio misfit printed. Its cost on the chart is the element DNS's DEM CPU, paid once per
+    material (the band run then costs no DEM); ``runs/dp_hardening`` holds the element test
+    (``element_dns.csv``/``.json``), the fit (``fit.json``, ``fit.png``, ``fit_check.csv``) and the band's
+    ``history.csv``; the element DNS is run once per ``--out`` and shared with ``stress_dilatancy``;
+  - ``tables``: the ``[tables]`` run of the same scenario, friction and dilatancy tables of the global axial
+    strain (the ILLUSTRATIVE tables shipped with the demo, *not* fitted to these cells; its error says how
+    far an unfitted hardening law is).
 
 Error (global response): the stress ratio -I2/I1 of the specimen's average stress, compared along the
 **band slip** (the relative tangential displacement across the band, m; strictly increasing in every run,
 including the post-peak drop, which is nearly vertical against the axial strain: a drop one step early or
 late there is a large vertical difference at the same axial strain but a small one at the same slip):
 
-    error = max over the reference's records of |SR(slip) - SR_ref(slip)| / max SR_ref
+    error = max |SR - SR_other(slip)| / max SR_ref over the records of both runs
 
-with the variant interpolated linearly in slip over the common range. The same measure along the nominal
-axial strain is printed beside it (``error_axial``), and both up to the peak only (``*_to_peak``).
+each run interpolated linearly in slip at the other's records, both up to the axial strain both reached
+(a run that stopped early: up to its stop). Where one run has slipped less by that end, its final state is
+held: the reference's last records are then compared with the variant's final stress ratio, so a drop that
+one run shows and the other does not yet is counted in full (``slip_compared``, the variant's slip at the
+common end over the reference's, says how much of the reference's slip the variant reached). The same
+measure along the nominal axial strain is given beside it (``error_axial``), and both up to the
+reference's peak only (``*_to_peak``).
+
+The reference is one realisation: past the peak a cell's stress is not determined by its strain history to
+better than several per cent (``benchmarks/cell_sensitivity.py``: copies of a band cell driven with
+increments differing by 1e-9 relative agree to 1e-4 through the peak, and differ by 7-22 % of the peak q/p
+once the increments jump at the band's drop).
+The variant ``gauss_perturbed`` is the reference again with the axial strain multiplied by 1 + 1e-6
+(increments that differ by 1e-6, physically the same run); its error is the **floor** of this measure, the
+repeatability of the reference itself, drawn on the chart as a line.
 Cost: the CPU time of every LIGGGHTS process of the run's load steps (``runs.*.dem_cpu_time_s`` of its
 summary.json; the cell's preparation and consolidation, paid once per packing, apart) relative to the
 reference's; the whole run's CPU (FE, Python, preparation and the [tables] reference included) is also written.
 
-    .venv/bin/python benchmarks/study_band.py --out results/study_band               # ~60 min CPU, ~45-60 min wall on 2 cores
+    .venv/bin/python benchmarks/study_band.py --out results/study_band               # ~75 min CPU, ~60-75 min wall on 2 cores
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only element,adaptive_0.1
     .venv/bin/python benchmarks/study_band.py --out results/study_band_seed2 --seed 2 --only adaptive_0.1
+    .venv/bin/python benchmarks/study_band.py --out results/study_band --only dp_hardening,stress_dilatancy
 
 Writes ``study_band.csv``, ``study_band.png`` (error against DEM cost, Pareto front marked, the issue's
-target box), ``study_band.md`` (the table for docs/performance.md) and prints both. Finished variants are
+target box; the fitted baseline a square), ``study_band.md`` (the table for docs/performance.md) and
+prints both. Finished variants are
 skipped (delete ``runs/NAME`` to rerun one). The packing is prepared once (by the reference run) and every
 variant with the same cell size starts from that prepared cell. SI units, tension positive inside; axial
 strain reported as shortening.
@@ -56,11 +93,17 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import band_fit  # noqa: E402  (the element DNS and the fitted DP hardening baseline)
 from study_speed_accuracy import pareto  # noqa: E402  (the triaxial element's chart: same front rule)
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "demos" / "shear_band_dem.toml"
 REFERENCE = "gauss"
+#: placeholder of an override known once the element DNS has run: its critical-state DP friction eta_cv
+ETA_CV = "eta_cv of the element DNS"
+
+DEMO_AXIAL_STRAIN = tomllib.loads(SCENARIO.read_text())["loading"]["axial_strain"]
+PERTURBATION = 1e-6      # relative, of every increment of the variant gauss_perturbed
 
 #: name -> (family, overrides of the scenario: "table.key" -> value)
 VARIANTS = {
@@ -77,10 +120,17 @@ VARIANTS = {
     "adaptive_0.075": ("mapping", {"dem.inside": "adaptive", "dem.tolerance": 0.075}),
     "n_200": ("cell size", {"dem.cell.n_particles": 200}),
     "periodic": ("cell boundary", {"dem.cell.boundary": "periodic"}),
+    "stress_dilatancy": ("mode", {"dem.mode": "stress_dilatancy", "material.critical_friction": ETA_CV}),
+    "dp_hardening": ("baseline", {}),      # no scenario run: band_fit, in this process (run_dp_hardening)
     "gauss_steps_140": ("reference refinement", {"dem.inside": "gauss", "loading.steps": 140}),
+    # the reference with increments 1e-6 relative larger: how far the reference repeats itself
+    "gauss_perturbed": ("reference repeatability",
+                        {"dem.inside": "gauss", "loading.axial_strain": DEMO_AXIAL_STRAIN * (1 + PERTURBATION)}),
 }
 #: variants that are not run by default (their cost is that of several others together)
 OPTIONAL = ("gauss_steps_140",)
+#: variants run in this process instead of as a scenario subprocess
+IN_PROCESS = ("dp_hardening",)
 
 
 # -- scenario files -----------------------------------------------------------------------------------
@@ -110,13 +160,13 @@ def dump_toml(d: dict, prefix: str = "") -> str:
 COMMON: dict = {}
 
 
-def variant_scenario(name: str, prepared: Path | None) -> dict:
-    """The demo scenario with ``name``'s overrides; relative paths made absolute; ``prepared`` (a prepared
-    cell of the same size, or None to prepare one)."""
+def variant_scenario(name: str, prepared: Path | None, overrides: dict | None = None) -> dict:
+    """The demo scenario with ``name``'s overrides (or ``overrides``: them resolved); relative paths made
+    absolute; ``prepared`` (a prepared cell of the same size, or None to prepare one)."""
     sc = tomllib.loads(SCENARIO.read_text())
     for key in ("inside", "outside"):
         sc["tables"][key] = str((SCENARIO.parent / sc["tables"][key]).resolve())
-    for dotted, v in {**COMMON, **VARIANTS[name][1]}.items():
+    for dotted, v in {**COMMON, **(VARIANTS[name][1] if overrides is None else overrides)}.items():
         *tables, key = dotted.split(".")
         t = sc
         for tt in tables:
@@ -158,7 +208,9 @@ def run_variant(name: str, out: Path, log) -> dict | None:
                 and (base / "cell.json").exists():
             prepared = base
             break
-    sc = variant_scenario(name, prepared)
+    overrides = {k: (element_dns(out, log)["_meta"]["critical_friction"] if v == ETA_CV else v)
+                 for k, v in VARIANTS[name][1].items()}
+    sc = variant_scenario(name, prepared, overrides)
     d.mkdir(parents=True, exist_ok=True)
     (d / "scenario.toml").write_text(f"# written by benchmarks/study_band.py: variant {name}\n" + dump_toml(sc) + "\n")
     run_dir = d / "run"
@@ -175,7 +227,7 @@ def run_variant(name: str, out: Path, log) -> dict | None:
         log(f"[study_band] {name} FAILED (rc {r.returncode}); see {d / 'log.txt'}:\n{r.stderr[-1500:]}")
         return None
     rec = {"name": name, "family": VARIANTS[name][0], "n_particles": n, "wall_s": wall, "cpu_s": cpu,
-           "overrides": VARIANTS[name][1], "prepared_from": str(prepared) if prepared else None,
+           "overrides": overrides, "prepared_from": str(prepared) if prepared else None,
            **run_costs(run_dir)}
     res.write_text(json.dumps(rec, indent=1))
     # the phenomenological baseline comes with every run: the [tables] curve of the same mesh
@@ -184,6 +236,62 @@ def run_variant(name: str, out: Path, log) -> dict | None:
         t = next(run_dir.glob("history_tables_*.csv"))
         (out / "runs" / "tables" / "history.csv").write_bytes(t.read_bytes())
     return rec
+
+
+def _reference_summary(out: Path) -> dict:
+    return json.loads((out / "runs" / REFERENCE / "run" / "summary.json").read_text())
+
+
+def element_dns(out: Path, log) -> dict:
+    """The plane-strain element DNS of the reference's consolidated base cell (:func:`band_fit.element_dns`,
+    the demo's load step and step count), run once per ``out`` into ``runs/dp_hardening``."""
+    summ = _reference_summary(out)
+    ld, el = variant_scenario(REFERENCE, None)["loading"], summ["elasticity"]
+    return band_fit.element_dns(Path(summ["base_cell"]["folder"]), out / "runs" / "dp_hardening",
+                                -ld["axial_strain"] / ld["steps"], ld["steps"], el["K"], el["G"], log)
+
+
+def run_dp_hardening(out: Path, log) -> dict:
+    """The fitted baseline: the DP hardening law fitted to the element DNS (in sample for the band's material)
+    in both regions of the demo's band specimen, the reference's continuum elasticity (E, nu of its cell)."""
+    from multiscale.output import write_csv
+    from multiscale.shear_band.scenario import HISTORY_COMMENTS
+    d = out / "runs" / "dp_hardening"
+    if (d / "result.json").exists():
+        return json.loads((d / "result.json").read_text())
+    dns = element_dns(out, log)
+    meta, el = dns["_meta"], _reference_summary(out)["elasticity"]
+    law, fit = band_fit.fit_and_check(dns, el["E"], el["nu"], el["K"], el["G"], d)
+    ins = fit["in_sample"]
+    log(f"[study_band] dp_hardening: {len(fit['eps_s'])} knots, friction table within "
+        f"{ins['max_friction_table_misfit']:.4f} of the DNS's mu; in sample (element path) max |SR - SR_DNS| "
+        f"{ins['max_abs_stress_ratio_misfit']:.4f} ({100 * ins['max_relative_misfit']:.2f} % of the peak) at "
+        f"{100 * ins['at_axial_strain']:.2f} % axial strain, mean {ins['mean_abs_stress_ratio_misfit']:.4f}; "
+        "the band run ...")
+    (d / "scenario.toml").write_text("# written by benchmarks/study_band.py: the demo whose [specimen] and [loading] "
+                                     "the dp_hardening run uses (its material: fit.json)\n"
+                                     + dump_toml(variant_scenario("dp_hardening", None)) + "\n")
+    c0, t0 = _self_cpu(), time.perf_counter()
+    res = band_fit.run_band(d / "scenario.toml", law, el["E"], el["nu"])
+    fe_wall, fe_cpu = time.perf_counter() - t0, _self_cpu() - c0
+    write_csv(d / "history.csv", res.columns, HISTORY_COMMENTS + [
+        "dp_hardening: friction and dilatancy tables against eps_s fitted to the element DNS (fit.json), both "
+        f"regions; E = {el['E']!r} Pa, nu = {el['nu']!r} (the reference's cell)"])
+    info = res.info
+    rec = {"name": "dp_hardening", "family": "baseline", "n_particles": n_particles(REFERENCE),
+           "wall_s": meta["dem_wall_s"] + fe_wall, "cpu_s": meta["dem_cpu_s"] + fe_cpu, "fe_wall_s": fe_wall,
+           "fe_cpu_s": fe_cpu, "dem_cpu_s": meta["dem_cpu_s"], "dem_wall_s": meta["dem_wall_s"], "prepare_cpu_s": 0.0,
+           "cells_end": 0, "band_cells_end": 0, "dem_probes": 0, "steps": info["steps"],
+           "peak_stress_ratio": info["peak_stress_ratio"], "peak_axial_strain": info["peak_axial_strain"],
+           "final_axial_strain": info["final_axial_strain"], "stopped": info["stopped"],
+           "critical_friction": meta["critical_friction"], "in_sample": ins, "knots": len(fit["eps_s"])}
+    (d / "result.json").write_text(json.dumps(rec, indent=1))
+    return rec
+
+
+def _self_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def run_costs(run_dir: Path) -> dict:
@@ -202,31 +310,31 @@ def run_costs(run_dir: Path) -> dict:
 
 def history(out: Path, name: str) -> dict:
     from multiscale.output import read_csv
-    if name == "tables":
-        return read_csv(out / "runs" / "tables" / "history.csv")
+    if name in ("tables", *IN_PROCESS):
+        return read_csv(out / "runs" / name / "history.csv")
     return read_csv(next((out / "runs" / name / "run").glob("history_*_elements.csv")))
 
 
 # -- error measures -----------------------------------------------------------------------------------
-def curve_error(ref: dict, other: dict, along: str, upto: float | None = None) -> float:
-    """max over ref's records (up to ``upto`` along ``along``) of |SR - SR_ref| / max SR_ref, ``other``
-    interpolated linearly along ``along`` (which must increase strictly in both) over the common range."""
-    a, b = np.asarray(ref[along], float), np.asarray(other[along], float)
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(np.diff(a) > 0) and np.all(np.diff(b) > 0)):
-        return float("nan")
-    top = min(a[-1], b[-1]) if upto is None else min(a[-1], b[-1], upto)
-    m = a <= top * (1 + 1e-12)
-    r = np.asarray(ref["stress_ratio"], float)
-    o = np.interp(a[m], b, np.asarray(other["stress_ratio"], float))
-    return float(np.max(np.abs(o - r[m])) / np.max(r))
-
-
 def errors(ref: dict, other: dict) -> dict:
+    """The study's measures (module docstring): :func:`multiscale.shear_band.run.compare_curves` relative to
+    the reference's peak, along the slip and along the axial strain, over the whole run and to its peak."""
+    from multiscale.shear_band.run import compare_curves
+
+    def err(along, upto=None):
+        try:
+            return compare_curves(ref, other, along, relative_to="peak", upto=upto)
+        except ValueError:         # not monotone along ``along`` (a path-following run's axial strain)
+            return {"max_relative_difference": float("nan"), "coverage": float("nan")}
     k = int(np.argmax(ref["stress_ratio"]))
-    return {"error": curve_error(ref, other, "band_slip"),
-            "error_axial": curve_error(ref, other, "axial_strain"),
-            "error_to_peak": curve_error(ref, other, "band_slip", float(ref["band_slip"][k])),
-            "error_axial_to_peak": curve_error(ref, other, "axial_strain", float(ref["axial_strain"][k]))}
+    slip = err("band_slip")
+    return {"error": slip["max_relative_difference"],
+            "error_axial": err("axial_strain")["max_relative_difference"],
+            "error_to_peak": err("band_slip", float(ref["band_slip"][k]))["max_relative_difference"],
+            "error_axial_to_peak": err("axial_strain", float(ref["axial_strain"][k]))["max_relative_difference"],
+            # the variant's slip at the common end over the reference's: below 1, the reference's last
+            # records are compared with the variant's final state (held)
+            "slip_compared": slip["coverage"]}
 
 
 # -- outputs ------------------------------------------------------------------------------------------
@@ -234,24 +342,30 @@ def report(out: Path, recs: list[dict]):
     from multiscale.output import pyplot, write_csv
     keys = ["name", "family", "n_particles", "steps", "cells_end", "band_cells_end", "dem_probes", "wall_s",
             "cpu_s", "dem_cpu_s", "prepare_cpu_s", "cost", "error", "error_axial", "error_to_peak", "error_axial_to_peak",
-            "peak_stress_ratio", "peak_axial_strain"]
+            "slip_compared", "peak_stress_ratio", "peak_axial_strain"]
     cols = {k: [r.get(k, float("nan")) for r in recs] for k in keys}
     cols = {k: (np.array(v, float) if all(isinstance(x, (int, float)) for x in v) else v) for k, v in cols.items()}
     write_csv(out / "study_band.csv", cols,
               ["speed against accuracy of the DEM shear band (demos/shear_band_dem.toml); SI; reference: one cell "
                "per band Gauss point", f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores; "
                "times indicative", "error = max |SR - SR_ref| / max SR_ref along the band slip; error_axial the same "
-               "along the axial strain; cost = DEM CPU / the reference's"])
+               "along the axial strain (both over both runs' records, the shorter curve's last value held); "
+               "slip_compared = the variant's slip at the common end over the reference's; cost = DEM CPU / the "
+               "reference's"])
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    fig, ax = plt.subplots(figsize=(10, 5.5))
     fams = sorted({r["family"] for r in recs})
     cmap = plt.get_cmap("tab10")
-    pts = [r for r in recs if np.isfinite(r["error"]) and r["name"] not in (REFERENCE, "tables")]
+    pts = [r for r in recs if np.isfinite(r["error"]) and r["name"] not in (REFERENCE, "tables", "gauss_perturbed")]
+    placed = []
     for r in pts:
         c = cmap(fams.index(r["family"]) % 10)
-        ax.plot(r["cost"], 100 * r["error"], "o", color=c, ms=8)
-        ax.annotate(f"{r['name']} ({r['band_cells_end']})", (r["cost"], 100 * r["error"]), fontsize=7,
-                    xytext=(4, 3), textcoords="offset points")
+        fitted = r["name"] in IN_PROCESS
+        ax.plot(r["cost"], 100 * r["error"], "s" if fitted else "o", color=c, ms=8)
+        near = sum(abs(np.log(r["cost"] / x)) < 0.15 and abs(np.log(r["error"] / y)) < 0.1 for x, y in placed)
+        placed.append((r["cost"], r["error"]))
+        ax.annotate(f"{r['name']}" + ("" if fitted else f" ({r['band_cells_end']})"), (r["cost"], 100 * r["error"]),
+                    fontsize=7, xytext=(4, 3 - 9 * near), textcoords="offset points")
     front = pareto([(r["cost"], r["error"]) for r in pts])
     ax.plot([pts[i]["cost"] for i in front], [100 * pts[i]["error"] for i in front], "k--", lw=0.8,
             label="Pareto front")
@@ -259,15 +373,23 @@ def report(out: Path, recs: list[dict]):
     tab = next((r for r in recs if r["name"] == "tables"), None)
     if tab is not None and np.isfinite(tab["error"]):
         ax.axhline(100 * tab["error"], color="grey", ls=":", label=f"[tables] baseline ({100 * tab['error']:.0f} %)")
+    floor = next((r for r in recs if r["name"] == "gauss_perturbed"), None)
+    if floor is not None and np.isfinite(floor["error"]):
+        ax.axhline(100 * floor["error"], color="k", ls="-.", lw=0.9,
+                   label=f"reference repeatability ({100 * floor['error']:.1f} %: the reference\n"
+                         f"rerun with increments x (1 + {PERTURBATION:g}))")
     for f in fams:
-        if f not in ("reference", "baseline"):
+        if f not in ("reference", "baseline", "reference repeatability"):
             ax.plot([], [], "o", color=cmap(fams.index(f) % 10), label=f)
+    if any(r["name"] == "dp_hardening" for r in pts):
+        ax.plot([], [], "s", color=cmap(fams.index("baseline") % 10),
+                label="DP hardening fitted to the element DNS\n(cost: that DNS, paid once)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("cost: DEM CPU time / one cell per Gauss point")
     ax.set_ylabel("max |SR - SR_ref| / max SR_ref along the band slip [%]")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ref = next(r for r in recs if r["name"] == REFERENCE)
     ax.set_title(f"Shear band from DEM cells (reference: 16 Gauss-point cells, DEM CPU {ref['dem_cpu_s']:.0f} s);\n"
                  f"{platform.machine()} {os.cpu_count()} cores, Debian; absolute times indicative; (n) = band cells",
@@ -276,18 +398,42 @@ def report(out: Path, recs: list[dict]):
     fig.savefig(out / "study_band.png", dpi=120)
     plt.close(fig)
     names = [pts[i]["name"] for i in front]
-    lines = ["| variant | family | band cells (end) | steps | ends at | DEM CPU s | cost | error (slip) | error (axial) "
-             "| error to the peak (slip) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| variant | family | band cells (end) | steps | ends at | DEM CPU s | cost | error (slip) | slip reached "
+             "| error (axial) | error to the peak (slip) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in recs:
         if r["name"] == "tables":
             lines.append(f"| tables | baseline | – | – | – | 0 | 0 | {100 * r['error']:.1f} % | "
-                         f"{100 * r['error_axial']:.1f} % | {100 * r['error_to_peak']:.1f} % |")
+                         f"{100 * r['slip_compared']:.0f} % | {100 * r['error_axial']:.1f} % | "
+                         f"{100 * r['error_to_peak']:.1f} % |")
             continue
         end = f"{100 * r['final_axial_strain']:.2f} %" + (" (stopped)" if r.get("stopped") else "")
-        lines.append(f"| {r['name']} | {r['family']} | {r['band_cells_end']} | {r['steps']} | {end} | {r['dem_cpu_s']:.0f} | "
-                     f"{r['cost']:.2f} | {100 * r['error']:.2f} % | {100 * r['error_axial']:.2f} % | "
+        fitted = r["name"] in IN_PROCESS
+        lines.append(f"| {r['name']} | {r['family']} | {'–' if fitted else r['band_cells_end']} | {r['steps']} | {end} | "
+                     f"{r['dem_cpu_s']:.0f}{' (DNS)' if fitted else ''} | {r['cost']:.2f}{' (once)' if fitted else ''} | "
+                     f"{100 * r['error']:.2f} % | {100 * r['slip_compared']:.0f} % | {100 * r['error_axial']:.2f} % | "
                      f"{100 * r['error_to_peak']:.2f} % |")
-    lines.append("\nRuns that stopped early are compared over the range they share with the reference.")
+    lines.append("\nBoth runs are compared up to the axial strain both reached (a run that stopped early: up to its "
+                 "stop). Slip reached: the variant's slip there over the reference's; below 100 % the reference's "
+                 "last records are compared with the variant's final state.")
+    dp = next((r for r in recs if r["name"] == "dp_hardening"), None)
+    if dp is not None:
+        ins = dp["in_sample"]
+        lines.append(f"dp_hardening: a Drucker-Prager hardening law ({dp['knots']} knots in eps_s) fitted to the "
+                     "plane-strain element DNS of the consolidated cell, in both regions; its cost is that DNS's DEM "
+                     f"CPU, paid once per material. Its friction table is within {ins['max_friction_table_misfit']:.3f} "
+                     "of the DNS's q/p at the DNS's deviatoric strains; in sample (the fitted law on one material "
+                     "point along the DNS's own path) its stress ratio is within "
+                     f"{ins['max_abs_stress_ratio_misfit']:.4f} ({100 * ins['max_relative_misfit']:.1f} % of the peak; "
+                     f"mean {ins['mean_abs_stress_ratio_misfit']:.4f}) of the DNS (runs/dp_hardening/fit.png); "
+                     "the band itself is never fitted.")
+    sd = next((r for r in recs if r["name"] == "stress_dilatancy"), None)
+    if sd is not None:
+        lines.append(f"stress_dilatancy: the demo (element mapping) with eta = eta_cv + beta, eta_cv = "
+                     f"{sd['overrides']['material.critical_friction']:.4f} from the same element DNS.")
+    if floor is not None:
+        lines.append(f"gauss_perturbed: the reference rerun with every increment x (1 + {PERTURBATION:g}); its error "
+                     f"({100 * floor['error']:.2f} % along the slip, {100 * floor['error_axial']:.2f} % along the "
+                     "axial strain) is how far the reference repeats itself: no variant can be judged closer.")
     lines.append(f"Pareto front (error along the slip against DEM cost): {' -> '.join(names)}.")
     met = [r["name"] for r in pts if r["cost"] <= 0.25 and r["error"] <= 0.02]
     lines.append(f"Within the issue's target (cost <= 1/4, error <= 2 %): {', '.join(met) if met else 'none'}.")
@@ -313,7 +459,7 @@ def main(argv=None):
     names = [REFERENCE] + [n for n in names if n != REFERENCE]
     log = lambda s: print(s, flush=True)      # noqa: E731
     for n in names:
-        rec = run_variant(n, a.out, log)
+        rec = run_dp_hardening(a.out, log) if n in IN_PROCESS else run_variant(n, a.out, log)
         if rec:
             log(f"[study_band] {n}: DEM CPU {rec['dem_cpu_s']:.0f} s, wall {rec['wall_s']:.0f} s, "
                 f"band cells {rec['band_cells_end']}")
@@ -333,7 +479,8 @@ def main(argv=None):
             if not p.exists():
                 continue
             rec = json.loads(p.read_text())
-            rec.update(run_costs(a.out / "runs" / n / "run"))
+            if n not in IN_PROCESS:
+                rec.update(run_costs(a.out / "runs" / n / "run"))
             rec["cost"] = rec["dem_cpu_s"] / ref_cpu
         rec.update(errors(ref, history(a.out, n)))
         recs.append(rec)
