@@ -136,6 +136,23 @@ def test_advance_commits_and_reload_in_new_process(fresh):
 
 
 @needs_liggghts
+def test_nearby_increments_give_nearby_stresses_before_the_peak(cell, tmp_path):
+    """Every cell mapping rests on this: two copies of a cell driven by increments that differ by 1e-6
+    relative (three strain-controlled advances of -1e-3 along z, hardening) end with stresses that differ
+    by less: measured 1.5e-7 of the largest stress (the band cells of benchmarks/cell_sensitivity.py: 1.5e-4
+    in q/p up to the peak even at 1e-3). Asserted 1e-4: a hundredfold amplification of a 1e-6 difference in
+    three small steps would make the response jump with its history at the scale of round-off, not follow
+    it. (After a shear band's drop it does jump: the same benchmark measures 7-22 % for 1e-9.)"""
+    a, b = cell.clone(tmp_path / "a"), cell.clone(tmp_path / "b")
+    d = np.array([0.0, 0.0, DEPS_Z])
+    for _ in range(3):
+        a.advance(d)
+        b.advance(d * (1 + 1e-6))
+    rel = np.abs(a.stress - b.stress).max() / np.abs(a.stress).max()
+    assert 0 < rel < 1e-4, rel
+
+
+@needs_liggghts
 def test_error_missing_binary(fresh):
     fresh.params.binary = "/nonexistent/liggghts"
     fresh.runner.binary = fresh.params.binary
