@@ -60,7 +60,9 @@ increments differing by 1e-9 relative agree to 1e-4 through the peak, and differ
 once the increments jump at the band's drop).
 The variant ``gauss_perturbed`` is the reference again with the axial strain multiplied by 1 + 1e-6
 (increments that differ by 1e-6, physically the same run); its error is the **floor** of this measure, the
-repeatability of the reference itself, drawn on the chart as a line.
+repeatability of the reference itself, drawn on the chart as a line. ``element_perturbed`` does the same to
+the shipped element mapping (a point on the chart): its distance from ``element`` is how far a 4-cell
+mapping repeats itself.
 Cost: the CPU time of every LIGGGHTS process of the run's load steps (``runs.*.dem_cpu_time_s`` of its
 summary.json; the cell's preparation and consolidation, paid once per packing, apart) relative to the
 reference's; the whole run's CPU (FE, Python, preparation and the [tables] reference included) is also written.
@@ -126,6 +128,8 @@ VARIANTS = {
     # the reference with increments 1e-6 relative larger: how far the reference repeats itself
     "gauss_perturbed": ("reference repeatability",
                         {"dem.inside": "gauss", "loading.axial_strain": DEMO_AXIAL_STRAIN * (1 + PERTURBATION)}),
+    # the demo's mapping rerun the same way: how far one cell-per-element realisation moves
+    "element_perturbed": ("mapping repeatability", {"loading.axial_strain": DEMO_AXIAL_STRAIN * (1 + PERTURBATION)}),
 }
 #: variants that are not run by default (their cost is that of several others together)
 OPTIONAL = ("gauss_steps_140",)
