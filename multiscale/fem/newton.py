@@ -86,6 +86,13 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
     return NewtonResult(False, opts.max_iterations, res, f"no convergence in {opts.max_iterations} iterations")
 
 
+def increment_cut(limit: float, measured: float, cutback: float) -> float:
+    """Factor on the step of a converged step that strained a point by ``measured`` > ``limit`` (largest
+    absolute principal increment): about 0.9 of the limit, at least the usual ``cutback`` and at most a
+    tenfold cut. One rule for the load stepper and the path follower."""
+    return max(0.1, min(cutback, 0.9 * limit / measured))
+
+
 @dataclass
 class StepperOptions:
     dt: float = 0.01          # initial step (fraction of the loading history)
@@ -145,7 +152,7 @@ class LoadStepper:
                 self._easy = 0
                 if res.converged:      # converged, but the step strains some point too much
                     self.increment_cutbacks += 1
-                    new = dt * max(0.1, min(self.opts.cutback, 0.9 * limit / big))
+                    new = dt * increment_cut(limit, big, self.opts.cutback)
                     why = f"strain increment {big:.3g} > max_strain_increment {limit:.3g}"
                 else:
                     self.cutbacks += 1

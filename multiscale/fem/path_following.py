@@ -39,7 +39,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat
-from .newton import NewtonOptions, NewtonResult
+from .newton import NewtonOptions, NewtonResult, increment_cut
 from .problem import LinearSolveFailure, MechanicsProblem
 
 
@@ -299,7 +299,7 @@ class PathFollower:
                 break
             pb.restore(ck)
             if strained:
-                shrink = max(0.1, min(o.cutback, 0.9 * o.max_strain_increment / big))
+                shrink = increment_cut(o.max_strain_increment, big, o.cutback)
                 self.increment_cutbacks += 1
             elif past and not too_far and not tried_finish:
                 tried_finish = True
