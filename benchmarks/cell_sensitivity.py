@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import shutil
 import sys
 from pathlib import Path
@@ -45,6 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from multiscale.dem.cell import DEMCell  # noqa: E402
+from multiscale.shear_band.dem_source import children_cpu_s  # noqa: E402
 
 PERTURBATIONS = (0.0, 1e-9, 1e-6, 1e-3)
 DIRECTION = np.array([1.0, -1.0, 0.5])
@@ -69,19 +69,10 @@ def committed(cell_dir: Path) -> list[dict]:
 
 
 def copy_at(cell_dir: Path, index: int, dest: Path) -> DEMCell:
-    """A cell in ``dest`` whose committed state is ``cell_dir``'s state ``index`` (an earlier one than its
-    last, which :meth:`DEMCell.clone` would take)."""
+    """A cell in ``dest`` (replaced) whose committed state is ``cell_dir``'s state ``index``."""
     if dest.exists():
         shutil.rmtree(dest)
-    (dest / "states").mkdir(parents=True)
-    (dest / "runs").mkdir()
-    shutil.copy2(cell_dir / "data.txt", dest / "data.txt")
-    for ext in ("restart", "json"):
-        shutil.copy2(cell_dir / "states" / f"{index:04d}.{ext}", dest / "states" / f"{index:04d}.{ext}")
-    d = json.loads((cell_dir / "cell.json").read_text())
-    d["meta"] = dict(d["meta"], state=index, copied_from=f"{cell_dir.resolve()} state {index}")
-    (dest / "cell.json").write_text(json.dumps(d))
-    return DEMCell.load(dest)
+    return DEMCell.load(cell_dir).clone(dest, state=index)
 
 
 def sensitivity(cell_dir: Path, before_peak: int, steps: int, out: Path) -> dict:
@@ -93,7 +84,7 @@ def sensitivity(cell_dir: Path, before_peak: int, steps: int, out: Path) -> dict
     incs = [np.log(st[k + 1]["lengths"] / st[k]["lengths"]) for k in range(k0, k1)]
     cols = {"step": np.arange(k0, k1 + 1, dtype=float), "run": qp[k0:k1 + 1],
             "max_abs_increment": np.array([0.0] + [float(np.max(np.abs(d))) for d in incs])}
-    cpu0 = _children_cpu()
+    cpu0 = children_cpu_s()
     for eps in PERTURBATIONS:
         c = copy_at(cell_dir, st[k0]["index"], out / "copies" / f"eps_{eps:g}")
         v = [q_over_p(c.stress)]
@@ -103,7 +94,7 @@ def sensitivity(cell_dir: Path, before_peak: int, steps: int, out: Path) -> dict
         cols[f"eps_{eps:g}"] = np.array(v)
         print(f"[cell_sensitivity] eps = {eps:g}: q/p " + " ".join(f"{x:.4f}" for x in v), flush=True)
     cols["spread"] = np.ptp(np.stack([cols[f"eps_{e:g}"] for e in PERTURBATIONS]), axis=0)
-    return {"cols": cols, "k_peak": k_peak, "k0": k0, "cpu_s": _children_cpu() - cpu0}
+    return {"cols": cols, "k_peak": k_peak, "k0": k0, "cpu_s": children_cpu_s() - cpu0}
 
 
 def band_spread(run: Path) -> dict:
@@ -113,11 +104,6 @@ def band_spread(run: Path) -> dict:
     Q = np.stack([s[:n] for s in series])
     return {"step": np.arange(n, dtype=float), "mean": Q.mean(0), "std": Q.std(0, ddof=1), "n_cells": len(cells),
             "min": Q.min(0), "max": Q.max(0)}
-
-
-def _children_cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
 
 
 def main(argv=None):

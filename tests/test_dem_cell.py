@@ -12,7 +12,6 @@ import textwrap
 import numpy as np
 import pytest
 
-
 from multiscale.dem import DEMCell, DEMParams
 from multiscale.dem import deck as deckmod
 from multiscale.errors import DEMError
@@ -133,6 +132,19 @@ def test_advance_commits_and_reload_in_new_process(fresh):
     # a new process reading the same restart runs the same deck: identical to 1e-12 relative
     assert np.allclose(other["stress"], p_here["stress"], rtol=1e-12, atol=0)
     assert np.allclose(other["deps"], p_here["deps"], rtol=1e-12, atol=0)
+
+
+@needs_liggghts
+def test_clone_of_an_earlier_state(fresh, tmp_path):
+    """clone(state=k) copies committed state k, not the last one: its stress is state k's, bit for bit;
+    a state that was never committed is refused."""
+    k0, s0 = fresh.meta["state"], fresh.stress.copy()
+    fresh.advance([0.0, 0.0, DEPS_Z])
+    old = fresh.clone(tmp_path / "old", state=k0)
+    assert old.meta["state"] == k0 and np.array_equal(old.stress, s0)
+    assert not np.array_equal(fresh.stress, s0)
+    with pytest.raises(DEMError, match="no committed state"):
+        fresh.clone(tmp_path / "none", state=k0 + 5)
 
 
 @needs_liggghts

@@ -208,18 +208,22 @@ class DEMCell:
         h.update((self.workdir / "cell.json").read_bytes())
         return h.hexdigest()
 
-    def clone(self, new_workdir) -> "DEMCell":
-        """Copy the committed state (only) into a new working directory and return that cell."""
+    def clone(self, new_workdir, state: int | None = None) -> "DEMCell":
+        """Copy the committed state (only) into a new working directory and return that cell.
+        ``state``: the index of an earlier committed state to copy instead (one of ``states/``)."""
         new = Path(new_workdir)
         if (new / "cell.json").exists():
             raise DEMError(f"{new} already holds a DEM cell")
+        k = self.meta["state"] if state is None else int(state)
+        if not (self.workdir / "states" / f"{k:04d}.restart").exists():
+            raise DEMError(f"{self.workdir}: no committed state {k} to clone")
         (new / "states").mkdir(parents=True, exist_ok=True)
         (new / "runs").mkdir(exist_ok=True)
         shutil.copy2(self.workdir / "data.txt", new / "data.txt")
-        k = self.meta["state"]
         for ext in ("restart", "json"):
             shutil.copy2(self.workdir / "states" / f"{k:04d}.{ext}", new / "states" / f"{k:04d}.{ext}")
-        meta = dict(self.meta, cloned_from=str(self.workdir.resolve()))
+        meta = dict(self.meta, state=k,
+                    cloned_from=str(self.workdir.resolve()) + ("" if state is None else f" state {k}"))
         cell = DEMCell(new, DEMParams.from_dict(self.params.to_dict()), meta)
         cell._save_meta()
         return cell
