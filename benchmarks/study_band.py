@@ -85,7 +85,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -97,6 +96,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import band_fit  # noqa: E402  (the element DNS and the fitted DP hardening baseline)
 from study_speed_accuracy import pareto  # noqa: E402  (the triaxial element's chart: same front rule)
+
+from multiscale.shear_band.dem_source import children_cpu_s, self_cpu_s  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "demos" / "shear_band_dem.toml"
@@ -193,11 +194,6 @@ def cell_key(name: str) -> str:
 
 
 # -- running ------------------------------------------------------------------------------------------
-def _children_cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
-
-
 def run_variant(name: str, out: Path, log) -> dict | None:
     d = out / "runs" / name
     res = d / "result.json"
@@ -222,10 +218,10 @@ def run_variant(name: str, out: Path, log) -> dict | None:
         import shutil
         shutil.rmtree(run_dir)
     log(f"[study_band] {name} ({VARIANTS[name][0]}) ...")
-    c0, t0 = _children_cpu(), time.perf_counter()
+    c0, t0 = children_cpu_s(), time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "multiscale", "run", str(d / "scenario.toml"), "--out", str(run_dir)],
                        capture_output=True, text=True, cwd=ROOT)
-    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    wall, cpu = time.perf_counter() - t0, children_cpu_s() - c0
     (d / "log.txt").write_text(r.stdout + r.stderr)
     if r.returncode:
         log(f"[study_band] {name} FAILED (rc {r.returncode}); see {d / 'log.txt'}:\n{r.stderr[-1500:]}")
@@ -275,9 +271,9 @@ def run_dp_hardening(out: Path, log) -> dict:
     (d / "scenario.toml").write_text("# written by benchmarks/study_band.py: the demo whose [specimen] and [loading] "
                                      "the dp_hardening run uses (its material: fit.json)\n"
                                      + dump_toml(variant_scenario("dp_hardening", None)) + "\n")
-    c0, t0 = _self_cpu(), time.perf_counter()
+    c0, t0 = self_cpu_s(), time.perf_counter()
     res = band_fit.run_band(d / "scenario.toml", law, el["E"], el["nu"])
-    fe_wall, fe_cpu = time.perf_counter() - t0, _self_cpu() - c0
+    fe_wall, fe_cpu = time.perf_counter() - t0, self_cpu_s() - c0
     write_csv(d / "history.csv", res.columns, HISTORY_COMMENTS + [
         "dp_hardening: friction and dilatancy tables against eps_s fitted to the element DNS (fit.json), both "
         f"regions; E = {el['E']!r} Pa, nu = {el['nu']!r} (the reference's cell)"])
@@ -291,11 +287,6 @@ def run_dp_hardening(out: Path, log) -> dict:
            "critical_friction": meta["critical_friction"], "in_sample": ins, "knots": len(fit["eps_s"])}
     (d / "result.json").write_text(json.dumps(rec, indent=1))
     return rec
-
-
-def _self_cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 
 
 def run_costs(run_dir: Path) -> dict:
