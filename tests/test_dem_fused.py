@@ -22,7 +22,6 @@ import shutil
 import numpy as np
 import pytest
 
-
 from multiscale.dem import DEMCell, DEMParams
 from multiscale.dem import deck as deckmod
 from multiscale.errors import DEMError

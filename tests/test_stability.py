@@ -10,7 +10,6 @@ import shutil
 import numpy as np
 import pytest
 
-
 from multiscale import parameters as par
 from multiscale.constitutive import invariants as inv
 from multiscale.constitutive.drucker_prager import DruckerPrager
