@@ -325,8 +325,12 @@ class DEMCellLaw:
                 wd = Path(self.cells[i].workdir)
             else:
                 wd = Path(self.cells[0].workdir).parent / Path(saved).name
+            grains = self.cells[i].meta.get("grains") if i < len(self.cells) else None
             shutil.rmtree(wd, ignore_errors=True)
             cell = DEMCell.load(folder / f"cell{i}").clone(wd)
+            if grains:   # a clone forgets its grain output (multiscale.dem.vtk): the cell it replaces had one
+                cell.meta["grains"] = grains
+                cell._save_meta()
             if i < len(self.cells):
                 self.cells[i] = cell
             else:

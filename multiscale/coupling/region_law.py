@@ -19,6 +19,9 @@
     workers = 2
     [material.band.dem.cell]     # DEMParams of the prepared cell (if it is prepared here)
     n_particles = 300
+    [material.band.dem.grains]   # optional: VTK files of these cells' grains in OUT/grains/ (multiscale.dem.vtk)
+    cells = ["band:0"]           # REGION:K = the region's cell K (rank 0's under MPI), "band:*" every cell
+    every = 1
 
 One cell is prepared (or loaded) and cloned for every group of points, so all start from the same
 packing; the initial friction and dilatancy come from one probe of it. The elastic correction of the
@@ -94,6 +97,8 @@ class DEMRegionLaw:
                                  elastic=(el.K, el.G), workers=t.integer("workers", 1, lo=1),
                                  min_plastic_fraction=t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0))
         self.params = DEMParams.from_table(t.table("cell", None))
+        from ..dem.vtk import GrainOutput
+        self.grains = GrainOutput.from_table(t.table("grains", None), (name,))
         t.finish()
         self.n_cells = None
         self.out = None
@@ -137,24 +142,39 @@ class DEMRegionLaw:
             if comm.rank == 0:
                 grouping = AdaptiveGrouping(ntot, self.tolerance)
                 cells = [base.clone(root / "rank0" / "g00000")] if ntot else []
+                self._attach_grains(cells)
                 self.inner = DEMCellLaw(self.cfg, cells, make_groups(np.arange(ntot), nq, "adaptive"), ntot,
-                                        initial=(fr0, di0), grouping=grouping)
+                                        initial=(fr0, di0), grouping=grouping, new_cell=self._new_cell)
             else:
                 self.inner = None
         elif self.mapping == "region" and comm.size > 1:
             # one shared cell, run on rank 0
             self.shared = True
             cells = [base.clone(root / "shared")] if comm.rank == 0 else []
+            self._attach_grains(cells)
             grp = [np.arange(1)] if comm.rank == 0 else []
             self.inner = DEMCellLaw(self.cfg, cells, grp, 1, initial=(fr0, di0)) if comm.rank == 0 else None
         else:
             self.shared = False
             grp = make_groups(np.arange(n), nq, self.mapping)
             cells = [base.clone(root / f"rank{comm.rank}" / f"g{i:05d}") for i in range(len(grp))]
+            self._attach_grains(cells)
             self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0))
         self.n = n
         self._shared_params = (np.array([fr0]), np.array([di0]))   # the shared cell's current parameters
         return np.full(n, fr0), np.full(n, di0)
+
+    def _attach_grains(self, cells, first: int = 0):
+        """Cells named in the ``grains`` table write their grains to OUT/grains/ (rank 0's cells only)."""
+        if self.grains is not None and self.comm.rank == 0:
+            for i, c in enumerate(cells):
+                self.grains.attach(c, self.name, first + i, self.out)
+
+    def _new_cell(self, parent, index):
+        """An adaptive split's cell: DEMCellLaw's default clone, named ``REGION:index`` for the grains."""
+        cell = parent.clone(Path(parent.workdir).parent / f"g{index:05d}")
+        self._attach_grains([cell], index)
+        return cell
 
     def update(self, strain, stress, gamma_p, friction, dilatancy):
         if self.gathered:

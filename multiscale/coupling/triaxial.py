@@ -88,12 +88,14 @@ def _history_row(k, mp, fr, di, model_name):
 
 
 def run_mode(mode, base_cell, out: Path, model_name, K, G, confining, axial, steps, crit, cfg_kw,
-             element="point", resume=False):
+             element="point", resume=False, grains=None):
     """One coupled run in ``out``; returns (history columns, wall time)."""
     from ..dem.cell import DEMCell
     t0 = time.perf_counter()
     cell_dir = out / "cell"
     cell = DEMCell.load(cell_dir) if (resume and (cell_dir / "cell.json").exists()) else base_cell.clone(cell_dir)
+    if grains is not None:   # [grains] cells = ["MODE:0"]: VTK files in out/grains (multiscale.dem.vtk)
+        grains.attach(cell, mode, 0, out)
     el = Elasticity.from_bulk_shear(K, G)
     model = MODELS[model_name](el.E, el.nu, allow_dilatancy_above_friction=True)
     cfg = CellLawConfig(model=model_name, mode=mode, critical_friction=crit, elastic=(K, G), **cfg_kw)
@@ -150,6 +152,8 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
             raise cp.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
     workers = cp.integer("workers", 2, lo=1)
     cp.finish()
+    from ..dem.vtk import GrainOutput
+    grains = GrainOutput.from_table(root.table("grains", None), ("dns", *modes))
     root.raw("title", None)
     root.finish()
 
@@ -177,6 +181,8 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
     else:
         td = time.perf_counter()
         c = base.clone(dns_dir / "cell") if not (dns_dir / "cell" / "cell.json").exists() else DEMCell.load(dns_dir / "cell")
+        if grains is not None:
+            grains.attach(c, "dns", 0, dns_dir)
         c.triaxial(axial, confining=confining, n_records=max(steps, 50), history=dns_dir / "history.csv")
         t_dns = time.perf_counter() - td
         (dns_dir / "done.json").write_text(json.dumps({"wall_time_s": t_dns}))
@@ -187,7 +193,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
 
     def one(mode):
         return mode, run_mode(mode, base, out / mode, model_name, K, G, confining, axial, steps, crit,
-                              cfg_kw, element, resume=resume is not None)
+                              cfg_kw, element, resume=resume is not None, grains=grains)
 
     if workers > 1 and len(modes) > 1:
         with ThreadPoolExecutor(max_workers=workers) as ex:

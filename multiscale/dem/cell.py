@@ -177,7 +177,7 @@ class DEMCell:
         equilibrium; commits the prepared state."""
         params = self.params
         run = "\n".join([converge("A"), deck.friction(params.mu), converge("B"),
-                         deck.write_restart_cmd("out.restart")])
+                         self._commit_restart_cmd()])
         res, rundir = self._run("prepare", plan, deck.read_data_cmd(str((self.workdir / "data.txt").resolve())),
                                 params.mu_prep, run)
         for tag in ("A", "B"):
@@ -224,6 +224,7 @@ class DEMCell:
             shutil.copy2(self.workdir / "states" / f"{k:04d}.{ext}", new / "states" / f"{k:04d}.{ext}")
         meta = dict(self.meta, state=k,
                     cloned_from=str(self.workdir.resolve()) + ("" if state is None else f" state {k}"))
+        meta.pop("grains", None)   # a clone is another cell: its owner chooses whether its grains are written
         cell = DEMCell(new, DEMParams.from_dict(self.params.to_dict()), meta)
         cell._save_meta()
         return cell
@@ -258,6 +259,34 @@ class DEMCell:
         _write_json(st / f"{k:04d}.json", state)
         self.meta["state"] = k
         self._save_meta()
+        if self.meta.get("grains"):
+            from .vtk import write_committed
+            write_committed(self, rundir)
+
+    def _commit_restart_cmd(self, committing: bool = True) -> str:
+        """``write_restart out.restart`` of a run whose end state may be committed; a cell whose grains
+        are written (``meta["grains"]``, :mod:`multiscale.dem.vtk`) first dumps them to ``grains.txt``."""
+        cmd = deck.write_restart_cmd("out.restart")
+        g = self.meta.get("grains")
+        if committing and g and not g.get("contacts"):
+            cmd = deck.write_grains_cmd("grains.txt") + "\n" + cmd
+        return cmd
+
+    def dump_grains(self, state: int | None = None, contacts: bool = False) -> tuple[dict, np.ndarray | None, Path]:
+        """Every grain of committed state ``state`` (default: the current one) from one ``run 0`` on its
+        restart (about 0.17 s on 400 grains): ``(columns, contacts, rundir)`` with the columns of
+        :func:`deck.parse_grains` (SI: m, m/s, rad/s, N) and, if asked, the (n, 12) contact rows of
+        :func:`deck.parse_contacts` (else None). Nothing is committed."""
+        k = self.meta["state"] if state is None else int(state)
+        path = self.workdir / "states" / f"{k:04d}.restart"
+        if not path.exists():
+            raise DEMError(f"{self.workdir}: no committed state {k}")
+        st = json.loads((self.workdir / "states" / f"{k:04d}.json").read_text())
+        plan = deck.WallPlan(lo=np.array(st["lo"]), hi=np.array(st["hi"]))
+        _, rundir = self._run("grains", plan, deck.read_restart_cmd(str(path.resolve())), self.params.mu,
+                              deck.grain_dump("grains.txt", "contacts.txt" if contacts else None))
+        return (deck.parse_grains(rundir / "grains.txt"),
+                deck.parse_contacts(rundir / "contacts.txt") if contacts else None, rundir)
 
     # -- running -------------------------------------------------------------------------------------
     def _next_rundir(self, op: str) -> Path:
@@ -422,7 +451,7 @@ class DEMCell:
         st = self.state
         s = self._increment_setup(deps, stress_controlled, st, rate)
         skip = (op == "advance" and self.params.advance_skip_relax) or (op == "probe" and self.params.probe_skip_relax)
-        blocks = self._increment_blocks(s, "R", skip) + [deck.write_restart_cmd("out.restart")]
+        blocks = self._increment_blocks(s, "R", skip) + [self._commit_restart_cmd(op != "probe")]
         res, rundir = self._run(op, s["plan"], deck.read_restart_cmd(str(self.restart_path.resolve())),
                                 self.params.mu, "\n".join(blocks), thermo_every=s["every"])
         rec = self._increment_record(res.thermo, res.converged.get("R"), s, st, rundir, res)
@@ -574,7 +603,7 @@ class DEMCell:
             relax_chunks=p.relax_chunks, stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol, tag="P",
             skip_if_converged=p.probe_skip_relax, periodic=self.periodic)
         blocks = (self._increment_blocks(a, "R", p.advance_skip_relax)
-                  + [params_block, deck.write_restart_cmd("out.restart"), probe_block])
+                  + [params_block, self._commit_restart_cmd(), probe_block])
         res, rundir = self._run("advance_probe", a["plan"],
                                 deck.read_restart_cmd(str(self.restart_path.resolve())), p.mu,
                                 "\n".join(blocks), thermo_every=a["every"])
@@ -637,10 +666,14 @@ class DEMCell:
         vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
         plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, -rate], vel_max=vmax, kp=p.kp)
         start, stop = self._moves(plan)
+        dump = [deck.write_grains_cmd("grains.txt")] if self.meta.get("grains") else []
         res, rundir = self._run("triaxial", plan, deck.read_restart_cmd(str(self.restart_path.resolve())),
-                                p.mu, "\n".join([start, deck.run_cmd(n), deck.write_restart_cmd("out.restart")]),
+                                p.mu, "\n".join([start, deck.run_cmd(n)] + dump + [deck.write_restart_cmd("out.restart")]),
                                 thermo_every=every)
         rec = self._record(res.thermo, L0, ref_state=st)
+        if self.meta.get("grains"):   # the DNS end state (not committed) as the next frame of the grains
+            from .vtk import write_run_end
+            write_run_end(self, rundir, rec)
         s = rec["series"]
         eps = np.stack([s["eps_xx"], s["eps_yy"], s["eps_zz"]], -1)
         ev, es = M.vol_dev(eps)

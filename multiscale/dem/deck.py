@@ -591,6 +591,46 @@ def parse_contacts(path) -> np.ndarray:
     return np.array(rows, float).reshape(-1, 12)
 
 
+#: per-grain columns of :func:`grain_dump` (SI: m, m/s, rad/s, N), in file order
+GRAIN_COLUMNS = ("id", "type", "x", "y", "z", "radius", "vx", "vy", "vz", "omegax", "omegay", "omegaz",
+                 "fx", "fy", "fz")
+
+
+def write_grains_cmd(grains: str) -> str:
+    """``write_dump`` of every grain of the current state to ``grains`` (:data:`GRAIN_COLUMNS`, full
+    precision, sorted by id); valid after a ``run``. Costs < 0.3 ms on 400 grains (docs/dem.md)."""
+    fmt = " ".join(["%d", "%d"] + ["%.17g"] * (len(GRAIN_COLUMNS) - 2))
+    return f"write_dump all custom {grains} {' '.join(GRAIN_COLUMNS)} modify sort id format \"{fmt}\""
+
+
+def grain_dump(grains: str, contacts: str | None = None) -> str:
+    """From a freshly read state: one ``run 0`` (forces current; positions and velocities unchanged),
+    then :func:`write_grains_cmd` to ``grains`` and, if ``contacts`` is given, every grain-grain
+    contact to that file as :func:`contact_dump` writes it."""
+    out = []
+    if contacts is not None:
+        out += contact_dump(contacts).splitlines()[:-2]          # compute + dump local, without run/undump
+    out += ["run 0"] + (["undump cgd"] if contacts is not None else [])
+    out.append(write_grains_cmd(grains))
+    return "\n".join(out)
+
+
+def parse_grains(path) -> dict[str, np.ndarray]:
+    """The columns of a :func:`grain_dump` file (last snapshot) by :data:`GRAIN_COLUMNS` name, plus
+    ``box`` ((3, 2) lo/hi bounds of the simulation box, m) and ``step``."""
+    lines = Path(path).read_text().splitlines()
+    k = max(i for i, ln in enumerate(lines) if ln.startswith("ITEM: ATOMS"))
+    names = lines[k].split()[2:]
+    b = max(i for i, ln in enumerate(lines[:k]) if ln.startswith("ITEM: BOX BOUNDS"))
+    t = max(i for i, ln in enumerate(lines[:k]) if ln.startswith("ITEM: TIMESTEP"))
+    rows = np.array([[float(v) for v in ln.split()] for ln in lines[k + 1:] if ln.strip()], float)
+    rows = rows.reshape(-1, len(names))
+    out = {n: rows[:, i] for i, n in enumerate(names)}
+    out["box"] = np.array([[float(v) for v in lines[b + 1 + i].split()[:2]] for i in range(3)])
+    out["step"] = int(lines[t + 1])
+    return out
+
+
 # -- parsing ---------------------------------------------------------------------------------------
 
 def parse_thermo(log_text: str) -> dict[str, np.ndarray]:

@@ -10,6 +10,8 @@ TOML layout (every key optional except ``kind``)::
     axial_strain = 0.1            # final axial (z) log strain, compression magnitude
     confining = 1e5               # Pa, lateral servo stress (default: cell.confining)
     n_records = 100               # history rows
+    [grains]                      # optional: VTK files of the grains in grains/ (multiscale.dem.vtk)
+    cells = ["cell:0"]            # the prepared packing and the DNS's end state
 
 Writes ``history.csv`` (the material-point columns plus DEM columns), ``summary.json``,
 ``stress_ratio.png``, ``volumetric_strain.png`` and keeps the cell working directory in ``cell/``.
@@ -39,6 +41,8 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
     confining = tri.number("confining", params.confining, positive=True)
     n_records = tri.integer("n_records", 100, lo=2)
     tri.finish()
+    from .vtk import GrainOutput
+    grains = GrainOutput.from_table(root.table("grains", None), ("cell",))
     root.finish()
 
     out.mkdir(parents=True, exist_ok=True)
@@ -56,6 +60,8 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
         cell = DEMCell.prepare(out / "cell", params, seed=seed)
         prepared = "prepared"
     t_prep = time.perf_counter() - t0
+    if grains is not None:
+        grains.attach(cell, "cell", 0, out)
     st = cell.state
     h = cell.triaxial(axial, confining=confining, n_records=n_records, history=out / "history.csv")
     t_tri = time.perf_counter() - t0 - t_prep

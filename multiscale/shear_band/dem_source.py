@@ -26,6 +26,9 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       nu = "cell"               # consolidated cell, cell_elasticity) or numbers [Pa], [-]
       elastic_probe = 1e-5      # axial log strain of that probe
       [dem.cell]                # DEMParams of the prepared cell; confining defaults to -sigma_lateral
+      [dem.grains]              # optional: VTK files of the grains of these cells (multiscale.dem.vtk)
+      cells = ["band:0", "outside:0"]   # band:K = the cell of band element K, outside:0 the shared one
+      every = 1                 # every k-th committed state; contacts = true adds the contact network
 
 * prepares one cell (isotropic at ``-sigma_lateral``) and **preconditions** it to the specimen's
   anisotropic consolidation state ``diag(sigma_lateral, sigma_axial, sigma_lateral)`` (x lateral, y axial,
@@ -104,6 +107,7 @@ class DEMSource:
     nu: float | None = None
     elastic_probe: float = 1e-5
     cell: dict = field(default_factory=dict)      # raw [dem.cell] table (DEMParams keys)
+    grains: object = None           # [dem.grains]: multiscale.dem.vtk.GrainOutput (cells "band:K", "outside:0")
     source: str = "scenario"
 
     @classmethod
@@ -147,6 +151,8 @@ class DEMSource:
                 v = t.number(key, positive=(key == "E"), nonnegative=(key == "nu"), hi=hi)
             setattr(s, key, v)
         s.elastic_probe = t.number("elastic_probe", 1e-5, positive=True, hi=1e-3)
+        from ..dem.vtk import GrainOutput
+        s.grains = GrainOutput.from_table(t.table("grains", None), tuple(REGION_NAMES.values()))
         ct = t.table("cell", None)
         s.cell = dict(ct.data) if ct is not None else {}
         s.cell.setdefault("confining", -float(sigma_lateral))
@@ -167,6 +173,9 @@ class DEMSource:
                 "min_plastic_fraction": self.min_plastic_fraction}
         if data["mapping"] == "adaptive":
             data["tolerance"] = self.tolerance
+        g = self.grains.for_region(REGION_NAMES[tag]) if self.grains is not None else None
+        if g is not None:
+            data["grains"] = {"cells": list(g.cells), "every": g.every, "contacts": g.contacts}
         return Table(data, f"dem ({REGION_NAMES[tag]})", self.source)
 
 
