@@ -117,3 +117,50 @@ def test_grains_table_refused_before_work():
     g = GrainOutput.from_table(Table({"cells": ["band:*", "outside:0"]}, "dem.grains"), ("band", "outside"))
     assert g.wants("band", 7) and g.wants("outside", 0) and not g.wants("outside", 1)
     assert g.for_region("outside").cells == ("outside:0",)
+
+
+def test_dem_triaxial_scenario_writes_prepared_and_dns_end(tmp_path):
+    """Scenario dem_triaxial with [grains] cells = ["cell:0"]: frame 0 = the prepared packing, frame 1
+    = the DNS's end state, whose box has the DNS's final axial strain (history.csv, log strain written
+    with repr; the box bounds are the thermo's 15 digits: 1e-9 absolute on the strain)."""
+    import meshio
+    from multiscale.output import read_csv
+    from multiscale.runners import runner
+    root = Table({"kind": "dem_triaxial", "seed": 2, "cell": {"n_particles": 150},
+                  "triaxial": {"axial_strain": 0.01, "n_records": 10}, "grains": {"cells": ["cell:0"]}}, "", "s.toml")
+    root.string("kind")
+    runner("dem_triaxial")(root, tmp_path)
+    d = tmp_path / "grains" / "cell_0"
+    assert sorted(p.name for p in d.iterdir()) == ["box_0000.vtu", "box_0001.vtu", "grains_0000.vtu", "grains_0001.vtu"]
+    h = read_csv(tmp_path / "history.csv")
+    b0, b1 = meshio.read(d / "box_0000.vtu").points, meshio.read(d / "box_0001.vtu").points
+    L0, L1 = np.ptp(b0, axis=0), np.ptp(b1, axis=0)
+    assert math.log(L1[2] / L0[2]) == pytest.approx(h["eps_zz"][-1], abs=1e-9)
+    assert len(meshio.read(d / "grains_0001.vtu").points) == 150
+    with pytest.raises(ScenarioError, match=r"no region 'dns'"):
+        r2 = Table({"kind": "dem_triaxial", "grains": {"cells": ["dns:0"]}}, "", "s.toml")
+        r2.string("kind")
+        runner("dem_triaxial")(r2, tmp_path / "x")
+
+
+def test_fem_region_cell_named_in_grains_table(coupling_cell, tmp_path):
+    """An fem scenario with [material.dem.grains] cells = ["all:1"] (region "all", element mapping, two
+    elements): only cell 1 writes, one frame per committed state (its start and the 3 load steps), and
+    the last frame's solid fraction is the one that cell's last state reports (1e-12, as above)."""
+    import json
+    import meshio
+    from conftest import run_cli
+    from test_coupling_fem import SCENARIO
+    text = SCENARIO.format(mapping="element", prepared=coupling_cell.workdir).replace(
+        "[initial_stress]", '[material.dem.grains]\ncells = ["all:1"]\n[initial_stress]')
+    (tmp_path / "s.toml").write_text(text)
+    run_cli("run", tmp_path / "s.toml", "--out", tmp_path / "out")
+    g = tmp_path / "out" / "grains"
+    assert sorted(p.name for p in g.iterdir()) == ["all_1", "all_1.pvd"]
+    k0 = coupling_cell.meta["state"]
+    assert sorted(p.name for p in (g / "all_1").glob("grains_*")) == [f"grains_{k:04d}.vtu" for k in range(k0, k0 + 4)]
+    cd = tmp_path / "out" / "cells" / "all" / "rank0" / "g00001"
+    st = json.loads((cd / "states" / f"{k0 + 3:04d}.json").read_text())
+    m = meshio.read(g / "all_1" / f"grains_{k0 + 3:04d}.vtu")
+    phi = (4.0 / 3.0) * math.pi * np.sum(m.point_data["radius"] ** 3) / np.prod(np.subtract(st["hi"], st["lo"]))
+    assert phi == pytest.approx(st["record"]["solid_fraction"], rel=1e-12)
