@@ -35,7 +35,7 @@ from ..errors import DEMError
 from ..output import write_csv, HISTORY_HEADER
 from . import deck, measures as M
 from .params import DEMParams
-from .runner import LiggghtsRunner, log_tail
+from .runner import LiggghtsRunner, StepProgress, log_tail
 from .stl import write_plates
 
 QUASI_STATIC_I = 1.0e-3
@@ -297,9 +297,19 @@ class DEMCell:
         d.mkdir()
         return d
 
-    def _run(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str, thermo_every=None):
+    def _progress(self, op: str, total: int | None = None):
+        """The progress lines of a long run (preparation, triaxial DNS; :class:`StepProgress`)."""
+        p = self.params
+        if op == "prepare":
+            return StepProgress(f"dem prepare {self.workdir.name}", None, at_most=2 * p.chunk * p.max_chunks)
+        if op == "triaxial":
+            return StepProgress(f"dem triaxial {self.workdir.name}", total)
+        return None
+
+    def _run(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str, thermo_every=None,
+             total: int | None = None):
         if self.periodic:
-            return self._run_periodic(op, plan, start, mu, run_block, thermo_every)
+            return self._run_periodic(op, plan, start, mu, run_block, thermo_every, total)
         p = self.params
         rundir = self._next_rundir(op)
         write_plates(rundir, plan.lo, plan.hi)
@@ -313,7 +323,7 @@ class DEMCell:
                                          stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol,
                                          thermo_every=thermo_every or p.chunk),
             run_block=run_block)
-        res = self.runner.calculate(rundir, text)
+        res = self.runner.calculate(rundir, text, progress=self._progress(op, total))
         return res, rundir
 
     def _record(self, th: dict, L_ref, rates_imposed=None, ref_state=None) -> dict:
@@ -493,7 +503,7 @@ class DEMCell:
             "periodic consolidation")
 
     def _run_periodic(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str,
-                      thermo_every=None):
+                      thermo_every=None, total: int | None = None):
         p = self.params
         rundir = self._next_rundir(op)
         text = deck.periodic_deck(
@@ -505,7 +515,7 @@ class DEMCell:
                                                   stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol,
                                                   thermo_every=thermo_every or p.chunk),
             run_block=run_block)
-        return self.runner.calculate(rundir, text), rundir
+        return self.runner.calculate(rundir, text, progress=self._progress(op, total)), rundir
 
     def _moves(self, plan: deck.WallPlan) -> tuple[str, str]:
         """(start, stop) deck commands of a motion: wall meshes, or the periodic box."""
@@ -669,7 +679,7 @@ class DEMCell:
         dump = [deck.write_grains_cmd("grains.txt")] if self.meta.get("grains") else []
         res, rundir = self._run("triaxial", plan, deck.read_restart_cmd(str(self.restart_path.resolve())),
                                 p.mu, "\n".join([start, deck.run_cmd(n)] + dump + [deck.write_restart_cmd("out.restart")]),
-                                thermo_every=every)
+                                thermo_every=every, total=n)
         rec = self._record(res.thermo, L0, ref_state=st)
         if self.meta.get("grains"):   # the DNS end state (not committed) as the next frame of the grains
             from .vtk import write_run_end

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,6 +62,100 @@ class RunResult:
     text: str
 
 
+def _thermo_step(line: str) -> int | None:
+    """The step of a thermo row (a line of at least 5 numbers, the first the step), else None."""
+    tok = line.split()
+    if len(tok) < 5 or not tok[0].isdigit():
+        return None
+    try:
+        [float(t) for t in tok[1:]]
+    except ValueError:
+        return None
+    return int(tok[0])
+
+
+class LogWatch:
+    """Calls ``progress(done)``, ``done`` = steps since the first thermo row of the run, with the latest
+    thermo row LIGGGHTS has written to ``log`` (its log is written as it runs), polled every
+    ``interval`` seconds in a thread, until :meth:`stop`."""
+
+    def __init__(self, log: Path, progress, interval: float = 1.0):
+        self.log, self.progress, self.interval = Path(log), progress, float(interval)
+        self._stop = threading.Event()
+        self._pos = 0
+        self._first = None
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _poll(self):
+        try:
+            with open(self.log, "rb") as f:
+                f.seek(self._pos)
+                chunk = f.read()
+        except OSError:
+            return
+        cut = chunk.rfind(b"\n") + 1           # whole lines only
+        self._pos += cut
+        step = None
+        for ln in chunk[:cut].decode(errors="replace").splitlines():
+            s = _thermo_step(ln)
+            if s is not None:
+                step = s
+                if self._first is None:
+                    self._first = s
+        if step is not None:
+            self.progress(step - self._first)
+
+    def _loop(self):
+        while not self._stop.wait(self.interval):
+            self._poll()
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join()
+
+
+def _rank0() -> bool:
+    """True unless this process is a rank > 0 of an MPI job (then progress lines stay silent)."""
+    for k in ("OMPI_COMM_WORLD_RANK", "PMIX_RANK", "PMI_RANK"):
+        if k in os.environ:
+            return os.environ[k] == "0"
+    return True
+
+
+class StepProgress:
+    """A ``progress(done)`` callback (:class:`LogWatch`) printing ``[LABEL] step K/N (P %), T s, ~R s
+    left`` (or, with no known total, ``step K (at most N), T s``), at most every ``every_s`` seconds or
+    ``every_pct`` per cent, none in the first ``quiet_s`` seconds (short runs print nothing); rank 0
+    only. The estimate assumes a constant step rate."""
+
+    def __init__(self, label: str, total: int | None, *, at_most: int | None = None, every_s: float = 5.0,
+                 every_pct: float = 10.0, quiet_s: float = 3.0, stream=None):
+        self.label, self.total, self.at_most = label, total, at_most
+        self.every_s, self.every_pct, self.quiet_s = every_s, every_pct, quiet_s
+        self.stream = stream
+        self.t0 = time.perf_counter()
+        self.last_t, self.last_pct = self.t0, 0.0
+        self.enabled = _rank0()
+
+    def __call__(self, done: int):
+        if not self.enabled:
+            return
+        import sys
+        now = time.perf_counter()
+        el = now - self.t0
+        pct = 100.0 * done / self.total if self.total else 0.0
+        if el < self.quiet_s or (now - self.last_t < self.every_s and pct - self.last_pct < self.every_pct):
+            return
+        self.last_t, self.last_pct = now, pct
+        if self.total:
+            left = el * (self.total - done) / done if done > 0 else float("nan")
+            msg = f"[{self.label}] step {done}/{self.total} ({pct:.0f} %), {el:.0f} s, ~{left:.0f} s left"
+        else:
+            msg = f"[{self.label}] step {done}" + (f" (at most {self.at_most})" if self.at_most else "") + f", {el:.0f} s"
+        print(msg, file=self.stream or sys.stdout, flush=True)
+
+
 class LiggghtsRunner:
     """Runs one deck in its own directory: ``in.lmp`` -> ``log.lammps`` (+ ``screen.txt``)."""
 
@@ -81,8 +176,9 @@ class LiggghtsRunner:
         path.write_text(text)
         return path
 
-    def run(self, deck_path: Path, timeout: float | None = None) -> tuple[Path, float]:
-        """Run the binary on ``deck_path`` inside its directory; returns (log path, wall seconds)."""
+    def run(self, deck_path: Path, timeout: float | None = None, progress=None) -> tuple[Path, float]:
+        """Run the binary on ``deck_path`` inside its directory; returns (log path, wall seconds).
+        ``progress(step)``, if given, is called about once a second with the last thermo step logged."""
         exe = self.executable()
         deck_path = Path(deck_path)
         wd = deck_path.parent
@@ -92,6 +188,7 @@ class LiggghtsRunner:
         # The Debian build crashes with '-screen none' (mesh reader prints to the screen), so the
         # screen goes to a file.
         env = child_env(os.environ)
+        watch = LogWatch(log, progress) if progress is not None else None
         with open(screen, "w") as out:
             try:
                 proc = subprocess.run([exe, "-in", deck_path.name, "-log", log.name, "-echo", "none"],
@@ -100,6 +197,9 @@ class LiggghtsRunner:
             except subprocess.TimeoutExpired:
                 raise DEMError(f"LIGGGHTS timed out after {timeout or self.timeout:g} s\n"
                                f"deck: {deck_path}\nlog tail:\n{log_tail(log)}") from None
+            finally:
+                if watch is not None:
+                    watch.stop()
         dt = time.perf_counter() - t0
         text = log.read_text(errors="replace") if log.exists() else ""
         bad = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
@@ -117,10 +217,10 @@ class LiggghtsRunner:
         text = Path(log).read_text(errors="replace")
         return deck.parse_thermo(text), deck.converged_flags(text), text
 
-    def calculate(self, directory: Path, text: str, timeout: float | None = None) -> RunResult:
+    def calculate(self, directory: Path, text: str, timeout: float | None = None, progress=None) -> RunResult:
         """write_input + run + read_results."""
         p = self.write_input(directory, text)
-        log, dt = self.run(p, timeout)
+        log, dt = self.run(p, timeout, progress)
         thermo, conv, txt = self.read_results(log)
         if len(thermo["step"]) == 0:
             raise DEMError(f"LIGGGHTS printed no thermo rows\ndeck: {p}\nlog tail:\n{log_tail(log)}")
