@@ -136,6 +136,10 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
     return h, comp, summary
 
 
+#: stress ratios above this are drawn at it (with markers and a note) in prediction.png
+PLOT_CAP = 12.0
+
+
 def plot_prediction(path: Path, comps: list[tuple[str, dict, dict]], title: str = ""):
     """Measured against predicted stress ratio (top) and volumetric strain (bottom)."""
     plt = pyplot()
@@ -144,18 +148,32 @@ def plot_prediction(path: Path, comps: list[tuple[str, dict, dict]], title: str 
     x = 100 * np.abs(first["eps_zz"])
     ax[0].plot(x, first["sr_measured"], "ko", ms=3, label="measured")
     ax[1].plot(x, 100 * first["eps_v_measured"], "ko", ms=3, label="measured")
+    notes = []
     for label, c, s in comps:
         xx = 100 * np.abs(c["eps_zz"])
-        ax[0].plot(xx, np.minimum(c["sr_predicted"], 12), "-",
-                   label=f"{label} (RMS {s['rms_stress_ratio_error']:.3f})")
+        sr = np.asarray(c["sr_predicted"], float)
+        over = sr > PLOT_CAP
+        line, = ax[0].plot(xx, np.minimum(sr, PLOT_CAP), "-",
+                           label=f"{label} (RMS {s['rms_stress_ratio_error']:.3f})")
+        if np.any(over):   # off the scale: drawn at the plot's cap with markers, and said so
+            ax[0].plot(xx[over], np.full(int(over.sum()), PLOT_CAP), "^", ms=4, color=line.get_color(),
+                       label=f"{label}: {int(over.sum())} points above {PLOT_CAP:g}, drawn at {PLOT_CAP:g}")
+            notes.append(f"{label}: {int(over.sum())} of {len(sr)} predicted points above {PLOT_CAP:g} "
+                         f"(drawn at {PLOT_CAP:g}, max {sr.max():.3g})" +
+                         (f";\n{s['capped_points']} of them at the cap {SR_CAP:g} (sigma3' near 0) used in the RMS"
+                          if s.get("capped_points") else ""))
         ax[1].plot(xx, 100 * c["eps_v_predicted"], "-",
                    label=f"{label} (RMS {100 * s['rms_volumetric_strain_error']:.3f} %)")
-    ax[0].set_ylabel("sigma1'/sigma3'")
+    if notes:
+        ax[0].set_ylim(top=PLOT_CAP * 1.3)
+        ax[0].text(0.02, 0.97, "\n".join(notes), transform=ax[0].transAxes, va="top", fontsize=7,
+                   bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"})
+    ax[0].set_ylabel(f"sigma1'/sigma3' (plot capped at {PLOT_CAP:g})" if notes else "sigma1'/sigma3'")
     ax[1].set_ylabel("eps_v [%] (dilation positive)")
-    ax[1].set_xlabel("axial strain |eps_zz| [%] (shortening in compression, lengthening in extension)")
+    ax[1].set_xlabel("axial strain |eps_zz| [%]\n(shortening in compression, lengthening in extension)")
     for a in ax:
         a.grid(alpha=0.3)
-        a.legend(fontsize=8)
+        a.legend(fontsize=8, loc="center right" if (notes and a is ax[0]) else "best")
     if title:
         ax[0].set_title(title, fontsize=9)
     fig.tight_layout()
