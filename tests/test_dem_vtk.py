@@ -42,7 +42,7 @@ def test_grains_match_the_cell(written):
     and sum of grain volumes / box volume = the solid fraction the cell reports. That one is computed
     from the radii of the seeded packing (cell.json radii_sum3) and the box from the thermo table
     (15 digits), against the dumped radii (17 digits) and the state's box: 1e-12 relative covers the
-    printed digits (measured: equal to 2e-16)."""
+    printed digits (measured on a 400-grain wall cell: equal in all 16 printed digits)."""
     import meshio
     cell, folder, p = written
     states = _states(cell)
