@@ -23,6 +23,8 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem
     if args.resume:
         out = Path(args.resume)
+    from . import interrupt
+    interrupt.started(args.scenario, out)
     t0 = time.perf_counter()
     summary = runner(kind)(root, out, resume=Path(args.resume) if args.resume else None)
     if _rank() == 0:
@@ -78,10 +80,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from . import interrupt
     from .errors import MultiscaleError
     args = build_parser().parse_args(argv)
+    interrupt.install()     # Ctrl-C: children killed first, then KeyboardInterrupt
     try:
         return args.func(args)
+    except KeyboardInterrupt:
+        # one line (where the run stood and how to continue), the children ended, exit 130 = 128 + SIGINT
+        interrupt.stop_children()
+        print(interrupt.message(), file=sys.stderr, flush=True)
+        return 130
     except (MultiscaleError, FileNotFoundError) as e:
         # expected failures: say what happened and what to change, no traceback
         print(f"multiscale: error: {e}", file=sys.stderr)

@@ -4,16 +4,25 @@
 so tests and benchmarks can time or replace them. Every failure raises
 :class:`multiscale.errors.DEMError` with the deck path and the tail of the log: a missing binary
 (with the install command), a non-zero exit, an ``ERROR`` line, lost atoms, or a timeout.
+
+Children never outlive the run: each LIGGGHTS process leads a session of its own (a terminal's Ctrl-C
+goes to the Python process only, which kills the children: :mod:`multiscale.interrupt`) and, on Linux,
+gets the parent-death signal SIGKILL (:func:`die_with_parent`), so a SIGKILL of the Python process
+ends it too. Once the run is being interrupted no new child is started (:class:`multiscale.interrupt.
+Interrupted` instead of a :class:`DEMError`, so a killed cell run is not retried).
 """
 from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import interrupt
 from ..errors import DEMError
 from . import deck
 
@@ -37,6 +46,36 @@ def child_env(environ) -> dict:
     for k, v in MPI_ENV.items():
         env.setdefault(k, v)
     return env
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _libc_prctl():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_prctl = _libc_prctl()   # resolved before any fork: the child only calls it
+
+
+def die_with_parent():
+    """``preexec_fn`` of a child (Linux): SIGKILL when the thread that started it dies (also by SIGKILL).
+    If the parent already died before the call, the child exits at once. Elsewhere: None."""
+    if _prctl is None:
+        return None
+    parent = os.getpid()
+
+    def preexec():
+        _prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(1)
+    return preexec
 
 
 INSTALL_HINT = ("install it with: apt-get update && DEBIAN_FRONTEND=noninteractive "
@@ -92,14 +131,28 @@ class LiggghtsRunner:
         # The Debian build crashes with '-screen none' (mesh reader prints to the screen), so the
         # screen goes to a file.
         env = child_env(os.environ)
+        if interrupt.stopping():
+            raise interrupt.Interrupted(f"run interrupted: {deck_path} not started")
         with open(screen, "w") as out:
+            proc = subprocess.Popen([exe, "-in", deck_path.name, "-log", log.name, "-echo", "none"],
+                                    cwd=wd, stdout=out, stderr=subprocess.STDOUT, env=env,
+                                    start_new_session=True, preexec_fn=die_with_parent())
+            interrupt.register(proc)
             try:
-                proc = subprocess.run([exe, "-in", deck_path.name, "-log", log.name, "-echo", "none"],
-                                      cwd=wd, stdout=out, stderr=subprocess.STDOUT, env=env,
-                                      timeout=timeout or self.timeout)
+                proc.wait(timeout=timeout or self.timeout)
             except subprocess.TimeoutExpired:
+                interrupt.kill_child(proc)
+                proc.wait()
                 raise DEMError(f"LIGGGHTS timed out after {timeout or self.timeout:g} s\n"
                                f"deck: {deck_path}\nlog tail:\n{log_tail(log)}") from None
+            except BaseException:       # KeyboardInterrupt while waiting: the child ends with us
+                interrupt.kill_child(proc)
+                proc.wait()
+                raise
+            finally:
+                interrupt.unregister(proc)
+        if interrupt.stopping():
+            raise interrupt.Interrupted(f"run interrupted: {deck_path} killed")
         dt = time.perf_counter() - t0
         text = log.read_text(errors="replace") if log.exists() else ""
         bad = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
