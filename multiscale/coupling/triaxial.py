@@ -31,16 +31,24 @@ over the last third of the test; for Matsuoka-Nakai the same in ``tan phi - tan 
 Writes ``dns/``, ``independent/``, ``stress_dilatancy/`` (each with ``history.csv``), the comparison
 ``comparison.csv`` and ``stress_ratio.png`` (paper Fig. 15), ``volumetric_strain.png`` (Fig. 16),
 ``dilatancy.png`` (Fig. 14), and ``summary.json`` with one object per run.
+
+``--resume OUT`` continues an interrupted run: a finished preparation and DNS are reused, each mode
+continues from its last committed load step (one that committed nothing starts afresh). Times in the
+summary (``wall_time_s``, ``cpu_time_s``, ``cost_relative_to_dns``) are summed over the segments of the
+run (``segments``; see ``time_accounting`` in the summary and :mod:`multiscale.clock`).
 """
 from __future__ import annotations
 
 import json
-import time
+import shutil
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
+from .. import interrupt
+from ..clock import Clock
 from ..constitutive import invariants as inv
 from ..constitutive.drucker_prager import DruckerPrager
 from ..constitutive.elasticity import Elasticity
@@ -54,6 +62,10 @@ from .run import run_steps
 
 MODELS = {"drucker_prager": DruckerPrager, "matsuoka_nakai": MatsuokaNakai}
 ERROR_LIMIT = 0.10  # errors are measured up to 10 % axial strain
+TIME_ACCOUNTING = ("wall_time_s / cpu_time_s are summed over the segments of the run (segments = 1: "
+                   "uninterrupted; each --resume adds one), up to each phase's last committed step; work "
+                   "lost in an interruption is not counted, work redone is; cpu = this process + its "
+                   "LIGGGHTS children (concurrent modes, workers > 1, see each other's CPU)")
 
 
 def elastic_probe(cell, de: float = 1e-5):
@@ -88,12 +100,27 @@ def _history_row(k, mp, fr, di, model_name):
 
 
 def run_mode(mode, base_cell, out: Path, model_name, K, G, confining, axial, steps, crit, cfg_kw,
-             element="point", resume=False):
-    """One coupled run in ``out``; returns (history columns, wall time)."""
+             element="point", resume=False, on_commit=None):
+    """One coupled run in ``out``; returns (history columns, cost clock totals, :mod:`multiscale.clock`).
+
+    ``resume``: a run that committed all its steps is read back from its checkpoint (nothing is run);
+    one with committed steps continues from the last; one that committed nothing (not started, or
+    interrupted in its first step) starts afresh from a new clone of ``base_cell``."""
     from ..dem.cell import DEMCell
-    t0 = time.perf_counter()
+    from .run import committed_step, finished
+    if resume:
+        done = finished(out, steps)
+        if done is not None:
+            return done
+    clock = Clock()
+    interrupt.phase(mode, steps)
     cell_dir = out / "cell"
-    cell = DEMCell.load(cell_dir) if (resume and (cell_dir / "cell.json").exists()) else base_cell.clone(cell_dir)
+    cont = resume and committed_step(out) is not None
+    if cont:
+        cell = DEMCell.load(cell_dir)   # replaced by the checkpoint's snapshot in run_steps
+    else:
+        shutil.rmtree(cell_dir, ignore_errors=True)   # a clone that may have advanced in an uncommitted step
+        cell = base_cell.clone(cell_dir)
     el = Elasticity.from_bulk_shear(K, G)
     model = MODELS[model_name](el.E, el.nu, allow_dilatancy_above_friction=True)
     cfg = CellLawConfig(model=model_name, mode=mode, critical_friction=crit, elastic=(K, G), **cfg_kw)
@@ -103,11 +130,12 @@ def run_mode(mode, base_cell, out: Path, model_name, K, G, confining, axial, ste
     else:
         stepper = MaterialPoint(model, "triaxial_compression", confining, -axial, steps)
     law = DEMCellLaw(cfg, [cell], [np.arange(stepper.n_points)], stepper.n_points)
-    law.initial_from_probe([0.0, 0.0, -axial / steps])
+    if not cont:
+        law.initial_from_probe([0.0, 0.0, -axial / steps])
     h = run_steps(stepper, law, steps, out, lambda k, st, fr, di: _history_row(k, st, fr, di, model_name),
-                  label=mode, resume=resume,
+                  label=mode, resume=cont, clock=clock, on_commit=on_commit,
                   comments=HISTORY_HEADER + [f"multiscale triaxial, mode {mode}, model {model_name}"])
-    return h, time.perf_counter() - t0
+    return h, clock.totals()
 
 
 def compare(h, dns, limit=ERROR_LIMIT):
@@ -153,41 +181,57 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
     root.raw("title", None)
     root.finish()
 
-    t0 = time.perf_counter()
     if resume is None and any((out / d).exists() for d in ("prepared", "dns", *modes)):
         raise ScenarioError(f"{out} already holds a run of this scenario; continue it with --resume {out}, "
                             "or give another --out (or remove the folder) to start afresh")
     out.mkdir(parents=True, exist_ok=True)
+    # cost clocks (multiscale.clock): totals over the segments of an interrupted and resumed run
+    run_clock = Clock(Clock.read(out / "clock.json") if resume is not None else None)
+    lock = threading.Lock()
+
+    def save_run_clock(*_):
+        with lock:
+            run_clock.write(out / "clock.json")
+
     base_dir = out / "prepared"
     if (base_dir / "cell.json").exists():
         base = DEMCell.load(base_dir)
-        t_prep = 0.0
+        prep = Clock.read(out / "prepare_clock.json")
     else:
+        interrupt.phase("prepare")
+        c_prep = Clock()
         base = DEMCell.prepare(base_dir, params, seed=seed)
-        t_prep = time.perf_counter() - t0
-    print(f"[prepare] {params.n_particles} grains at {confining:g} Pa in {t_prep:.1f} s", flush=True)
+        prep = c_prep.write(out / "prepare_clock.json")
+        save_run_clock()
+    print(f"[prepare] {params.n_particles} grains at {confining:g} Pa in {prep['wall_s']:.1f} s", flush=True)
+    interrupt.phase("elastic probe")
     K, G = elastic_probe(base)
     print(f"[elastic] K = {K:.4g} Pa, G = {G:.4g} Pa from a 1e-5 probe", flush=True)
 
-    # the DNS (reused on resume when it finished)
+    # the DNS (reused on resume when it finished; one LIGGGHTS run: an interrupted DNS starts again)
     dns_dir = out / "dns"
     if (dns_dir / "history.csv").exists() and (dns_dir / "done.json").exists():
         dns = read_csv(dns_dir / "history.csv")
-        t_dns = json.loads((dns_dir / "done.json").read_text())["wall_time_s"]
+        dns_clock = json.loads((dns_dir / "done.json").read_text())
+        dns_clock.setdefault("wall_s", dns_clock["wall_time_s"])
     else:
-        td = time.perf_counter()
+        interrupt.phase("dns")
+        c_dns = Clock()
         c = base.clone(dns_dir / "cell") if not (dns_dir / "cell" / "cell.json").exists() else DEMCell.load(dns_dir / "cell")
         c.triaxial(axial, confining=confining, n_records=max(steps, 50), history=dns_dir / "history.csv")
-        t_dns = time.perf_counter() - td
-        (dns_dir / "done.json").write_text(json.dumps({"wall_time_s": t_dns}))
+        dns_clock = c_dns.totals()
+        dns_clock["wall_time_s"] = dns_clock["wall_s"]
+        (dns_dir / "done.json").write_text(json.dumps(dns_clock))
         dns = read_csv(dns_dir / "history.csv")
+        save_run_clock()
+    t_dns = dns_clock["wall_s"]
     print(f"[dns] done in {t_dns:.1f} s", flush=True)
     crit = critical_friction_from(dns, model_name)
     el = Elasticity.from_bulk_shear(K, G)
 
     def one(mode):
         return mode, run_mode(mode, base, out / mode, model_name, K, G, confining, axial, steps, crit,
-                              cfg_kw, element, resume=resume is not None)
+                              cfg_kw, element, resume=resume is not None, on_commit=save_run_clock)
 
     if workers > 1 and len(modes) > 1:
         with ThreadPoolExecutor(max_workers=workers) as ex:
@@ -199,13 +243,18 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
                "n_particles": params.n_particles, "confining": confining, "steps": steps,
                "elastic": {"K": K, "G": G, "E": el.E, "nu": el.nu},
                "critical_friction": crit if model_name == "drucker_prager" else np.degrees(crit),
-               "prepare_wall_time_s": t_prep,
-               "dns": {"wall_time_s": t_dns, "peak_stress_ratio": float(dns["stress_ratio"].max())}}
+               "time_accounting": TIME_ACCOUNTING,
+               "prepare_wall_time_s": prep["wall_s"], "prepare_cpu_time_s": prep["cpu_s"],
+               "dns": {"wall_time_s": t_dns, "cpu_time_s": dns_clock.get("cpu_s"),
+                       "segments": dns_clock.get("segments", 1),
+                       "peak_stress_ratio": float(dns["stress_ratio"].max())}}
     cmp_cols = {"axial_strain": -dns["eps_zz"], "dns_stress_ratio": dns["stress_ratio"], "dns_eps_v": dns["eps_v"],
                 "dns_beta": dns["beta"]}
-    for mode, (h, wall) in results.items():
+    for mode, (h, cost) in results.items():
         e_sr, e_ev = compare(h, dns)
-        summary[mode] = {"wall_time_s": wall, "max_stress_ratio_error": e_sr,
+        wall = cost["wall_s"]
+        summary[mode] = {"wall_time_s": wall, "cpu_time_s": cost["cpu_s"], "segments": cost["segments"],
+                         "max_stress_ratio_error": e_sr,
                          "max_volumetric_strain_error_relative": e_ev,
                          "cost_relative_to_dns": wall / t_dns if t_dns > 0 else None,
                          "peak_stress_ratio": float(h["stress_ratio"].max())}
@@ -213,10 +262,12 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
         cmp_cols[f"{mode}_stress_ratio"] = np.interp(ea, -h["eps_zz"], h["stress_ratio"], right=np.nan)
         cmp_cols[f"{mode}_eps_v"] = np.interp(ea, -h["eps_zz"], h["eps_v"], right=np.nan)
         cmp_cols[f"{mode}_beta"] = np.interp(ea, -h["eps_zz"], h["beta"], right=np.nan)
-    summary["wall_time_s"] = time.perf_counter() - t0
+    interrupt.phase("comparison")
     write_csv(out / "comparison.csv", cmp_cols, ["DNS and multiscale runs interpolated at the DNS axial strains "
                                                  "(axial_strain = -eps_zz, shortening positive); SI, tension positive"])
     _plots(out, dns, results)
+    tot = run_clock.write(out / "clock.json")
+    summary.update(wall_time_s=tot["wall_s"], cpu_time_s=tot["cpu_s"], segments=tot["segments"])
     write_summary(out / "summary.json", summary)
     return summary
 

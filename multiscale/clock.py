@@ -1,0 +1,68 @@
+"""Cost clocks that add up over the segments of an interrupted and resumed run.
+
+A long run may be interrupted (Ctrl-C, SIGKILL, a reboot) and continued with ``--resume`` any number of
+times; each invocation is a *segment*. A :class:`Clock` measures one phase (or the whole run) in the
+current segment and carries the totals of the earlier segments, read from the phase's last checkpoint:
+
+* ``wall_s``: wall-clock seconds [s], summed over segments;
+* ``cpu_s``: CPU seconds [s] of this Python process and of its finished child processes (LIGGGHTS),
+  user + system, summed over segments (``os.times``: process-wide, so phases that run concurrently in
+  threads each see the others' CPU time too);
+* ``segments``: the number of segments that worked on the phase (1 for an uninterrupted run).
+
+What is counted: the totals are committed with the phase's committed steps, so work done after the last
+commit of an interrupted segment (then done again by the next segment) is counted once, in the segment
+that committed it; set-up that a resume repeats (loading cells, an initial probe) counts in every
+segment that did it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+ZERO = {"wall_s": 0.0, "cpu_s": 0.0, "segments": 0}
+
+
+def cpu_s() -> float:
+    """User + system CPU seconds of this process and of its waited-for children."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+class Clock:
+    """Wall and CPU time since construction, plus the totals of earlier segments (``prior``)."""
+
+    def __init__(self, prior: dict | None = None):
+        self.t0, self.c0 = time.perf_counter(), cpu_s()
+        self.prior = dict(ZERO)
+        if prior:
+            self.resume_from(prior)
+
+    def resume_from(self, prior: dict):
+        """Continue from the totals of the earlier segments (a dict as :meth:`totals` returns)."""
+        self.prior = {k: type(ZERO[k])(prior.get(k, ZERO[k])) for k in ZERO}
+
+    def totals(self) -> dict:
+        return {"wall_s": self.prior["wall_s"] + time.perf_counter() - self.t0,
+                "cpu_s": self.prior["cpu_s"] + cpu_s() - self.c0,
+                "segments": self.prior["segments"] + 1}
+
+    def write(self, path: Path) -> dict:
+        """Write :meth:`totals` to ``path`` (atomically) and return them."""
+        tot = self.totals()
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(tot))
+        os.replace(tmp, path)
+        return tot
+
+    @staticmethod
+    def read(path: Path) -> dict:
+        """Totals written by :meth:`write` (zeros when ``path`` does not exist)."""
+        path = Path(path)
+        if not path.exists():
+            return dict(ZERO)
+        d = json.loads(path.read_text())
+        return {k: type(ZERO[k])(d.get(k, ZERO[k])) for k in ZERO}
