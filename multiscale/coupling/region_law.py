@@ -40,11 +40,17 @@ Cell log: after every update rank 0 appends a row to ``OUT/cells/REGION/cells.cs
 existence, new cells, cells run, cells probed, DEM seconds; summed over ranks) and prints one line
 ``[dem REGION] update k: ...``.
 
-Limitation: ``--resume`` of an FE run with DEM regions is refused (the FE checkpoints do not yet carry
-the cells' committed states); the section 5.2 scenario (``dem_multiscale_triaxial``) does resume.
+Resume: with every FE checkpoint the scenario calls :meth:`DEMRegionLaw.save` (a snapshot of this
+rank's cells' committed states, the law's state and the cell log); ``--resume`` sets ``resuming``
+before :meth:`initial` (which then clears the cell folders of the interrupted run and reads the initial
+parameters from ``OUT/cells/REGION/initial.json`` instead of probing again) and calls :meth:`load`
+with the snapshot of the checkpoint's step. The resumed run reruns the same LIGGGHTS decks from the same
+restart files, so its history is the uninterrupted one.
 """
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +107,7 @@ class DEMRegionLaw:
         self.inner = None
         self.shared = self.gathered = False
         self.cell_log: dict[str, list] = {}
+        self.resuming = False   # set by the FE scenario on --resume, before initial(): see load()
 
     def bind(self, n_cells: int, out: Path, comm):
         """Called by the FE scenario once the region's owned cells and the output folder are known."""
@@ -114,6 +121,7 @@ class DEMRegionLaw:
         comm = self.comm
         root = self.out / "cells" / self.name
         base_dir = root / "base"
+        init_file = root / "initial.json"
         if comm.rank == 0:
             if self.prepared is not None:
                 base = DEMCell.load(self.prepared)
@@ -121,13 +129,24 @@ class DEMRegionLaw:
                 base = DEMCell.load(base_dir)
             else:
                 base = DEMCell.prepare(base_dir, self.params, seed=self.seed)
-            probe_law = DEMCellLaw(self.cfg, [base], [np.arange(1)], 1)
-            fr0, di0 = probe_law.initial_from_probe(self.initial_probe)
-            init = (str(base.workdir), float(fr0[0]), float(di0[0]))
+            if self.resuming and init_file.exists():
+                init = tuple(json.loads(init_file.read_text()))
+            else:
+                probe_law = DEMCellLaw(self.cfg, [base], [np.arange(1)], 1)
+                fr0, di0 = probe_law.initial_from_probe(self.initial_probe)
+                init = (str(base.workdir), float(fr0[0]), float(di0[0]))
+                root.mkdir(parents=True, exist_ok=True)
+                init_file.write_text(json.dumps(init))
         else:
             init = None
         base_path, fr0, di0 = comm.bcast(init, root=0)
         base = DEMCell.load(base_path)
+        if self.resuming:
+            # the interrupted run's cells (possibly advanced past its last checkpoint, or created after
+            # it) go: load() restores the checkpoint's cells into the same folders
+            for d in [root / f"rank{comm.rank}"] + ([root / "shared"] if comm.rank == 0 else []):
+                shutil.rmtree(d, ignore_errors=True)
+            comm.barrier()
         nq = n // self.n_cells if self.n_cells else 1
         if self.mapping == "adaptive":
             # serial: this rank's points; MPI: every point of the region, gathered on rank 0
@@ -222,3 +241,32 @@ class DEMRegionLaw:
     @property
     def log(self):
         return getattr(self.inner, "log", None)
+
+    # -- checkpoint ---------------------------------------------------------------------------------
+    def save(self, folder: Path):
+        """Snapshot of this rank's part of the region into ``folder/REGION/rank<r>/``: the committed
+        states of its cells and the law's state (:meth:`DEMCellLaw.save`), the shared cell's current
+        parameters, and (rank 0) the cell log."""
+        d = Path(folder) / self.name / f"rank{self.comm.rank}"
+        shutil.rmtree(d, ignore_errors=True)
+        d.mkdir(parents=True)
+        if self.inner is not None:
+            self.inner.save(d / "law")
+        np.savez(d / "region.npz", shared_friction=self._shared_params[0], shared_dilatancy=self._shared_params[1])
+        if self.comm.rank == 0:
+            (d / "cell_log.json").write_text(json.dumps(self.cell_log))
+        (d / "done").write_text("")   # the snapshot is complete
+
+    def load(self, folder: Path):
+        """Restore a snapshot of :meth:`save` (after :meth:`initial`, with ``resuming`` set)."""
+        from ..errors import ScenarioError
+        d = Path(folder) / self.name / f"rank{self.comm.rank}"
+        if not (d / "done").exists():
+            raise ScenarioError(f"--resume: the DEM snapshot {d} of region {self.name} is missing or incomplete; "
+                                "the checkpoint cannot be continued (start the run afresh in a new --out)")
+        if self.inner is not None:
+            self.inner.load(d / "law")
+        z = np.load(d / "region.npz")
+        self._shared_params = (z["shared_friction"], z["shared_dilatancy"])
+        if self.comm.rank == 0:
+            self.cell_log = json.loads((d / "cell_log.json").read_text())

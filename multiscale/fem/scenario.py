@@ -17,12 +17,15 @@
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
 
+from .. import interrupt
+from ..clock import Clock
 from ..errors import ScenarioError
 from ..output import HISTORY_HEADER, write_csv, write_summary
 from ..scenario import Table
@@ -236,8 +239,16 @@ def initial_stress(root: Table, qmap, gd: int):
     return info
 
 
-def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
+class StoppedAfter(Exception):
+    """Raised by ``run_scenario(..., stop_after=k)`` once step k is checkpointed (as if killed there)."""
+
+
+def run_scenario(root: Table, out: Path, *, resume=None, stop_after: int | None = None) -> dict:
     """Kind ``fem``: writes history.csv, summary.json and results.xdmf (+ .h5) into ``out``.
+
+    ``resume``: continue from the last checkpoint in ``out`` (a run that wrote none starts afresh).
+    ``stop_after``: raise :class:`StoppedAfter` once step ``stop_after`` is checkpointed (the resume
+    tests' stand-in for a kill).
 
     Under MPI an unexpected exception on one rank aborts the whole job (instead of leaving the other
     ranks waiting in a collective); expected errors (:class:`MultiscaleError`) are raised on every rank.
@@ -246,8 +257,8 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
     try:
         if root.has("sweep"):
             return _sweep(root, Path(out), resume)
-        return _run(root, out, resume)
-    except MultiscaleError:
+        return _run(root, out, resume, stop_after)
+    except (MultiscaleError, StoppedAfter):
         raise
     except Exception:
         if MPI.COMM_WORLD.size > 1:
@@ -294,7 +305,7 @@ def _sweep(root: Table, out: Path, resume) -> dict:
     return summary
 
 
-def _run(root: Table, out: Path, resume) -> dict:
+def _run(root: Table, out: Path, resume, stop_after=None) -> dict:
     from . import compat
     from .newton import LoadStepper, NewtonOptions, StepperOptions
     from .output import XDMFWriter, history_row
@@ -309,9 +320,11 @@ def _run(root: Table, out: Path, resume) -> dict:
 
     mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
     regions, model_names = build_regions(root, mesh, ctags, out)
-    if resume is not None and any(getattr(r.law, "is_dem", False) for r in regions):
-        raise ScenarioError(f"{root.source}: --resume is not supported yet for fem runs with DEM regions "
-                            "(the FE checkpoint does not carry the cells' states); rerun without --resume")
+    dem_laws = [r.law for r in regions if getattr(r.law, "is_dem", False)]
+    if resume is not None:
+        resume = resume if _has_checkpoint(out, comm) else None   # nothing committed yet: start afresh
+    for law in dem_laws:
+        law.resuming = resume is not None
     dirichlet, tractions, body, follow = build_loads(root, mesh, ftags)
     st = root.table("stepping")
     steps = st.integer("steps", lo=1)
@@ -360,9 +373,11 @@ def _run(root: Table, out: Path, resume) -> dict:
     ck_path = out / f"checkpoint_{comm.size}ranks_rank{rank}.npz"
     out.mkdir(parents=True, exist_ok=True) if rank == 0 else None
     comm.barrier()
+    clock = Clock()
     if resume is not None:
-        rows = _load_checkpoint(pb, stepper, ck_path, out)
+        rows = _load_checkpoint(pb, stepper, ck_path, out, dem_laws, clock)
         log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step})")
+    interrupt.committed("fem", stepper.step)
     writer = XDMFWriter(pb, out / "results.xdmf", angles_in_degrees=(mname == "matsuoka_nakai")) if xdmf else None
     if not rows:
         rows.append(history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq))
@@ -374,12 +389,14 @@ def _run(root: Table, out: Path, resume) -> dict:
         if writer is not None and step % every == 0:
             writer.write(t)
         if step % every == 0 or t >= 1.0 - 1e-12:
-            _save_checkpoint(pb, stepper, ck_path, out, rows)
+            _save_checkpoint(pb, stepper, ck_path, out, rows, dem_laws, clock)
+            interrupt.committed("fem", step)
+            if stop_after is not None and step >= stop_after:
+                raise StoppedAfter(step)
         if verbose or step % max(1, steps // 10) == 0:
             log(f"fem: step {step} t = {t:.4f} newton {res.iterations} |R| {res.residuals[-1]:.2e}")
 
     stepper.on_step = on_step
-    t0 = time.perf_counter()
     try:
         targets = [(i + 1) / steps for i in range(steps) if (i + 1) / steps > pb.t + 1e-12]
         for tt in targets:
@@ -387,7 +404,7 @@ def _run(root: Table, out: Path, resume) -> dict:
     finally:
         if writer is not None:
             writer.close()
-    wall = time.perf_counter() - t0
+    cost = clock.totals()
     cols = {k: [r[k] for r in rows] for k in rows[0]}
     npts = pb.qmap.global_counts()["points"]
     if rank == 0:
@@ -401,7 +418,11 @@ def _run(root: Table, out: Path, resume) -> dict:
         "steps": stepper.step, "cutbacks": stepper.cutbacks, "newton_iterations": stepper.iterations,
         "final_t": pb.t, "final_stress_ratio": cols["stress_ratio"][-1],
         "peak_stress_ratio": float(np.max(cols["stress_ratio"])), "final_eps_v": cols["eps_v"][-1],
-        "initial_stress": init, "linear_solver": linear, "wall_time_s": wall,
+        "initial_stress": init, "linear_solver": linear, "wall_time_s": cost["wall_s"],
+        "cpu_time_s": cost["cpu_s"], "segments": cost["segments"],
+        "time_accounting": ("wall/cpu time of the load stepping (rank 0; cpu incl. its LIGGGHTS children), "
+                            "summed over the segments of an interrupted and resumed run (segments = 1: "
+                            "uninterrupted) up to the last checkpoint of each"),
         "dolfinx": ".".join(map(str, compat.VERSION)),
     }
     if rank == 0:
@@ -410,16 +431,40 @@ def _run(root: Table, out: Path, resume) -> dict:
     return summary
 
 
-def _save_checkpoint(pb, stepper, path, out, rows):
+def _has_checkpoint(out: Path, comm) -> bool:
+    """Whether ``out`` holds an FE checkpoint (of any rank count): a ``--resume`` of a run that wrote
+    none (interrupted before its first checkpoint) simply starts it."""
+    found = any(Path(out).glob("checkpoint_*ranks_rank*.npz")) if comm.rank == 0 else None
+    return bool(comm.bcast(found, root=0))
+
+
+DEM_CHECKPOINTS = "checkpoint_dem"   # OUT/checkpoint_dem/step_NNNNN/REGION/rank<r>/: DEM snapshots
+
+
+def _save_checkpoint(pb, stepper, path, out, rows, dem_laws=(), clock=None):
+    """FE checkpoint of this rank (``u``, point state, stepper counters, cost clock). With DEM regions the
+    cells' snapshot of this step is written first, into its own folder, so the checkpoint names a
+    complete snapshot; the two newest snapshots are kept."""
+    name = f"step_{stepper.step:05d}"
+    if dem_laws:
+        for law in dem_laws:
+            law.save(out / DEM_CHECKPOINTS / name)
     ck = pb.checkpoint()
+    tot = clock.totals() if clock is not None else {}
     np.savez(path.with_suffix(".tmp.npz"), u=ck["u"], t=ck["t"], step=stepper.step, dt=stepper.dt,
-             cutbacks=stepper.cutbacks, iterations=stepper.iterations, **{f"q_{k}": v for k, v in ck["q"].items()})
+             cutbacks=stepper.cutbacks, iterations=stepper.iterations, easy=stepper._easy,
+             increment_cutbacks=stepper.increment_cutbacks,
+             **{f"clock_{k}": v for k, v in tot.items()},
+             **{f"q_{k}": v for k, v in ck["q"].items()})
     Path(path.with_suffix(".tmp.npz")).replace(path)
     if pb.comm.rank == 0:
         (out / "checkpoint_history.json").write_text(json.dumps(rows))
+        if dem_laws:
+            for old in sorted((out / DEM_CHECKPOINTS).glob("step_*"))[:-2]:
+                shutil.rmtree(old, ignore_errors=True)
 
 
-def _load_checkpoint(pb, stepper, path, out):
+def _load_checkpoint(pb, stepper, path, out, dem_laws=(), clock=None):
     if not path.exists():
         raise ScenarioError(f"--resume {out}: no checkpoint for {pb.comm.size} MPI ranks ({path.name}); "
                             "resume with the number of ranks of the interrupted run")
@@ -430,5 +475,11 @@ def _load_checkpoint(pb, stepper, path, out):
     pb.restore({"u": d["u"], "t": float(d["t"]), "q": q})
     stepper.step, stepper.dt = int(d["step"]), float(d["dt"])
     stepper.cutbacks, stepper.iterations = int(d["cutbacks"]), int(d["iterations"])
+    if "easy" in d.files:
+        stepper._easy, stepper.increment_cutbacks = int(d["easy"]), int(d["increment_cutbacks"])
+    if clock is not None and "clock_wall_s" in d.files:
+        clock.resume_from({k: float(d[f"clock_{k}"]) for k in ("wall_s", "cpu_s", "segments")})
+    for law in dem_laws:
+        law.load(out / DEM_CHECKPOINTS / f"step_{stepper.step:05d}")
     rows = pb.comm.bcast(json.loads((out / "checkpoint_history.json").read_text()) if pb.comm.rank == 0 else None)
     return [r for r in rows if r["step"] <= stepper.step]
