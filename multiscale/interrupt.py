@@ -21,7 +21,7 @@ import threading
 _children: set = set()          # live child processes (subprocess.Popen)
 _stopping = threading.Event()
 #: the run being made (``scenario``, ``out``) and the last committed step (``phase``, ``step``, ``steps``)
-record: dict = {"scenario": None, "out": None, "phase": None, "step": None, "steps": None}
+record: dict = {"scenario": None, "out": None, "phase": None, "step": None, "steps": None, "resumable": True}
 
 
 class Interrupted(KeyboardInterrupt):
@@ -69,7 +69,7 @@ def kill_child(proc) -> None:
 def reset() -> None:
     """Clear the stopping flag and the record (for a new run in the same process, e.g. tests)."""
     _stopping.clear()
-    record.update(scenario=None, out=None, phase=None, step=None, steps=None)
+    record.update(scenario=None, out=None, phase=None, step=None, steps=None, resumable=True)
 
 
 # -- SIGINT -------------------------------------------------------------------------------------------
@@ -88,6 +88,11 @@ def install() -> None:
 def started(scenario, out) -> None:
     """The command line's run: scenario file and output folder (for the resume hint)."""
     record.update(scenario=str(scenario), out=str(out))
+
+
+def rerun_only() -> None:
+    """The running kind has no ``--resume``: the hint says to rerun instead."""
+    record["resumable"] = False
 
 
 def phase(name: str, steps: int | None = None) -> None:
@@ -113,4 +118,6 @@ def message() -> str:
         where = "interrupted"
     if r["scenario"] is None:
         return f"multiscale: {where}"
+    if not r["resumable"]:
+        return f"multiscale: {where}; this kind does not resume, rerun with: multiscale run {r['scenario']} --out {r['out']}"
     return f"multiscale: {where}; continue with: multiscale run {r['scenario']} --resume {r['out']}"

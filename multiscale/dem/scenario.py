@@ -15,7 +15,9 @@ Writes ``history.csv`` (the material-point columns plus DEM columns), ``summary.
 ``stress_ratio.png``, ``volumetric_strain.png`` and keeps the cell working directory in ``cell/``.
 Sign conventions as in :mod:`multiscale.output` (tension positive, p compression positive).
 ``resume``: a previous output directory whose prepared ``cell/`` is reused (cloned) instead of
-preparing a new packing.
+preparing a new packing (an interrupted preparation is redone; the DNS, one LIGGGHTS run, reruns).
+``wall_time_prepare`` is the preparation's wall time whichever run made it (``prepare_clock.json``
+beside ``cell/``, :mod:`multiscale.clock`), ``wall_time_triaxial`` the DNS's (always one whole run).
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..clock import Clock
 from ..output import pyplot, write_summary
 from ..scenario import Table
 from .cell import DEMCell
@@ -43,6 +46,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    prep_clock = Clock()
     src = Path(resume) / "cell" if resume is not None else None
     if src is not None and (src / "cell.json").exists():
         cell = DEMCell.load(src)
@@ -56,6 +60,12 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
         cell = DEMCell.prepare(out / "cell", params, seed=seed)
         prepared = "prepared"
     t_prep = time.perf_counter() - t0
+    if prepared == "prepared":
+        prep = prep_clock.write(out / "prepare_clock.json")
+    else:   # the preparation of an earlier segment (an older folder without the file: the loading time)
+        prep = Clock.read((src.parent if prepared == "resumed" else out) / "prepare_clock.json")
+        if not prep["segments"]:
+            prep = {"wall_s": t_prep}
     st = cell.state
     h = cell.triaxial(axial, confining=confining, n_records=n_records, history=out / "history.csv")
     t_tri = time.perf_counter() - t0 - t_prep
@@ -78,7 +88,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
         "residual_mu": float(np.mean(h["mu"][tail])),
         "residual_phi_deg": float(np.degrees(np.arcsin(3 * np.mean(h["mu"][tail]) / (6 + np.mean(h["mu"][tail]))))),
         "eps_v_final": float(h["eps_v"][-1]), "max_beta": float(np.nanmax(h["beta"])),
-        "wall_time_prepare": t_prep, "wall_time_triaxial": t_tri,
+        "wall_time_prepare": prep["wall_s"], "wall_time_triaxial": t_tri,
     }
     plt = pyplot()
     for name, y, lab in (("stress_ratio", h["mu"], r"$\eta = q/p$"),

@@ -126,6 +126,8 @@ def _laws(inside, outside, crit, measure, clock, factor_in=1.0):
 
 
 def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
+    from .. import interrupt
+    interrupt.rerun_only()      # the Ctrl-C hint: rerun, not --resume
     if resume is not None:
         raise ScenarioError("kind shear_band: --resume is not supported (the runs take seconds; rerun)")
     if MPI.COMM_WORLD.size > 1:
