@@ -451,12 +451,15 @@ def _save_checkpoint(pb, stepper, path, out, rows, dem_laws=(), clock=None):
             law.save(out / DEM_CHECKPOINTS / name)
     ck = pb.checkpoint()
     tot = clock.totals() if clock is not None else {}
-    np.savez(path.with_suffix(".tmp.npz"), u=ck["u"], t=ck["t"], step=stepper.step, dt=stepper.dt,
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, u=ck["u"], t=ck["t"], step=stepper.step, dt=stepper.dt,
              cutbacks=stepper.cutbacks, iterations=stepper.iterations, easy=stepper._easy,
              increment_cutbacks=stepper.increment_cutbacks,
              **{f"clock_{k}": v for k, v in tot.items()},
              **{f"q_{k}": v for k, v in ck["q"].items()})
-    Path(path.with_suffix(".tmp.npz")).replace(path)
+    if path.exists():   # the previous checkpoint stays, for a rank killed before the others wrote theirs
+        path.replace(_previous(path))
+    tmp.replace(path)
     if pb.comm.rank == 0:
         (out / "checkpoint_history.json").write_text(json.dumps(rows))
         if dem_laws:
@@ -464,11 +467,21 @@ def _save_checkpoint(pb, stepper, path, out, rows, dem_laws=(), clock=None):
                 shutil.rmtree(old, ignore_errors=True)
 
 
+def _previous(path: Path) -> Path:
+    return path.with_name(path.stem + "_previous.npz")
+
+
 def _load_checkpoint(pb, stepper, path, out, dem_laws=(), clock=None):
-    if not path.exists():
+    files = {int(np.load(p)["step"]): p for p in (_previous(path), path) if p.exists()}
+    if not pb.comm.allreduce(int(bool(files)), op=MPI.MIN):
         raise ScenarioError(f"--resume {out}: no checkpoint for {pb.comm.size} MPI ranks ({path.name}); "
                             "resume with the number of ranks of the interrupted run")
-    d = np.load(path)
+    # the newest step every rank has (a run killed between two ranks' checkpoints: the previous one)
+    common = set.intersection(*pb.comm.allgather(set(files)))
+    if not common:
+        raise ScenarioError(f"--resume {out}: the ranks' checkpoints are of different steps "
+                            f"({sorted(files)} on rank {pb.comm.rank}); start afresh in a new --out")
+    d = np.load(files[max(common)])
     q = {k[2:]: d[k] for k in d.files if k.startswith("q_")}
     if d["u"].shape != pb.u.x.array.shape or q["stress"].shape != pb.qmap.committed["stress"].shape:
         raise ScenarioError(f"--resume {out}: the checkpoint does not match this mesh")
