@@ -7,6 +7,7 @@ incomplete file fails before any work with a message that names the bad key, e.g
 """
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from pathlib import Path
@@ -15,6 +16,12 @@ from typing import Any, Callable
 
 from .errors import ScenarioError
 
+
+#: Upper bound of every ``steps`` key (load steps, history rows). The cheapest step there is, one
+#: material point, costs 0.7 ms (Drucker-Prager) to 6 ms (Matsuoka-Nakai) here and adds a 240-300 byte
+#: row to history.csv; a million steps is already 10 min to 2 h and a 300 MB history, and an FE or DEM
+#: step costs far more. Larger counts are typos (or need a smaller path).
+MAX_STEPS = 1_000_000
 
 _TYPE_NAMES = {float: "a number", int: "an integer", str: "a string", bool: "true or false",
                list: "a list", dict: "a table"}
@@ -42,6 +49,13 @@ class Table:
     def error(self, key: str, msg: str) -> ScenarioError:
         return ScenarioError(f"{self.where(key)}: {msg}")
 
+    @staticmethod
+    def _close(key: str, candidates) -> str | None:
+        """The candidate nearest to ``key`` (case-insensitive, difflib ratio >= 0.75), or None."""
+        cands = {str(c).lower(): c for c in candidates if c != key}
+        hit = difflib.get_close_matches(str(key).lower(), list(cands), n=1, cutoff=0.75)
+        return cands[hit[0]] if hit else None
+
     # -- access --------------------------------------------------------------------------------
     def has(self, key: str) -> bool:
         return key in self.data
@@ -50,7 +64,9 @@ class Table:
         self._seen.add(key)
         if key not in self.data:
             if default is ...:
-                raise self.error(key, "missing (required)")
+                near = self._close(key, set(self.data) - self._seen)
+                hint = f"; the file has {near!r}: a misspelling of {key!r}?" if near is not None else ""
+                raise self.error(key, "missing (required)" + hint)
             return default
         v = self.data[key]
         if kind is not None:
@@ -90,6 +106,14 @@ class Table:
         if hi is not None and v > hi:
             raise self.error(key, f"must be <= {hi}, got {v!r}")
         return int(v)
+
+    def steps(self, key: str = "steps", default: Any = ...) -> int:
+        """A step count in 1..:data:`MAX_STEPS` (load steps or history rows)."""
+        v = self.integer(key, default, lo=1)
+        if v is not None and v > MAX_STEPS:
+            raise self.error(key, f"must be <= {MAX_STEPS} (a million steps already takes 10 min to 2 h "
+                                  f"and writes a 300 MB history for one material point), got {v}")
+        return v
 
     def string(self, key: str, default: Any = ..., *, choices=None) -> str:
         v = self.raw(key, default, str)
@@ -135,7 +159,13 @@ class Table:
         """Raise for keys that no reader asked for (typos)."""
         extra = sorted(set(self.data) - self._seen)
         if extra:
-            raise self.error(extra[0], "unknown key" + (f" (also: {', '.join(extra[1:])})" if extra[1:] else ""))
+            def named(k):
+                near = self._close(k, self._seen)
+                return f"{k!r} (did you mean {near!r}?)" if near is not None else repr(k)
+            also = f" (also: {', '.join(named(k) for k in extra[1:])})" if extra[1:] else ""
+            near = self._close(extra[0], self._seen)
+            hint = f"; did you mean {near!r}?" if near is not None else ""
+            raise self.error(extra[0], "unknown key" + hint + also)
 
 
 def load(path: str | Path) -> Table:
@@ -148,6 +178,11 @@ def load(path: str | Path) -> Table:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not a text file (byte {e.start} is not UTF-8); a scenario is a TOML "
+                            "text file, see demos/") from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read the scenario file: {e.strerror or e}") from None
     root = Table(data, "", str(path))
     from .runners import KINDS
     root.string("kind", choices=sorted(KINDS))

@@ -158,9 +158,14 @@ def load_calibration(path: str | Path) -> dict:
     if not path.is_file():
         raise ParameterError(f"{path}: calibration file not found (write one with multiscale lab-calibrate)")
     try:
-        rec = json.loads(path.read_text())
+        rec = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
         raise ParameterError(f"{path}: not valid JSON: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ParameterError(f"{path}: not a text file (byte {e.start} is not UTF-8); give the calibration "
+                             "JSON written by multiscale lab-calibrate") from None
+    if not isinstance(rec, dict):
+        raise ParameterError(f"{path}: not a calibration record (a JSON object written by lab-calibrate)")
     for k in ("E", "nu", "phi_cv_deg", "eta_cv"):
         if not isinstance(rec.get(k), (int, float)) or not math.isfinite(rec[k]):
             raise ParameterError(f"{path}: key {k!r} missing or not a number")

@@ -126,12 +126,18 @@ def read_test(path: str | Path, confining: float) -> LabTest:
     if not path.is_file():
         _fail(path, "test file not found")
     comments, rows = [], []
-    with open(path, newline="") as f:
-        for line in f:
-            if line.startswith("#"):
-                comments.append(line[1:].strip())
-            elif line.strip():
-                rows.append(line)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("#"):
+                    comments.append(line[1:].strip())
+                elif line.strip():
+                    rows.append(line)
+    except UnicodeDecodeError as e:
+        _fail(path, f"not a text file (byte {e.start} is not UTF-8); a test file is a CSV with the columns "
+                    f"{', '.join(COLUMNS)}")
+    except OSError as e:
+        _fail(path, f"cannot read the test file: {e.strerror or e}")
     if not rows:
         _fail(path, "no header row")
     table = list(csv.reader(rows))
@@ -143,6 +149,9 @@ def read_test(path: str | Path, confining: float) -> LabTest:
     idx = [header.index(c) for c in COLUMNS]
     data = []
     for i, r in enumerate(table[1:], start=2):
+        if len(r) > len(header):
+            _fail(path, f"data row {i} has {len(r)} values but the header has {len(header)} columns "
+                        f"({', '.join(header)}): {','.join(r)!r}")
         try:
             vals = [float(r[j]) for j in idx]
         except (ValueError, IndexError):
