@@ -134,10 +134,11 @@ class MaterialPoint:
 
 
 def drive(model, law, path: str, confining: float, axial_strain: float, steps: int, b: float | None = None,
-          tol: float = 1e-12, maxit: int = 30):
+          tol: float = 1e-12, maxit: int = 30, progress=None):
     """Run a homogeneous path from the isotropic state ``-confining`` to ``eps_zz = axial_strain``.
 
-    ``model``: a :class:`PlasticityModel`; ``law``: a parameter law (:mod:`multiscale.parameters`).
+    ``model``: a :class:`PlasticityModel`; ``law``: a parameter law (:mod:`multiscale.parameters`);
+    ``progress``: an optional :class:`multiscale.progress.ProgressLine` told of every step.
     Returns a dict of numpy columns (the history.csv columns, plus ``gamma_p`` and ``newton_iterations``).
     """
     mp = MaterialPoint(model, path, confining, axial_strain, steps, b, tol, maxit)
@@ -160,6 +161,10 @@ def drive(model, law, path: str, confining: float, axial_strain: float, steps: i
         fr, di = law.update(mp.eps, mp.sig, mp.gamma_p, fr, di)
         fr, di = np.asarray(fr, float).reshape(1), np.asarray(di, float).reshape(1)
         record(k, mp.iterations)
+        if progress is not None:
+            progress.step(k, f"eps_zz {mp.eps[0, ZZ]:+.4e} stress_ratio {inv.stress_ratio(mp.sig)[0]:.4f}")
+    if progress is not None:
+        progress.close()
     return history_columns(rows, mp.model_name)
 
 
@@ -220,7 +225,13 @@ def build_law(mat: Table, name: str, base: Path):
         f = tab.path_value("file", base, None)
         if f is not None:
             from .output import read_csv
-            cols = read_csv(f)
+            try:
+                cols = read_csv(f)
+            except UnicodeDecodeError as e:
+                raise tab.error("file", f"{f} is not a text file (byte {e.start} is not UTF-8); give a CSV "
+                                        "with the columns x, dilatancy (and friction)") from None
+            except (ValueError, IndexError, OSError) as e:
+                raise tab.error("file", f"cannot read {f} as a CSV: {e}") from None
             for key in ("x", "dilatancy"):
                 if key not in cols:
                     raise tab.error("file", f"{f} has no column {key!r} (columns: {', '.join(cols)})")
@@ -264,7 +275,7 @@ def read_loading(load: Table):
     path = load.string("path", choices=PATHS)
     confining = load.number("confining", positive=True)
     axial = load.number("axial_strain")
-    steps = load.integer("steps", lo=1)
+    steps = load.steps("steps")
     b = load.number("b", None, lo=0.0, hi=1.0)
     if path == "true_triaxial" and b is None:
         raise load.error("b", "missing (required for path = 'true_triaxial')")
@@ -275,8 +286,10 @@ def read_loading(load: Table):
     return path, confining, axial, steps, b
 
 
-def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
-    """Kind ``material_point``: writes history.csv, summary.json and stress_strain.png to ``out``."""
+def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> dict | None:
+    """Kind ``material_point``: writes history.csv, summary.json and stress_strain.png to ``out``.
+    ``check_only``: read and validate the scenario, then return None (nothing run or written)."""
+    from .progress import ProgressLine
     base = Path(root.source).parent
     mat = root.table("material")
     load = root.table("loading")
@@ -285,8 +298,10 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
     load.finish()
     root.raw("title", None)
     root.finish()
+    if check_only:
+        return None
     t0 = time.perf_counter()
-    h = drive(model, law, path, confining, axial, steps, b)
+    h = drive(model, law, path, confining, axial, steps, b, progress=ProgressLine(steps, "material_point"))
     wall = time.perf_counter() - t0
     out = Path(out)
     write_csv(out / "history.csv", h, HISTORY_HEADER + [f"material-point {path}, model {name}"])

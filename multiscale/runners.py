@@ -1,8 +1,10 @@
 """Which module runs which scenario ``kind``.
 
 Each entry is ``"module:function"``; the function has the signature
-``run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict`` and returns the summary
-it also wrote to ``out/summary.json``. Imports are lazy, so a kind that needs dolfinx or LIGGGHTS costs
+``run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_only: bool = False) -> dict``
+and returns the summary it also wrote to ``out/summary.json``; with ``check_only`` it reads and validates
+the scenario (every key, and the files it names), then returns None having run and written nothing
+(``multiscale check``). Imports are lazy, so a kind that needs dolfinx or LIGGGHTS costs
 nothing to the others.
 """
 from __future__ import annotations

@@ -121,7 +121,8 @@ def compare(h, dns, limit=ERROR_LIMIT):
             float(np.max(np.abs(h["eps_v"][m] - ev)) / np.max(np.abs(dns["eps_v"][dm]))))
 
 
-def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
+def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_only=False) -> dict | None:
+    """``check_only``: read and validate the scenario, then return None (no LIGGGHTS run, nothing written)."""
     from ..dem.cell import DEMCell
     from ..dem.params import DEMParams
     out = Path(out)
@@ -130,7 +131,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
     test = root.table("test", {})
     confining = test.number("confining", params.confining, positive=True)
     axial = test.number("axial_strain", 0.1, positive=True, hi=0.5)
-    steps = test.integer("steps", 50, lo=1)
+    steps = test.steps("steps", 50)
     test.finish()
     cont = root.table("continuum", {})
     model_name = cont.string("model", "drucker_prager", choices=sorted(MODELS))
@@ -152,6 +153,8 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
     cp.finish()
     root.raw("title", None)
     root.finish()
+    if check_only:
+        return None
 
     t0 = time.perf_counter()
     if resume is None and any((out / d).exists() for d in ("prepared", "dns", *modes)):

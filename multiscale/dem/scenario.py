@@ -25,21 +25,25 @@ from pathlib import Path
 import numpy as np
 
 from ..output import pyplot, write_summary
-from ..scenario import Table
+from ..scenario import MAX_STEPS, Table
 from .cell import DEMCell
 from .params import DEMParams
 
 
-def run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict:
+def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_only=False) -> dict | None:
+    """``check_only``: read and validate the scenario, then return None (no LIGGGHTS run, nothing written)."""
     out = Path(out)
     seed = root.integer("seed", 0, lo=0)
     params = DEMParams.from_table(root.table("cell", {}))
     tri = root.table("triaxial", {})
     axial = tri.number("axial_strain", 0.1, positive=True, hi=0.5)
     confining = tri.number("confining", params.confining, positive=True)
-    n_records = tri.integer("n_records", 100, lo=2)
+    n_records = tri.integer("n_records", 100, lo=2, hi=MAX_STEPS)
     tri.finish()
+    root.raw("title", None)
     root.finish()
+    if check_only:
+        return None
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -236,8 +236,10 @@ def initial_stress(root: Table, qmap, gd: int):
     return info
 
 
-def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
+def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> dict | None:
     """Kind ``fem``: writes history.csv, summary.json and results.xdmf (+ .h5) into ``out``.
+    ``check_only``: read and validate the scenario (the mesh and the problem are built, forms compiled),
+    then return None: no step solved, nothing written.
 
     Under MPI an unexpected exception on one rank aborts the whole job (instead of leaving the other
     ranks waiting in a collective); expected errors (:class:`MultiscaleError`) are raised on every rank.
@@ -245,8 +247,8 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
     from ..errors import MultiscaleError
     try:
         if root.has("sweep"):
-            return _sweep(root, Path(out), resume)
-        return _run(root, out, resume)
+            return _sweep(root, Path(out), resume, check_only)
+        return _run(root, out, resume, check_only)
     except MultiscaleError:
         raise
     except Exception:
@@ -259,7 +261,7 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
         raise
 
 
-def _sweep(root: Table, out: Path, resume) -> dict:
+def _sweep(root: Table, out: Path, resume, check_only=False) -> dict | None:
     """``[sweep] b = [...]``: one run per value of the follower-face b (true triaxial), in ``out/b_<b>``,
     then deviatoric- and meridian-plane plots of all paths."""
     import copy
@@ -281,7 +283,9 @@ def _sweep(root: Table, out: Path, resume) -> dict:
         sub = Table(data, "", root.source)
         sub.string("kind")
         name = f"b_{b:g}"
-        subs[name] = _run(sub, out / name, None if resume is None else out / name)
+        subs[name] = _run(sub, out / name, None if resume is None else out / name, check_only)
+    if check_only:
+        return None
     rank = MPI.COMM_WORLD.rank
     summary = {"kind": "fem", "sweep_b": bs, "runs": subs,
                "peak_stress_ratio": {n: s["peak_stress_ratio"] for n, s in subs.items()}}
@@ -294,7 +298,7 @@ def _sweep(root: Table, out: Path, resume) -> dict:
     return summary
 
 
-def _run(root: Table, out: Path, resume) -> dict:
+def _run(root: Table, out: Path, resume, check_only=False) -> dict | None:
     from . import compat
     from .newton import LoadStepper, NewtonOptions, StepperOptions
     from .output import XDMFWriter, history_row
@@ -314,7 +318,7 @@ def _run(root: Table, out: Path, resume) -> dict:
                             "(the FE checkpoint does not carry the cells' states); rerun without --resume")
     dirichlet, tractions, body, follow = build_loads(root, mesh, ftags)
     st = root.table("stepping")
-    steps = st.integer("steps", lo=1)
+    steps = st.steps("steps")
     nopt = NewtonOptions(rtol=st.number("rtol", 1e-10, positive=True),
                          max_iterations=st.integer("max_iterations", 20, lo=1))
     sopt = StepperOptions(dt=1.0 / steps, dt_min=st.number("min_step", 1e-4 / steps, positive=True),
@@ -344,6 +348,8 @@ def _run(root: Table, out: Path, resume) -> dict:
         raise ScenarioError(f"{root.source}: {e}") from None
     init = initial_stress(root, pb.qmap, compat.gdim(mesh))
     root.finish()
+    if check_only:
+        return None
 
     kinds = set(model_names.values())
     mname = kinds.pop() if len(kinds) == 1 else "mixed"

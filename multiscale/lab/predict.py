@@ -65,12 +65,13 @@ def rms(a):
 
 
 def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float | None = None,
-            steps: int | None = None, homogeneous_limit: float | None = None):
+            steps: int | None = None, homogeneous_limit: float | None = None, progress: str | None = None):
     """Run the prediction; returns (history dict, comparison dict, summary dict).
 
     ``critical_friction`` overrides the calibrated one (eta_cv, or phi_cv in **degrees** for MN).
     ``homogeneous_limit``: axial strain beyond which the specimen is known not to deform homogeneously;
     errors are reported over all points and, separately, over the points up to this limit.
+    ``progress``: a label under which the load steps print progress lines (None: quiet).
     """
     from ..material_point import drive
     if model not in MODELS:
@@ -91,7 +92,11 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
     nsteps = int(steps) if steps else max(50, int(math.ceil(abs(final) / STEP)))
     t0 = time.perf_counter()
     try:
-        h = drive(mat, law, test.path_kind, test.confining, final, nsteps)
+        pl = None
+        if progress:
+            from ..progress import ProgressLine
+            pl = ProgressLine(nsteps, progress)
+        h = drive(mat, law, test.path_kind, test.confining, final, nsteps, progress=pl)
     except ConvergenceError as e:
         raise ConvergenceError(f"{test.path}: {model} prediction did not converge: {e}") from None
     wall = time.perf_counter() - t0
@@ -190,7 +195,7 @@ def predict_file(test, confining, calibration_json, model, out_dir, *, critical_
     calib = load_calibration(calibration_json)
     t = read_test(test, confining)
     h, comp, s = predict(t, calib, model, critical_friction=critical_friction, steps=steps,
-                         homogeneous_limit=homogeneous_limit)
+                         homogeneous_limit=homogeneous_limit, progress=f"lab-predict {model}")
     s["calibration"] = str(calibration_json)
     s["wall_time_s"] = time.perf_counter() - t0
     return write_prediction(Path(out_dir), h, comp, s, model)

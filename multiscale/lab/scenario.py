@@ -39,7 +39,7 @@ import numpy as np
 from ..constitutive import invariants as inv
 from ..errors import ScenarioError
 from ..output import pyplot, write_summary
-from ..scenario import Table
+from ..scenario import MAX_STEPS, Table
 from . import calibrate as cal
 from . import predict as pr
 from .data import LabDataError, read_test
@@ -61,7 +61,8 @@ def _read(root: Table):
     }
     c.finish()
     p = root.table("prediction", {})
-    step = p.number("step", pr.STEP, positive=True, hi=0.01)
+    # at least 1e-6: a test to 100 % axial strain is then MAX_STEPS (1e6) load steps
+    step = p.number("step", pr.STEP, lo=1.0 / MAX_STEPS, hi=0.01)
     p.finish()
     raw = root.raw("tests", kind=list)
     if not raw:
@@ -88,18 +89,28 @@ def _folder(label: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in label)
 
 
-def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
+def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> dict | None:
     """Kind ``lab_prediction`` (see module doc). ``resume`` is accepted and simply re-runs: the whole
-    scenario takes seconds."""
+    scenario takes seconds. ``check_only``: read and validate the scenario and every test file, then
+    return None (nothing calibrated, run or written)."""
+    from ..progress import ProgressLine
     calib_cfg, step, tests = _read(root)
+    if check_only:
+        try:
+            read_test(calib_cfg["test"], calib_cfg["confining"])
+            for t in tests:
+                read_test(t["file"], t["confining"])
+        except LabDataError as e:
+            raise ScenarioError(f"{root.source}: {e}") from None
+        return None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     settings = {k: calib_cfg[k] for k in ("q_fraction", "cv_fraction", "smooth", "min_plastic", "limit")}
     try:
+        loaded = [(t, read_test(t["file"], t["confining"])) for t in tests]     # every file read first
         calib = cal.calibrate_file(calib_cfg["test"], calib_cfg["confining"], out / "calibration.json",
                                    **settings)
-        loaded = [(t, read_test(t["file"], t["confining"])) for t in tests]
     except LabDataError as e:
         raise ScenarioError(f"{root.source}: {e}") from None
     E, nu = calib["E"], calib["nu"]
@@ -107,6 +118,7 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
 
     results = {}
     curves = {}
+    progress = ProgressLine(4 * len(loaded), "lab_prediction", min_interval=0.0, unit="prediction")
     for cfg, test in loaded:
         lab = cfg["label"]
         hl = cfg["homogeneous_limit"]
@@ -124,6 +136,7 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
             s = pr.write_prediction(folder / key, h, comp, s, key)
             runs[key] = s
             curves[(lab, key)] = comp
+            progress.step(len(curves), f"{lab}: {key}, rms stress ratio error {s['rms_stress_ratio_error']:.3f}")
         meridian = "extension" if test.is_extension else "compression"
         results[lab] = {
             "file": str(cfg["file"]), "path": test.path_kind, "confining_Pa": test.confining,
@@ -182,6 +195,7 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
                 for lab in ext_labels},
         }
 
+    progress.close()
     png = out / "lab_prediction.png"
     plot_combined(png, loaded, results, curves, calib)
     wall = time.perf_counter() - t0

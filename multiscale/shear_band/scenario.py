@@ -76,7 +76,7 @@ def _read(root: Table):
         raise ld.error("sigma_axial", f"consolidation stresses must be compressive (negative), got {sa}, {sl}")
     load = Loading(sigma_axial=sa, sigma_lateral=sl,
                    axial_strain=ld.number("axial_strain", 0.07, positive=True, hi=0.5),
-                   steps=ld.integer("steps", 70, lo=1),
+                   steps=ld.steps("steps", 70),
                    platens=ld.string("platens", "rough", choices=("rough", "smooth")),
                    top_sliding=ld.boolean("top_sliding", True),
                    control=ld.string("control", "displacement", choices=CONTROLS),
@@ -125,7 +125,11 @@ def _laws(inside, outside, crit, measure, clock, factor_in=1.0):
             0: DilatancyTable(outside[0], outside[1], crit, measure, ck)}
 
 
-def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
+def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> dict | None:
+    """``check_only``: read and validate the scenario and its tables, then return None (nothing run)."""
+    if check_only:
+        _read(root)
+        return None
     if resume is not None:
         raise ScenarioError("kind shear_band: --resume is not supported (the runs take seconds; rerun)")
     if MPI.COMM_WORLD.size > 1:
