@@ -1,4 +1,5 @@
-"""Command line: ``multiscale run SCENARIO.toml [--out DIR] [--resume DIR]`` and the lab tools."""
+"""Command line: ``multiscale run SCENARIO.toml [--out DIR] [--resume DIR]``, ``check SCENARIO.toml``,
+``demos``, and the lab tools."""
 from __future__ import annotations
 
 import argparse
@@ -15,27 +16,102 @@ def _rank() -> int:
         return 0
 
 
+def _collective(fn):
+    """Run ``fn`` on MPI rank 0 only; an expected failure there is raised on every rank (same message)."""
+    try:
+        from mpi4py import MPI
+        comm = MPI.COMM_WORLD
+    except Exception:  # mpi4py missing: serial
+        comm = None
+    if comm is None or comm.size == 1:
+        return fn()
+    from .errors import MultiscaleError
+    from .outdir import OutputError
+    value, msg = None, None
+    if comm.rank == 0:
+        try:
+            value = fn()
+        except MultiscaleError as e:
+            msg = str(e)
+    msg = comm.bcast(msg)
+    if msg is not None:
+        raise OutputError(msg)
+    return value
+
+
+def run_folder(args) -> tuple[Path, Path | None]:
+    """The output folder of ``multiscale run`` and the folder resumed (or None), checked: ``--out`` and
+    ``--resume`` must not name different folders, and a resumed folder must exist."""
+    from .outdir import OutputError
+    if args.resume:
+        resume = Path(args.resume)
+        if args.out and Path(args.out).resolve() != resume.resolve():
+            raise OutputError(f"--out {args.out} and --resume {args.resume} name different folders; a resumed "
+                              f"run continues in its own folder: give only --resume {args.resume} (or only "
+                              f"--out {args.out} to start afresh)")
+        if not resume.is_dir():
+            raise OutputError(f"--resume {resume}: no such folder, so there is no run to resume; start the run "
+                              f"with --out {resume} (without --resume)")
+        return resume, resume
+    return (Path(args.out) if args.out else Path("results") / Path(args.scenario).stem), None
+
+
 def cmd_run(args) -> int:
+    from . import outdir
+    from .output import headline
     from .runners import runner
     from .scenario import load
     root = load(args.scenario)
     kind = root.string("kind")
-    out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem
-    if args.resume:
-        out = Path(args.resume)
+    out, resume = run_folder(args)
+    opt = "--resume" if resume else "--out"
+
+    def prepare():
+        outdir.check_out_dir(out, opt)
+        return outdir.claim(out, kind, args.scenario, resume=resume is not None)
+
+    created = _collective(prepare)
     t0 = time.perf_counter()
-    summary = runner(kind)(root, out, resume=Path(args.resume) if args.resume else None)
+    try:
+        summary = runner(kind)(root, out, resume=resume)
+    except BaseException:
+        if _rank() == 0:
+            outdir.release(out, created)
+        raise
     if _rank() == 0:
         print(f"multiscale: {kind} finished in {time.perf_counter() - t0:.1f} s; results in {out}/")
         if isinstance(summary, dict):
-            for k, v in summary.items():
-                if isinstance(v, (int, float, str)):
-                    print(f"  {k}: {v}")
+            print("\n".join(headline(summary)))
+    return 0
+
+
+def cmd_check(args) -> int:
+    from .runners import runner
+    from .scenario import load
+    root = load(args.scenario)
+    kind = root.string("kind")
+    runner(kind)(root, Path("results") / Path(args.scenario).stem, resume=None, check_only=True)
+    if _rank() == 0:
+        print(f"multiscale: {args.scenario}: a valid {kind} scenario (checked only, nothing run or written)")
+    return 0
+
+
+def cmd_demos(args) -> int:
+    from .demos import list_demos
+    demos = list_demos()
+    rows = [(str(d["file"].relative_to(d["file"].parent.parent)), d["run_time"] or "?", d["kind"], d["title"])
+            for d in demos]
+    w = [max(len(r[i]) for r in rows) for i in range(3)]
+    for r in rows:
+        print(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]}")
+    print("run one with: multiscale run demos/NAME.toml [--out DIR]   (times: 2 cores, nothing else running)")
     return 0
 
 
 def cmd_lab_calibrate(args) -> int:
     from .lab.calibrate import calibrate_file
+    from .outdir import check_out_file
+    check_out_file(args.out)
     settings = {} if args.limit is None else {"limit": args.limit}
     calibrate_file(Path(args.test), args.confining, Path(args.out), **settings)
     print(f"multiscale: calibration written to {args.out}")
@@ -44,20 +120,38 @@ def cmd_lab_calibrate(args) -> int:
 
 def cmd_lab_predict(args) -> int:
     from .lab.predict import predict_file
-    s = predict_file(Path(args.test), args.confining, Path(args.calibration), args.model, Path(args.out))
+    from .outdir import check_out_dir, claim, release
+    check_out_dir(args.out)
+    created = claim(args.out, "lab-predict", args.test, resume=True, option="--out")  # refuses another kind
+    try:
+        s = predict_file(Path(args.test), args.confining, Path(args.calibration), args.model, Path(args.out))
+    except BaseException:
+        release(args.out, created)
+        raise
     print(f"multiscale: prediction in {args.out}/: rms_stress_ratio_error = {s['rms_stress_ratio_error']:.4f}, "
           f"rms_volumetric_strain_error = {s['rms_volumetric_strain_error']:.3e}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
     p = argparse.ArgumentParser(prog="multiscale", description=__doc__)
+    p.add_argument("--version", action="version", version=f"multiscale {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="also show the log of the libraries (e.g. the compiler lines of FFCx form compilation)")
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a scenario file (any kind)")
     r.add_argument("scenario")
     r.add_argument("--out", help="output folder (default results/<scenario name>)")
     r.add_argument("--resume", help="resume an interrupted run from its output folder")
     r.set_defaults(func=cmd_run)
+
+    k = sub.add_parser("check", help="read and validate a scenario file only (nothing is run or written)")
+    k.add_argument("scenario")
+    k.set_defaults(func=cmd_check)
+
+    d = sub.add_parser("demos", help="list the shipped demos, with their expected run times")
+    d.set_defaults(func=cmd_demos)
 
     c = sub.add_parser("lab-calibrate", help="calibrate E, nu and the critical-state friction from a test")
     c.add_argument("test", help="test CSV (eps_a_pct, sr, eps_v_pct; compression positive)")
@@ -77,9 +171,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def quiet_logging(verbose: bool):
+    """Library log records below WARNING are dropped unless ``verbose``: FFCx configures the root logger
+    and cffi lowers its level while compiling forms, which printed dozens of ``INFO:root:running
+    build_ext`` lines per FE run. The level is set on the handler, so a logger level changed later by a
+    library does not bring them back."""
+    import logging
+    level = logging.DEBUG if verbose else logging.WARNING
+    root = logging.getLogger()
+    if not root.handlers:
+        logging.basicConfig(format="%(levelname)s:%(name)s:%(message)s")
+    for h in root.handlers:
+        if type(h) is logging.StreamHandler:    # ours or FFCx's basicConfig; not pytest's capture handlers
+            h.setLevel(level)
+
+
 def main(argv=None) -> int:
     from .errors import MultiscaleError
     args = build_parser().parse_args(argv)
+    quiet_logging(args.verbose)
     try:
         return args.func(args)
     except (MultiscaleError, FileNotFoundError) as e:

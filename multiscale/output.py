@@ -98,3 +98,44 @@ def pyplot():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
+
+
+def _figure(v) -> str | None:
+    """A scalar of a summary as shown on the terminal (None: not a headline figure)."""
+    if isinstance(v, bool) or isinstance(v, np.bool_):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):.4g}"
+    return None
+
+
+def headline(summary: Mapping, width: int = 110) -> list[str]:
+    """The figures of a summary.json for the terminal, compactly: top-level numbers (and short strings)
+    one a line as ``key: value``, then one line per nested table with its numbers, as
+    ``independent: max_stress_ratio_error 0.0035, cost_relative_to_dns 2.21, ...``. Numbers with four
+    significant digits; lists, long strings and tables nested deeper are left to summary.json."""
+    lines = []
+    nested = []
+    for k, v in summary.items():
+        if isinstance(v, Mapping):
+            nested.append((k, v))
+            continue
+        f = _figure(v)
+        if f is None and isinstance(v, str) and len(v) <= 40:
+            f = v
+        if f is not None:
+            lines.append(f"  {k}: {f}")
+    for k, v in nested:
+        items = [f"{kk} {f}" for kk, vv in v.items() if (f := _figure(vv)) is not None]
+        line = f"  {k}: "
+        for i, item in enumerate(items):          # wrapped between items, never inside one
+            sep = ", " if i < len(items) - 1 else ""
+            if len(line) + len(item) > width and line.strip() and not line.endswith(": "):
+                lines.append(line.rstrip())
+                line = "      "
+            line += item + sep
+        if items:
+            lines.append(line)
+    return lines
