@@ -243,8 +243,11 @@ class StoppedAfter(Exception):
     """Raised by ``run_scenario(..., stop_after=k)`` once step k is checkpointed (as if killed there)."""
 
 
-def run_scenario(root: Table, out: Path, *, resume=None, stop_after: int | None = None) -> dict:
+def run_scenario(root: Table, out: Path, *, resume=None, check_only=False,
+                 stop_after: int | None = None) -> dict | None:
     """Kind ``fem``: writes history.csv, summary.json and results.xdmf (+ .h5) into ``out``.
+    ``check_only``: read and validate the scenario (the mesh and the problem are built, forms compiled),
+    then return None: no step solved, nothing written.
 
     ``resume``: continue from the last checkpoint in ``out`` (a run that wrote none starts afresh).
     ``stop_after``: raise :class:`StoppedAfter` once step ``stop_after`` is checkpointed (the resume
@@ -256,8 +259,8 @@ def run_scenario(root: Table, out: Path, *, resume=None, stop_after: int | None 
     from ..errors import MultiscaleError
     try:
         if root.has("sweep"):
-            return _sweep(root, Path(out), resume)
-        return _run(root, out, resume, stop_after)
+            return _sweep(root, Path(out), resume, check_only)
+        return _run(root, out, resume, check_only, stop_after)
     except (MultiscaleError, StoppedAfter):
         raise
     except Exception:
@@ -270,7 +273,7 @@ def run_scenario(root: Table, out: Path, *, resume=None, stop_after: int | None 
         raise
 
 
-def _sweep(root: Table, out: Path, resume) -> dict:
+def _sweep(root: Table, out: Path, resume, check_only=False) -> dict | None:
     """``[sweep] b = [...]``: one run per value of the follower-face b (true triaxial), in ``out/b_<b>``,
     then deviatoric- and meridian-plane plots of all paths."""
     import copy
@@ -292,7 +295,9 @@ def _sweep(root: Table, out: Path, resume) -> dict:
         sub = Table(data, "", root.source)
         sub.string("kind")
         name = f"b_{b:g}"
-        subs[name] = _run(sub, out / name, None if resume is None else out / name)
+        subs[name] = _run(sub, out / name, None if resume is None else out / name, check_only)
+    if check_only:
+        return None
     rank = MPI.COMM_WORLD.rank
     summary = {"kind": "fem", "sweep_b": bs, "runs": subs,
                "peak_stress_ratio": {n: s["peak_stress_ratio"] for n, s in subs.items()}}
@@ -305,7 +310,7 @@ def _sweep(root: Table, out: Path, resume) -> dict:
     return summary
 
 
-def _run(root: Table, out: Path, resume, stop_after=None) -> dict:
+def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> dict | None:
     from . import compat
     from .newton import LoadStepper, NewtonOptions, StepperOptions
     from .output import XDMFWriter, history_row
@@ -327,7 +332,7 @@ def _run(root: Table, out: Path, resume, stop_after=None) -> dict:
         law.resuming = resume is not None
     dirichlet, tractions, body, follow = build_loads(root, mesh, ftags)
     st = root.table("stepping")
-    steps = st.integer("steps", lo=1)
+    steps = st.steps("steps")
     nopt = NewtonOptions(rtol=st.number("rtol", 1e-10, positive=True),
                          max_iterations=st.integer("max_iterations", 20, lo=1))
     sopt = StepperOptions(dt=1.0 / steps, dt_min=st.number("min_step", 1e-4 / steps, positive=True),
@@ -357,6 +362,8 @@ def _run(root: Table, out: Path, resume, stop_after=None) -> dict:
         raise ScenarioError(f"{root.source}: {e}") from None
     init = initial_stress(root, pb.qmap, compat.gdim(mesh))
     root.finish()
+    if check_only:
+        return None
 
     kinds = set(model_names.values())
     mname = kinds.pop() if len(kinds) == 1 else "mixed"
