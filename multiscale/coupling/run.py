@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -27,30 +26,7 @@ import numpy as np
 from .. import interrupt
 from ..clock import Clock
 from ..output import write_csv
-
-
-class ProgressLine:
-    """One line per step; on a terminal also a bar that is redrawn in place."""
-
-    def __init__(self, total: int, label: str, stream=None, enabled=True):
-        self.total, self.label, self.enabled = total, label, enabled
-        self.stream = stream or sys.stdout
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-
-    def step(self, k: int, text: str):
-        if not self.enabled:
-            return
-        if self.tty:
-            n = int(30 * k / max(self.total, 1))
-            self.stream.write("\r\033[K")
-        self.stream.write(f"[{self.label}] step {k}/{self.total} {text}\n")
-        if self.tty:
-            self.stream.write(f"[{'#' * n}{'.' * (30 - n)}] {k}/{self.total}")
-        self.stream.flush()
-
-    def close(self):
-        if self.enabled and self.tty:
-            self.stream.write("\n")
+from ..progress import ProgressLine
 
 
 def _atomic_json(path: Path, obj):
@@ -97,7 +73,7 @@ def run_steps(stepper, law, steps: int, out: Path, row: Callable[[int, object, n
         fr, di = law.initial(stepper.n_points)
         start = 1
         rows = [_floats(row(0, stepper, fr, di))]
-    pl = ProgressLine(steps, label, enabled=progress)
+    pl = ProgressLine(steps, label, enabled=progress, every=0.0, min_interval=0.0)   # a line per coupled step
     interrupt.committed(label, start - 1, steps)
     for k in range(start, steps + 1):
         t0 = time.perf_counter()
