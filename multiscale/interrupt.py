@@ -119,5 +119,6 @@ def message() -> str:
     if r["scenario"] is None:
         return f"multiscale: {where}"
     if not r["resumable"]:
-        return f"multiscale: {where}; this kind does not resume, rerun with: multiscale run {r['scenario']} --out {r['out']}"
+        return (f"multiscale: {where}; this kind keeps no checkpoints, rerun from the start with: "
+                f"multiscale run {r['scenario']} --resume {r['out']}")
     return f"multiscale: {where}; continue with: multiscale run {r['scenario']} --resume {r['out']}"

@@ -129,8 +129,8 @@ def test_interrupt_line_names_the_step_and_the_command():
         assert interrupt.message() == ("multiscale: interrupted at step 8/25 of independent (steps up to 7 are "
                                        "kept); continue with: multiscale run demos/x.toml --resume results/x")
         interrupt.rerun_only()
-        assert interrupt.message().endswith("this kind does not resume, rerun with: "
-                                            "multiscale run demos/x.toml --out results/x")
+        assert interrupt.message().endswith("this kind keeps no checkpoints, rerun from the start with: "
+                                            "multiscale run demos/x.toml --resume results/x")
     finally:
         interrupt.reset()
 

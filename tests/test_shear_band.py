@@ -10,6 +10,7 @@ from mpi4py import MPI
 
 from multiscale.constitutive.drucker_prager import DruckerPrager
 from multiscale.errors import ScenarioError
+from multiscale.output import read_csv
 from multiscale.localization import continuum_tangent, min_det
 from multiscale.runners import runner
 from multiscale.scenario import load
@@ -150,11 +151,20 @@ def test_bad_scenarios_fail_clearly(tmp_path, edit, msg):
         runner(root.string("kind"))(root, tmp_path / "out")
 
 
-def test_resume_is_refused(tmp_path):
-    p = _write(tmp_path, lambda s: s)
-    root = load(p)
-    with pytest.raises(ScenarioError, match="resume"):
-        runner("shear_band")(root, tmp_path / "out", resume=tmp_path)
+def test_resume_reruns_from_the_start(tmp_path, capsys):
+    """The kind keeps no checkpoints: --resume into an interrupted folder runs the band again and gives
+    the history of a fresh run (the solver is deterministic: compared exactly)."""
+    p = _write(tmp_path, lambda s: s.replace("steps = 70", "steps = 6"))
+    runner("shear_band")(load(p), tmp_path / "fresh")
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / "history_20_elements.csv").write_text("# left by an interrupted run\nstep\n0\n")
+    runner("shear_band")(load(p), tmp_path / "cut", resume=tmp_path / "cut")
+    assert "reruns the band from the start" in capsys.readouterr().out
+    for f in sorted((tmp_path / "fresh").glob("history_*.csv")):
+        a, b = read_csv(f), read_csv(tmp_path / "cut" / f.name)
+        for k in a:
+            if not k.endswith("_s"):     # wall and CPU clocks differ
+                assert np.array_equal(a[k], b[k]), (f.name, k)
 
 
 def test_table_hardening_onset_at_the_peak(band_runs):

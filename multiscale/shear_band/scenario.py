@@ -131,9 +131,9 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
         _read(root)
         return None
     from .. import interrupt
-    interrupt.rerun_only()      # the Ctrl-C hint: rerun, not --resume
-    if resume is not None:
-        raise ScenarioError("kind shear_band: --resume is not supported (the runs take seconds; rerun)")
+    interrupt.rerun_only()      # the Ctrl-C hint: --resume reruns from the start
+    if resume is not None:      # no checkpoints: --resume finishes the job by running it again
+        print("shear_band: this kind keeps no checkpoints; --resume reruns the band from the start", flush=True)
     if MPI.COMM_WORLD.size > 1:
         raise ScenarioError("kind shear_band runs serially (the meshes have 20-1000 cells)")
     mode, geom, refs, (E, nu, crit), inside, outside, measure, load, imp, xdmf, png, dem = _read(root)
