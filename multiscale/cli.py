@@ -79,10 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from .errors import MultiscaleError
+    from . import parallel
     args = build_parser().parse_args(argv)
+    parallel.start()   # under mpirun: a failure on any rank ends the whole job (multiscale/parallel.py)
     try:
         return args.func(args)
     except (MultiscaleError, FileNotFoundError) as e:
-        # expected failures: say what happened and what to change, no traceback
-        print(f"multiscale: error: {e}", file=sys.stderr)
-        return 2
+        # expected failures: say what happened and what to change, no traceback (once under MPI)
+        return parallel.expected_error(f"multiscale: error: {e}")
+    except Exception:
+        parallel.unexpected_error()   # under MPI: traceback with the rank, then abort all ranks
+        raise

@@ -4,6 +4,10 @@ Each entry is ``"module:function"``; the function has the signature
 ``run_scenario(root: Table, out: Path, *, resume: Path | None = None) -> dict`` and returns the summary
 it also wrote to ``out/summary.json``. Imports are lazy, so a kind that needs dolfinx or LIGGGHTS costs
 nothing to the others.
+
+Under ``mpirun`` only the kind ``fem`` is distributed over the ranks; the kinds in :data:`SERIAL` run on
+rank 0 alone while the other ranks wait (:func:`multiscale.parallel.on_rank0`): one set of files, one
+LIGGGHTS process per cell, the serial result.
 """
 from __future__ import annotations
 
@@ -19,6 +23,16 @@ KINDS = {
 }
 
 
+SERIAL = {"material_point", "lab_prediction", "dem_triaxial", "dem_multiscale_triaxial", "shear_band"}
+
+
 def runner(kind: str):
     mod, fn = KINDS[kind].split(":")
-    return getattr(importlib.import_module(mod), fn)
+    run = getattr(importlib.import_module(mod), fn)
+    if kind not in SERIAL:
+        return run
+
+    def on_rank0(root, out, *, resume=None):
+        from .parallel import on_rank0 as _on_rank0
+        return _on_rank0(run, root, out, resume=resume)
+    return on_rank0

@@ -62,7 +62,10 @@ class FEStepper:
 
 def triaxial_brick(model, confining: float, axial_strain: float, steps: int, law=None):
     """The section 5.2 element (one 8-node brick, 8 Gauss points) in drained triaxial compression."""
+    from mpi4py import MPI
     from ..fem.drivers import specimen
     from ..parameters import Constant
-    pb = specimen(model, law or Constant(0.0, 0.0), "triaxial_compression", confining, axial_strain)
+    # one element on one process: the kind that uses it runs on rank 0 alone under mpirun
+    pb = specimen(model, law or Constant(0.0, 0.0), "triaxial_compression", confining, axial_strain,
+                  comm=MPI.COMM_SELF)
     return FEStepper(pb, steps)

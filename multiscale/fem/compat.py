@@ -112,7 +112,8 @@ def cell_dofs(V) -> np.ndarray:
         return np.asarray(lst)
     n = V.mesh.topology.index_map(V.mesh.topology.dim).size_local + \
         V.mesh.topology.index_map(V.mesh.topology.dim).num_ghosts
-    return lst.array.reshape(n, -1)
+    # the width from the dof layout, not from the array: a rank that owns no cell has an empty list
+    return lst.array.reshape(n, V.dofmap.dof_layout.num_dofs)
 
 
 def expression(expr, points):
@@ -126,7 +127,9 @@ def eval_expression(ex, mesh, cells) -> np.ndarray:
         out = ex.eval(mesh, cells)
     else:
         out = ex.eval(cells)
-    return np.asarray(out).reshape(cells.size, -1)
+    out = np.asarray(out)
+    # the width from the shape, not ``-1``: numpy cannot infer it for zero cells (a rank owning no cell)
+    return out.reshape(cells.size, int(np.prod(out.shape[1:], dtype=int)))
 
 
 def create_box(comm, p0, p1, n, cell: str):

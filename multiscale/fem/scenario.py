@@ -237,26 +237,14 @@ def initial_stress(root: Table, qmap, gd: int):
 
 
 def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
-    """Kind ``fem``: writes history.csv, summary.json and results.xdmf (+ .h5) into ``out``.
+    """Kind ``fem``: writes history.csv, history.png, summary.json and results.xdmf (+ .h5) into ``out``.
 
-    Under MPI an unexpected exception on one rank aborts the whole job (instead of leaving the other
-    ranks waiting in a collective); expected errors (:class:`MultiscaleError`) are raised on every rank.
+    Distributed over the MPI ranks (a rank may own no cell). An exception on one rank ends the whole
+    job through the command line (:mod:`multiscale.parallel`), never a hang.
     """
-    from ..errors import MultiscaleError
-    try:
-        if root.has("sweep"):
-            return _sweep(root, Path(out), resume)
-        return _run(root, out, resume)
-    except MultiscaleError:
-        raise
-    except Exception:
-        if MPI.COMM_WORLD.size > 1:
-            import sys
-            import traceback
-            traceback.print_exc()
-            sys.stderr.flush()
-            MPI.COMM_WORLD.Abort(3)
-        raise
+    if root.has("sweep"):
+        return _sweep(root, Path(out), resume)
+    return _run(root, out, resume)
 
 
 def _sweep(root: Table, out: Path, resume) -> dict:

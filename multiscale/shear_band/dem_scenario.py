@@ -45,7 +45,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
     t0 = time.perf_counter() if t0 is None else t0
     cpu0 = self_cpu_s() + children_cpu_s()
     E_tab, nu_tab, crit = material          # the [material] elasticity: the [tables] reference run's
-    comm = MPI.COMM_WORLD
+    comm = MPI.COMM_SELF   # serial kind: under mpirun rank 0 runs it alone (multiscale.runners.SERIAL)
     base, base_info = base_cell(src, out / "cells" / "base", load.sigma_axial, load.sigma_lateral)
     elastic = continuum_elasticity(src, base)     # the DEM run's: by default the consolidated cell's
     E, nu = elastic["E"], elastic["nu"]

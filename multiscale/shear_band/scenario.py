@@ -128,13 +128,11 @@ def _laws(inside, outside, crit, measure, clock, factor_in=1.0):
 def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
     if resume is not None:
         raise ScenarioError("kind shear_band: --resume is not supported (the runs take seconds; rerun)")
-    if MPI.COMM_WORLD.size > 1:
-        raise ScenarioError("kind shear_band runs serially (the meshes have 20-1000 cells)")
     mode, geom, refs, (E, nu, crit), inside, outside, measure, load, imp, xdmf, png, dem = _read(root)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    comm = MPI.COMM_WORLD
+    comm = MPI.COMM_SELF   # a serial kind (meshes of 20-1000 cells): under mpirun, rank 0 runs it alone
     if dem is not None:
         from .dem_scenario import run_dem
         tables = None

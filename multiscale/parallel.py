@@ -1,0 +1,142 @@
+"""MPI job control: a failure on any rank ends the whole job, and serial kinds run on rank 0 only.
+
+Under ``mpirun -n N multiscale run ...`` every rank runs the command line. Two rules keep such a job
+from hanging or clobbering its own files:
+
+* **A failure ends the job.** An exception that reaches the command line on one rank would leave the
+  other ranks waiting for ever in their next collective call. :func:`expected_error` (a
+  :class:`~multiscale.errors.MultiscaleError`: one line, no traceback, exit code 2) first waits up to
+  :data:`AGREE_S` seconds for every other rank to fail too (a scenario error found identically on all
+  ranks): then rank 0 prints the message once and every rank exits with 2. If the other ranks do not
+  follow, the failing rank prints its message (naming its rank) and aborts the communicator.
+  :func:`unexpected_error` (any other exception, a bug) prints the traceback with the rank and
+  aborts at once. Serially both behave as before (print and return 2; re-raise).
+* **Serial kinds run on rank 0.** Kinds that are not distributed (material point, lab prediction,
+  DEM triaxial, the multiscale triaxial, the shear band) are run by :func:`on_rank0`: rank 0 does the
+  work alone (on ``MPI.COMM_SELF`` wherever an FE mesh is built) and writes every file, including the
+  one LIGGGHTS working folder; the other ranks wait without spinning (a non-blocking barrier polled
+  every :data:`POLL_S` s) and then return rank 0's summary. An expected error on rank 0 is raised on
+  every rank, so it is reported once and the job exits 2.
+
+The messages of this module travel on a duplicate of ``COMM_WORLD`` made by :func:`start`, so they can
+never be matched by a collective call of the computation. :func:`start` is collective: the command line
+calls it on every rank before any work.
+"""
+from __future__ import annotations
+
+import pickle
+import sys
+import time
+import traceback
+
+POLL_S = 0.05     # s between two tests of a pending non-blocking barrier
+AGREE_S = 10.0    # s a failing rank waits for the other ranks to fail too before it aborts the job
+
+_control = None   # duplicate of COMM_WORLD for this module's messages (made by start())
+
+
+def _mpi():
+    try:
+        from mpi4py import MPI
+        return MPI
+    except ImportError:   # mpi4py missing: serial
+        return None
+
+
+def rank() -> int:
+    MPI = _mpi()
+    return MPI.COMM_WORLD.rank if MPI is not None else 0
+
+
+def size() -> int:
+    MPI = _mpi()
+    return MPI.COMM_WORLD.size if MPI is not None else 1
+
+
+def start():
+    """Collective, on every rank before any work: the private communicator of this module."""
+    global _control
+    if _control is None and size() > 1:
+        _control = _mpi().COMM_WORLD.Dup()
+
+
+def _wait(req, timeout: float | None = None) -> bool:
+    """Poll a request until it completes (True) or ``timeout`` seconds pass (False), sleeping between
+    tests so that a waiting rank leaves its core to the ranks (and LIGGGHTS processes) at work."""
+    end = None if timeout is None else time.monotonic() + timeout
+    while not req.Test():
+        if end is not None and time.monotonic() > end:
+            return False
+        time.sleep(POLL_S)
+    return True
+
+
+def _abort(code: int):
+    sys.stdout.flush()
+    sys.stderr.flush()
+    _mpi().COMM_WORLD.Abort(code)
+
+
+def expected_error(message: str, code: int = 2) -> int:
+    """Report an expected failure (one line, no traceback) and return the exit code ``code``.
+
+    Under MPI: if every rank fails within :data:`AGREE_S` s, rank 0 prints each distinct message once
+    and all ranks return ``code``; otherwise this rank prints its message and aborts the job."""
+    n = size()
+    if n == 1:
+        print(message, file=sys.stderr, flush=True)
+        return code
+    r = rank()
+    if _control is None or not _wait(_control.Ibarrier(), AGREE_S):
+        print(f"{message} (rank {r} of {n}; ending the job)", file=sys.stderr, flush=True)
+        _abort(code)
+    msgs = _control.allgather(message)
+    if r == 0:
+        distinct = list(dict.fromkeys(msgs))
+        for m in distinct:
+            ranks = [i for i, x in enumerate(msgs) if x == m]
+            tag = "" if len(distinct) == 1 else f" (rank{'s' if len(ranks) > 1 else ''} {', '.join(map(str, ranks))})"
+            print(m + tag, file=sys.stderr, flush=True)
+    return code
+
+
+def unexpected_error(code: int = 1):
+    """Under MPI: print the current exception's traceback with this rank's number and abort the job
+    (the other ranks may be waiting in a collective call). Serially: do nothing (the caller re-raises
+    and Python prints the traceback)."""
+    n = size()
+    if n == 1:
+        return
+    print(f"multiscale: unexpected error on rank {rank()} of {n}; ending the job:", file=sys.stderr)
+    traceback.print_exc()
+    _abort(code)
+
+
+def on_rank0(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` on rank 0 only; its result is returned on every rank.
+
+    The other ranks wait (sleeping) for rank 0. A :class:`~multiscale.errors.MultiscaleError` of rank 0
+    is raised on every rank; any other exception propagates on rank 0 alone (the command line then
+    aborts the job). Serially this is just ``fn(*args, **kwargs)``."""
+    if size() == 1:
+        return fn(*args, **kwargs)
+    from .errors import MultiscaleError
+    start()                      # collective: every rank is here
+    ctl = _control
+    if rank() == 0:
+        try:
+            outcome = ("ok", fn(*args, **kwargs))
+        except MultiscaleError as e:
+            outcome = ("error", e)
+        try:
+            pickle.dumps(outcome)
+        except Exception:         # an unpicklable summary or exception: send what the others need
+            outcome = ("error", MultiscaleError(str(outcome[1]))) if outcome[0] == "error" else ("ok", None)
+        _wait(ctl.Ibarrier())
+        ctl.bcast(outcome, root=0)
+    else:
+        _wait(ctl.Ibarrier())
+        outcome = ctl.bcast(None, root=0)
+    if outcome[0] == "error":
+        raise outcome[1]
+    return outcome[1]
