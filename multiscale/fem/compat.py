@@ -147,9 +147,32 @@ def create_rectangle(comm, p0, p1, n, cell: str, diagonal: str = "right"):
 
 
 def original_cell_index(mesh) -> np.ndarray:
-    """Input (file) index of each local cell, for mapping cell data read alongside the mesh."""
-    oi = mesh.topology.original_cell_index if V09 else mesh.topology.original_cell_index
-    return np.asarray(oi)
+    """Input (file) index of each local cell, for mapping cell data read alongside the mesh. 0.9 keeps
+    one array per cell type (mixed topologies): the first is the mesh's."""
+    oi = mesh.topology.original_cell_index
+    if isinstance(oi, (list, tuple)) and len(oi) and not np.isscalar(oi[0]):
+        oi = oi[0]
+    return np.asarray(oi, dtype=np.int64)
+
+
+_CELL_VERTICES = {"interval": 2, "triangle": 3, "quadrilateral": 4, "tetrahedron": 4, "hexahedron": 8}
+
+
+def geometry_dofmap(mesh) -> np.ndarray:
+    """(local cells, nodes per cell) geometry nodes of every local cell (linear geometry): an
+    AdjacencyList in 0.5, a 2-D array in 0.9; the width from the cell type (a rank may own no cell)."""
+    dm = mesh.geometry.dofmap
+    arr = np.asarray(dm.array if hasattr(dm, "array") else dm)
+    return arr.reshape(-1, _CELL_VERTICES[cell_name(mesh)])
+
+
+def geometry_input_indices(mesh) -> np.ndarray:
+    """Input (creation or file) index of every local geometry node: the same in serial and under MPI."""
+    return np.asarray(mesh.geometry.input_global_indices, dtype=np.int64)
+
+
+def num_global_nodes(mesh) -> int:
+    return mesh.geometry.index_map().size_global
 
 
 def create_mesh_from_arrays(comm, cells, points, cell: str):

@@ -76,3 +76,43 @@ def true_triaxial_plots(out: Path, names, bs) -> dict:
     plt.close(fig)
     return {"deviatoric_plane": str(dev), "meridian_plane": str(mer),
             "peak_mn_friction_deg": [float(np.degrees(v)) for v in phis]}
+
+
+def history_plot(cols, png: Path, driven, gdim: int, title: str = "") -> Path:
+    """``history.png`` of an FE run, beside history.csv: (left) the reaction of every driven boundary
+    against its prescribed displacement, both with the sign of the axis (tension/outward positive), in N
+    (3D) or N/m per unit thickness (plane strain); (right) the stress ratio -I2/I1 of the volume-averaged
+    stress against the axial strain, compression positive [%].
+
+    ``driven``: ``[(boundary, component, displacement(t) [m])]`` of the prescribed non-zero displacements;
+    without one (a load-controlled run) the reactions of the supports are plotted against the load
+    factor t."""
+    plt = pyplot()
+    t = np.asarray(cols["t"], float)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    unit = "N" if gdim == 3 else "N/m"
+    if driven:
+        for b, c, disp in driven:
+            key = f"F{'xyz'[c]}_{b}"
+            if key in cols:
+                u = np.array([disp(v) for v in t])
+                ax[0].plot(1e3 * u, np.asarray(cols[key], float), "-", label=f"{key} against u{'xyz'[c]} on {b}")
+        ax[0].set_xlabel("prescribed displacement [mm] (sign of the axis)")
+    else:
+        for key in [k for k in cols if k.startswith("F")]:
+            ax[0].plot(t, np.asarray(cols[key], float), "-", label=key)
+        ax[0].set_xlabel("load factor t")
+    ax[0].set_ylabel(f"reaction int sigma n ds [{unit}]")
+    ax[0].legend(fontsize=8)
+    ax[0].set_title("reaction against displacement")
+    ax[1].plot(-100 * np.asarray(cols["axial_strain"], float), np.asarray(cols["stress_ratio"], float), "-")
+    ax[1].set_xlabel("axial strain [%] (compression positive)")
+    ax[1].set_ylabel("stress ratio -I2/I1 (volume average)")
+    ax[1].set_title("stress ratio against axial strain")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    png = Path(png)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    return png

@@ -285,14 +285,15 @@ def _sweep(root: Table, out: Path, resume) -> dict:
 def _run(root: Table, out: Path, resume) -> dict:
     from . import compat
     from .newton import LoadStepper, NewtonOptions, StepperOptions
-    from .output import XDMFWriter, history_row
+    from .output import XDMFWriter, angle_units, history_row
+    from .plots import history_plot
     from .problem import MechanicsProblem
     from ..material_point import dp_equivalent
     comm = MPI.COMM_WORLD
     rank = comm.rank
     out = Path(out)
     t_start = time.perf_counter()
-    root.raw("title", None)
+    title = root.raw("title", None)
     root.raw("description", None)
 
     mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
@@ -351,7 +352,8 @@ def _run(root: Table, out: Path, resume) -> dict:
     if resume is not None:
         rows = _load_checkpoint(pb, stepper, ck_path, out)
         log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step})")
-    writer = XDMFWriter(pb, out / "results.xdmf", angles_in_degrees=(mname == "matsuoka_nakai")) if xdmf else None
+    writer = (XDMFWriter(pb, out / "results.xdmf", model_names, resume_t=pb.t if resume is not None else None)
+              if xdmf else None)
     if not rows:
         rows.append(history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq))
     if writer is not None:
@@ -379,9 +381,14 @@ def _run(root: Table, out: Path, resume) -> dict:
     cols = {k: [r[k] for r in rows] for k in rows[0]}
     npts = pb.qmap.global_counts()["points"]
     if rank == 0:
+        force_unit = "N" if compat.gdim(mesh) == 3 else "N/m, per unit thickness (plane strain)"
         write_csv(out / "history.csv", cols, HISTORY_HEADER + [
             f"fem: {compat.num_global_cells(mesh)} cells, degree {degree}, {npts} "
-            f"Gauss points, {comm.size} MPI ranks; averages over the volume; F<c>_<boundary> = int sigma n ds [N]"])
+            f"Gauss points, {comm.size} MPI ranks; averages over the volume; F<c>_<boundary> = int sigma n ds "
+            f"[{force_unit}]",
+            f"friction, dilatancy: {angle_units(model_names)}; mu, beta: their Drucker-Prager equivalents [-]"])
+        driven = [(d.boundary, d.component, d.value) for d in dirichlet if np.any(d.value.values != 0.0)]
+        history_plot(cols, out / "history.png", driven, compat.gdim(mesh), title or "")
     summary = {
         "kind": "fem", "model": mname, "cells": compat.num_global_cells(mesh),
         "gauss_points": npts, "degree": degree, "quadrature_degree": pb.qdeg,

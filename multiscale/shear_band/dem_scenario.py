@@ -126,7 +126,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
         for n, res in runs.items():
             S._write_xdmf(res, out / f"deviatoric_strain_{n}.xdmf")
     if png:
-        files = S._plots(out, runs, "band")
+        files = S._plots(out, runs, "band", geom)
         files.append(_parameter_plot(out, runs, laws_of))
         if ref_runs:
             files.append(_comparison_plot(out, runs, ref_runs))

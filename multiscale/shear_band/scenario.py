@@ -191,7 +191,7 @@ def run_scenario(root: Table, out: Path, *, resume=None) -> dict:
         for n, res in runs.items():
             _write_xdmf(res, out / f"deviatoric_strain_{n}.xdmf")
     if png:
-        summary["plots"] = _plots(out, runs, mode)
+        summary["plots"] = _plots(out, runs, mode, geom)
     summary["wall_time_s"] = time.perf_counter() - t0
     write_summary(out / "summary.json", summary)
     return summary
@@ -207,17 +207,17 @@ def _extrapolated_onset(c):
 
 
 def _write_xdmf(res, path):
-    from dolfinx import fem
-    from ..fem import compat
+    """The final state of a run as a one-step XDMF time series (multiscale.fem.output.XDMFWriter: the
+    displacement, the cell averages of the state and the cell deviatoric strain, read whole by meshio
+    and ParaView)."""
+    from ..fem.output import XDMFWriter
     pb = res.problem
-    S = compat.dg0_space(pb.mesh, ())
-    f = fem.Function(S, name="deviatoric_strain")
-    dofs = compat.cell_dofs(S)[: pb.qmap.ncells].reshape(-1)
-    f.x.array[dofs] = res.fields["eps_s_cell"]
-    with compat.xdmf_file(pb.mesh.comm, path, "w") as x:
-        x.write_mesh(pb.mesh)
-        x.write_function(pb.u, res.columns["t"][-1])
-        x.write_function(f, res.columns["t"][-1])
+    w = XDMFWriter(pb, path, {"all": "drucker_prager"},
+                   extra_units={"deviatoric_strain": "-, eps_s of the cell, sqrt(2/3)|dev eps|"})
+    try:
+        w.write(res.columns["t"][-1], {"deviatoric_strain": np.asarray(res.fields["eps_s_cell"], float)})
+    finally:
+        w.close()
 
 
 def _deformed_quads(res, scale):
@@ -247,13 +247,41 @@ def _long_csv(path, runs, keys, comment):
     write_csv(path, cols, [comment, "one block of rows per mesh (mesh_cells = number of elements)"])
 
 
-def _plots(out, runs, mode):
+def _history_plot(out, runs, lab, geom):
+    """history.png beside the history_<mesh>.csv files: the top platen force per unit thickness
+    (-sig_yy W [N/m], compression positive) against the top displacement (axial_strain H [mm],
+    shortening positive), and the global stress ratio against the axial strain, every mesh."""
+    from ..output import pyplot
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for n, res in runs.items():
+        c = res.columns
+        a = np.asarray(c["axial_strain"], float)
+        ax[0].plot(1e3 * a * geom.height, -np.asarray(c["sig_yy"], float) * geom.width / 1e3, "-", label=lab(n))
+        ax[1].plot(100 * a, c["stress_ratio"], "-", label=lab(n))
+    ax[0].set_xlabel("top displacement [mm] (shortening positive)")
+    ax[0].set_ylabel("top platen force [kN/m] (compression +)")
+    ax[0].set_title("reaction against displacement")
+    ax[1].set_xlabel("axial strain [%] (compression positive)")
+    ax[1].set_ylabel("stress ratio -I2/I1 (global)")
+    ax[1].set_title("stress ratio against axial strain")
+    for a_ in ax:
+        a_.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "history.png", dpi=120)
+    plt.close(fig)
+    return "history.png"
+
+
+def _plots(out, runs, mode, geom=None):
     from ..output import pyplot
     plt = pyplot()
     from matplotlib.collections import PolyCollection
     files = []
     names = list(runs)
     lab = (lambda n: n.replace("_", " ")) if mode == "band" else (lambda n: f"{n} elements")
+    if geom is not None:
+        files.append(_history_plot(out, runs, lab, geom))
     # Fig. 20 / 22: global stress ratio, all meshes on the same axes
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for n in names:
