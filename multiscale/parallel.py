@@ -14,7 +14,8 @@ from hanging or clobbering its own files:
 * **Serial kinds run on rank 0.** Kinds that are not distributed (material point, lab prediction,
   DEM triaxial, the multiscale triaxial, the shear band) are run by :func:`on_rank0`: rank 0 does the
   work alone (on ``MPI.COMM_SELF`` wherever an FE mesh is built) and writes every file, including the
-  one LIGGGHTS working folder; the other ranks wait without spinning (a non-blocking barrier polled
+  one LIGGGHTS working folder (PETSc, which initialises on the whole job, is imported on every rank
+  first where the kind builds an FE mesh); the other ranks wait without spinning (a non-blocking barrier polled
   every :data:`POLL_S` s) and then return rank 0's summary. An expected error on rank 0 is raised on
   every rank, so it is reported once and the job exits 2.
 
@@ -112,16 +113,21 @@ def unexpected_error(code: int = 1):
     _abort(code)
 
 
-def on_rank0(fn, *args, **kwargs):
+def on_rank0(fn, *args, collective_imports=(), **kwargs):
     """``fn(*args, **kwargs)`` on rank 0 only; its result is returned on every rank.
 
-    The other ranks wait (sleeping) for rank 0. A :class:`~multiscale.errors.MultiscaleError` of rank 0
+    ``collective_imports``: modules whose import is collective over ``COMM_WORLD`` and that ``fn`` uses
+    (``petsc4py.PETSc``, hence ``dolfinx``: PETSc initialises on the world communicator), imported on
+    every rank first. The other ranks then wait (sleeping) for rank 0. A :class:`~multiscale.errors.MultiscaleError` of rank 0
     is raised on every rank; any other exception propagates on rank 0 alone (the command line then
     aborts the job). Serially this is just ``fn(*args, **kwargs)``."""
     if size() == 1:
         return fn(*args, **kwargs)
+    import importlib
     from .errors import MultiscaleError
     start()                      # collective: every rank is here
+    for m in collective_imports:
+        importlib.import_module(m)
     ctl = _control
     if rank() == 0:
         try:

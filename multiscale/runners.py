@@ -23,7 +23,10 @@ KINDS = {
 }
 
 
-SERIAL = {"material_point", "lab_prediction", "dem_triaxial", "dem_multiscale_triaxial", "shear_band"}
+# serial kinds -> modules whose import is collective (PETSc initialises on COMM_WORLD), for those that
+# build an FE mesh (on MPI.COMM_SELF)
+SERIAL = {"material_point": (), "lab_prediction": (), "dem_triaxial": (),
+          "dem_multiscale_triaxial": ("dolfinx",), "shear_band": ("dolfinx",)}
 
 
 def runner(kind: str):
@@ -34,5 +37,5 @@ def runner(kind: str):
 
     def on_rank0(root, out, *, resume=None):
         from .parallel import on_rank0 as _on_rank0
-        return _on_rank0(run, root, out, resume=resume)
+        return _on_rank0(run, root, out, resume=resume, collective_imports=SERIAL[kind])
     return on_rank0
