@@ -107,6 +107,11 @@ class XDMFWriter:
             T[self._cell_order] = np.concatenate([p[3].reshape(-1, nv) for p in parts])
             if self.cell in _TO_VTK:
                 T = T[:, _TO_VTK[self.cell]]
+            if self.cell in ("triangle", "quadrilateral") and self.gdim == 2:
+                # counter-clockwise polygons (positive area, normals along +z in ParaView)
+                x_, y_ = X[T, 0], X[T, 1]
+                cw = np.sum(x_ * np.roll(y_, -1, axis=1) - np.roll(x_, -1, axis=1) * y_, axis=1) < 0
+                T[cw] = T[cw][:, ::-1]
             mode = "a" if (resume_t is not None and self.h5path.exists()) else "w"
             self.h5 = h5py.File(self.h5path, mode)
             if mode == "a":

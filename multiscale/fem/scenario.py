@@ -361,7 +361,7 @@ def _run(root: Table, out: Path, resume) -> dict:
 
     def on_step(step, t, res):
         rows.append(history_row(pb, step, t, res.iterations, axis, model_names, dp_eq))
-        if writer is not None and step % every == 0:
+        if writer is not None and (step % every == 0 or t >= 1.0 - 1e-12):   # and always the final state
             writer.write(t)
         if step % every == 0 or t >= 1.0 - 1e-12:
             _save_checkpoint(pb, stepper, ck_path, out, rows)
