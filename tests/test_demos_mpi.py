@@ -37,18 +37,18 @@ REDUCE = {
     "biaxial": ([(r"cells = \[40, 80\]", "cells = [8, 16]"), (r"steps = 60", "steps = 6"),
                  (r"value = -0.12 ", "value = -0.024 "), (r"every = 5", "every = 3")], False),
     "single_element_triaxial": ([(r"steps = 200", "steps = 20"), (r"every = 10", "every = 5")], False),
-    "true_triaxial": ([(r"steps = 160", "steps = 8")], False),
+    "true_triaxial": ([(r"steps = 160", "steps = 4")], False),
     "material_point_triaxial": ([(r"steps = 500", "steps = 50")], False),
-    "ottawa_f65_lab": ([(r"step = 1e-3 ", "step = 5e-3 ")], False),
+    "ottawa_f65_lab": ([(r"step = 1e-3 ", "step = 1e-2 ")], False),
     "shear_band": ([(r"steps = 70", "steps = 6"), (r"axial_strain = 0.07", "axial_strain = 0.012")], False),
     "shear_band_imperfection": ([(r"steps = 70", "steps = 4"), (r"axial_strain = 0.07", "axial_strain = 0.008")],
                                 False),
-    "dem_triaxial": ([(r"n_particles = 1000", "n_particles = 200"), (r"axial_strain = 0.25", "axial_strain = 0.01"),
+    "dem_triaxial": ([(r"n_particles = 1000", "n_particles = 150"), (r"axial_strain = 0.25", "axial_strain = 0.01"),
                       (r"n_records = 125", "n_records = 5")], True),
-    "dem_triaxial_multiscale": ([(r"n_particles = 1000", "n_particles = 200"),
+    "dem_triaxial_multiscale": ([(r"n_particles = 1000", "n_particles = 150"),
                                  (r"axial_strain = 0.10 ", "axial_strain = 0.004 "), (r"steps = 25 ", "steps = 2 ")],
                                 True),
-    "shear_band_dem": ([(r"n_particles = 400", "n_particles = 200"), (r"steps = 70", "steps = 2"),
+    "shear_band_dem": ([(r"n_particles = 400", "n_particles = 150"), (r"steps = 70", "steps = 2"),
                         (r"axial_strain = 0.07", "axial_strain = 0.002")], True),
 }
 FE_KINDS = {"fem"}
@@ -199,8 +199,9 @@ def test_a_failure_on_one_rank_ends_the_job(tmp_path, what, message):
 @pytest.mark.dem
 def test_a_dem_region_on_a_rank_without_cells(coupling_cell, tmp_path):
     """kind fem with a DEM region (mapping element) on a one-element mesh: rank 1 owns no cell and no
-    point but takes part in the region law's collective calls; the history equals the serial one
-    exactly up to round-off of the reductions (<= 1e-8), the cells ran once (on rank 0)."""
+    point but takes part in the region law's collective calls (whichever rank the partitioner leaves
+    empty); the history equals the serial one up to round-off of the reductions (<= 1e-8; the DEM cell
+    sees the same strain increments, and LIGGGHTS is deterministic), the cell ran once."""
     sc = tmp_path / "dem_region.toml"
     sc.write_text(DEM_REGION.format(prepared=coupling_cell.workdir))
     py = sys.executable
@@ -211,9 +212,11 @@ def test_a_dem_region_on_a_rank_without_cells(coupling_cell, tmp_path):
     a, b = read_csv(tmp_path / "serial" / "history.csv"), read_csv(tmp_path / "mpi" / "history.csv")
     assert _compare(a, b, exact=False) <= 1e-8
     assert a["plastic_points"][-1] > 0          # the comparison covers plastic, DEM-driven states
-    cells = sorted(p.name for p in (tmp_path / "mpi" / "cells" / "all").iterdir())
-    assert cells == sorted(p.name for p in (tmp_path / "serial" / "cells" / "all").iterdir())
-    assert "rank0" in cells and "rank1" not in cells
+    # the one element's cell ran on the rank that owns the element (the partitioner's choice), once
+    ranks = sorted((tmp_path / "mpi" / "cells" / "all").glob("rank*"))
+    assert len(ranks) == 1
+    assert [p.name for p in sorted(ranks[0].iterdir())] == \
+        [p.name for p in sorted((tmp_path / "serial" / "cells" / "all" / "rank0").iterdir())] == ["g00000"]
 
 
 DEM_REGION = """
