@@ -19,8 +19,9 @@ from hanging or clobbering its own files:
   every :data:`POLL_S` s) and then return rank 0's summary. An expected error on rank 0 is raised on
   every rank, so it is reported once and the job exits 2.
 
-The messages of this module travel on a duplicate of ``COMM_WORLD`` made by :func:`start`, so they can
-never be matched by a collective call of the computation. :func:`start` is collective: the command line
+The messages of this module travel on two duplicates of ``COMM_WORLD`` made by :func:`start` (one for
+the error agreement, one for :func:`on_rank0`), so they can never be matched by a collective call of
+the computation nor by each other. :func:`start` is collective: the command line
 calls it on every rank before any work.
 """
 from __future__ import annotations
@@ -33,7 +34,8 @@ import traceback
 POLL_S = 0.05     # s between two tests of a pending non-blocking barrier
 AGREE_S = 10.0    # s a failing rank waits for the other ranks to fail too before it aborts the job
 
-_control = None   # duplicate of COMM_WORLD for this module's messages (made by start())
+_control = None   # duplicate of COMM_WORLD for the error agreement (made by start())
+_serial = None    # another one for on_rank0, so that its messages never meet the error agreement's
 
 
 def _mpi():
@@ -56,9 +58,10 @@ def size() -> int:
 
 def start():
     """Collective, on every rank before any work: the private communicator of this module."""
-    global _control
+    global _control, _serial
     if _control is None and size() > 1:
         _control = _mpi().COMM_WORLD.Dup()
+        _serial = _mpi().COMM_WORLD.Dup()
 
 
 def _wait(req, timeout: float | None = None) -> bool:
@@ -118,9 +121,10 @@ def on_rank0(fn, *args, collective_imports=(), **kwargs):
 
     ``collective_imports``: modules whose import is collective over ``COMM_WORLD`` and that ``fn`` uses
     (``petsc4py.PETSc``, hence ``dolfinx``: PETSc initialises on the world communicator), imported on
-    every rank first. The other ranks then wait (sleeping) for rank 0. A :class:`~multiscale.errors.MultiscaleError` of rank 0
-    is raised on every rank; any other exception propagates on rank 0 alone (the command line then
-    aborts the job). Serially this is just ``fn(*args, **kwargs)``."""
+    every rank first. The other ranks then wait (sleeping) for rank 0. An expected error of rank 0 (a
+    :class:`~multiscale.errors.MultiscaleError` or ``FileNotFoundError``, what the command line prints
+    as one line) is raised on every rank; any other exception aborts the job from rank 0 with its
+    traceback (:func:`unexpected_error`). Serially this is just ``fn(*args, **kwargs)``."""
     if size() == 1:
         return fn(*args, **kwargs)
     import importlib
@@ -128,12 +132,15 @@ def on_rank0(fn, *args, collective_imports=(), **kwargs):
     start()                      # collective: every rank is here
     for m in collective_imports:
         importlib.import_module(m)
-    ctl = _control
+    ctl = _serial
     if rank() == 0:
         try:
             outcome = ("ok", fn(*args, **kwargs))
-        except MultiscaleError as e:
+        except (MultiscaleError, FileNotFoundError) as e:
             outcome = ("error", e)
+        except Exception:
+            unexpected_error()      # the other ranks wait in this function: end the job here
+            raise
         try:
             pickle.dumps(outcome)
         except Exception:         # an unpicklable summary or exception: send what the others need

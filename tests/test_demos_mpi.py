@@ -165,9 +165,13 @@ sys.exit(cli.main(sys.argv[3:]))
 """
 
 
-def test_a_scenario_error_of_every_rank_is_printed_once(tmp_path):
-    sc = reduced("single_element_triaxial", tmp_path)
-    text, n = re.subn(r"^nu = 0.2$", "nuu = 0.2", sc.read_text(), flags=re.M)
+@pytest.mark.parametrize("demo, line", [("single_element_triaxial", "nu = 0.2"),
+                                        ("material_point_triaxial", "nu = 0.25")])
+def test_a_scenario_error_of_every_rank_is_printed_once(tmp_path, demo, line):
+    """fem: every rank finds the error (printed by rank 0 only); material_point (a serial kind): rank 0
+    finds it and the other ranks raise it too. Non-zero exit, one line, no traceback."""
+    sc = reduced(demo, tmp_path)
+    text, n = re.subn(rf"^{line}\b", "nuu" + line[2:], sc.read_text(), flags=re.M)
     assert n == 1
     sc.write_text(text)
     p = _run(mpirun_cmd(2) + [sys.executable, "-m", "multiscale", "run", str(sc), "--out", str(tmp_path / "o")],
