@@ -191,9 +191,11 @@ def quiet_logging(verbose: bool):
 def main(argv=None) -> int:
     from . import interrupt
     from .errors import MultiscaleError
+    from . import parallel
     args = build_parser().parse_args(argv)
     interrupt.install()     # Ctrl-C: children killed first, then KeyboardInterrupt
     quiet_logging(args.verbose)
+    parallel.start()   # under mpirun: a failure on any rank ends the whole job (multiscale/parallel.py)
     try:
         return args.func(args)
     except KeyboardInterrupt:
@@ -202,6 +204,8 @@ def main(argv=None) -> int:
         print(interrupt.message(), file=sys.stderr, flush=True)
         return 130
     except (MultiscaleError, FileNotFoundError) as e:
-        # expected failures: say what happened and what to change, no traceback
-        print(f"multiscale: error: {e}", file=sys.stderr)
-        return 2
+        # expected failures: say what happened and what to change, no traceback (once under MPI)
+        return parallel.expected_error(f"multiscale: error: {e}")
+    except Exception:
+        parallel.unexpected_error()   # under MPI: traceback with the rank, then abort all ranks
+        raise

@@ -245,32 +245,20 @@ class StoppedAfter(Exception):
 
 def run_scenario(root: Table, out: Path, *, resume=None, check_only=False,
                  stop_after: int | None = None) -> dict | None:
-    """Kind ``fem``: writes history.csv, summary.json and results.xdmf (+ .h5) into ``out``.
+    """Kind ``fem``: writes history.csv, history.png, summary.json and results.xdmf (+ .h5) into ``out``.
+
     ``check_only``: read and validate the scenario (the mesh and the problem are built, forms compiled),
     then return None: no step solved, nothing written.
-
     ``resume``: continue from the last checkpoint in ``out`` (a run that wrote none starts afresh).
     ``stop_after``: raise :class:`StoppedAfter` once step ``stop_after`` is checkpointed (the resume
     tests' stand-in for a kill).
 
-    Under MPI an unexpected exception on one rank aborts the whole job (instead of leaving the other
-    ranks waiting in a collective); expected errors (:class:`MultiscaleError`) are raised on every rank.
+    Distributed over the MPI ranks (a rank may own no cell). An exception on one rank ends the whole
+    job through the command line (:mod:`multiscale.parallel`), never a hang.
     """
-    from ..errors import MultiscaleError
-    try:
-        if root.has("sweep"):
-            return _sweep(root, Path(out), resume, check_only)
-        return _run(root, out, resume, check_only, stop_after)
-    except (MultiscaleError, StoppedAfter):
-        raise
-    except Exception:
-        if MPI.COMM_WORLD.size > 1:
-            import sys
-            import traceback
-            traceback.print_exc()
-            sys.stderr.flush()
-            MPI.COMM_WORLD.Abort(3)
-        raise
+    if root.has("sweep"):
+        return _sweep(root, Path(out), resume, check_only)
+    return _run(root, out, resume, check_only, stop_after)
 
 
 def _sweep(root: Table, out: Path, resume, check_only=False) -> dict | None:
@@ -313,14 +301,15 @@ def _sweep(root: Table, out: Path, resume, check_only=False) -> dict | None:
 def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> dict | None:
     from . import compat
     from .newton import LoadStepper, NewtonOptions, StepperOptions
-    from .output import XDMFWriter, history_row
+    from .output import XDMFWriter, angle_units, history_row
+    from .plots import history_plot
     from .problem import MechanicsProblem
     from ..material_point import dp_equivalent
     comm = MPI.COMM_WORLD
     rank = comm.rank
     out = Path(out)
     t_start = time.perf_counter()
-    root.raw("title", None)
+    title = root.raw("title", None)
     root.raw("description", None)
 
     mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
@@ -385,7 +374,8 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         rows = _load_checkpoint(pb, stepper, ck_path, out, dem_laws, clock)
         log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step})")
     interrupt.committed("fem", stepper.step)
-    writer = XDMFWriter(pb, out / "results.xdmf", angles_in_degrees=(mname == "matsuoka_nakai")) if xdmf else None
+    writer = (XDMFWriter(pb, out / "results.xdmf", model_names, resume_t=pb.t if resume is not None else None)
+              if xdmf else None)
     if not rows:
         rows.append(history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq))
     if writer is not None:
@@ -393,7 +383,7 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
 
     def on_step(step, t, res):
         rows.append(history_row(pb, step, t, res.iterations, axis, model_names, dp_eq))
-        if writer is not None and step % every == 0:
+        if writer is not None and (step % every == 0 or t >= 1.0 - 1e-12):   # and always the final state
             writer.write(t)
         if step % every == 0 or t >= 1.0 - 1e-12:
             _save_checkpoint(pb, stepper, ck_path, out, rows, dem_laws, clock)
@@ -415,9 +405,14 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     cols = {k: [r[k] for r in rows] for k in rows[0]}
     npts = pb.qmap.global_counts()["points"]
     if rank == 0:
+        force_unit = "N" if compat.gdim(mesh) == 3 else "N/m, per unit thickness (plane strain)"
         write_csv(out / "history.csv", cols, HISTORY_HEADER + [
             f"fem: {compat.num_global_cells(mesh)} cells, degree {degree}, {npts} "
-            f"Gauss points, {comm.size} MPI ranks; averages over the volume; F<c>_<boundary> = int sigma n ds [N]"])
+            f"Gauss points, {comm.size} MPI ranks; averages over the volume; F<c>_<boundary> = int sigma n ds "
+            f"[{force_unit}]",
+            f"friction, dilatancy: {angle_units(model_names)}; mu, beta: their Drucker-Prager equivalents [-]"])
+        driven = [(d.boundary, d.component, d.value) for d in dirichlet if np.any(d.value.values != 0.0)]
+        history_plot(cols, out / "history.png", driven, compat.gdim(mesh), title or "")
     summary = {
         "kind": "fem", "model": mname, "cells": compat.num_global_cells(mesh),
         "gauss_points": npts, "degree": degree, "quadrature_degree": pb.qdeg,

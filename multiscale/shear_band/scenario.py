@@ -134,13 +134,11 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
     interrupt.rerun_only()      # the Ctrl-C hint: --resume reruns from the start
     if resume is not None:      # no checkpoints: --resume finishes the job by running it again
         print("shear_band: this kind keeps no checkpoints; --resume reruns the band from the start", flush=True)
-    if MPI.COMM_WORLD.size > 1:
-        raise ScenarioError("kind shear_band runs serially (the meshes have 20-1000 cells)")
     mode, geom, refs, (E, nu, crit), inside, outside, measure, load, imp, xdmf, png, dem = _read(root)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    comm = MPI.COMM_WORLD
+    comm = MPI.COMM_SELF   # a serial kind (meshes of 20-1000 cells): under mpirun, rank 0 runs it alone
     if dem is not None:
         from .dem_scenario import run_dem
         tables = None
@@ -199,7 +197,7 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
         for n, res in runs.items():
             _write_xdmf(res, out / f"deviatoric_strain_{n}.xdmf")
     if png:
-        summary["plots"] = _plots(out, runs, mode)
+        summary["plots"] = _plots(out, runs, mode, geom)
     summary["wall_time_s"] = time.perf_counter() - t0
     write_summary(out / "summary.json", summary)
     return summary
@@ -215,17 +213,17 @@ def _extrapolated_onset(c):
 
 
 def _write_xdmf(res, path):
-    from dolfinx import fem
-    from ..fem import compat
+    """The final state of a run as a one-step XDMF time series (multiscale.fem.output.XDMFWriter: the
+    displacement, the cell averages of the state and the cell deviatoric strain, read whole by meshio
+    and ParaView)."""
+    from ..fem.output import XDMFWriter
     pb = res.problem
-    S = compat.dg0_space(pb.mesh, ())
-    f = fem.Function(S, name="deviatoric_strain")
-    dofs = compat.cell_dofs(S)[: pb.qmap.ncells].reshape(-1)
-    f.x.array[dofs] = res.fields["eps_s_cell"]
-    with compat.xdmf_file(pb.mesh.comm, path, "w") as x:
-        x.write_mesh(pb.mesh)
-        x.write_function(pb.u, res.columns["t"][-1])
-        x.write_function(f, res.columns["t"][-1])
+    w = XDMFWriter(pb, path, {"all": "drucker_prager"},
+                   extra_units={"deviatoric_strain": "-, eps_s of the cell, sqrt(2/3)|dev eps|"})
+    try:
+        w.write(res.columns["t"][-1], {"deviatoric_strain": np.asarray(res.fields["eps_s_cell"], float)})
+    finally:
+        w.close()
 
 
 def _deformed_quads(res, scale):
@@ -255,13 +253,41 @@ def _long_csv(path, runs, keys, comment):
     write_csv(path, cols, [comment, "one block of rows per mesh (mesh_cells = number of elements)"])
 
 
-def _plots(out, runs, mode):
+def _history_plot(out, runs, lab, geom):
+    """history.png beside the history_<mesh>.csv files: the top platen force per unit thickness
+    (-sig_yy W [N/m], compression positive) against the top displacement (axial_strain H [mm],
+    shortening positive), and the global stress ratio against the axial strain, every mesh."""
+    from ..output import pyplot
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for n, res in runs.items():
+        c = res.columns
+        a = np.asarray(c["axial_strain"], float)
+        ax[0].plot(1e3 * a * geom.height, -np.asarray(c["sig_yy"], float) * geom.width / 1e3, "-", label=lab(n))
+        ax[1].plot(100 * a, c["stress_ratio"], "-", label=lab(n))
+    ax[0].set_xlabel("top displacement [mm] (shortening positive)")
+    ax[0].set_ylabel("top platen force [kN/m] (compression +)")
+    ax[0].set_title("reaction against displacement")
+    ax[1].set_xlabel("axial strain [%] (compression positive)")
+    ax[1].set_ylabel("stress ratio -I2/I1 (global)")
+    ax[1].set_title("stress ratio against axial strain")
+    for a_ in ax:
+        a_.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "history.png", dpi=120)
+    plt.close(fig)
+    return "history.png"
+
+
+def _plots(out, runs, mode, geom=None):
     from ..output import pyplot
     plt = pyplot()
     from matplotlib.collections import PolyCollection
     files = []
     names = list(runs)
     lab = (lambda n: n.replace("_", " ")) if mode == "band" else (lambda n: f"{n} elements")
+    if geom is not None:
+        files.append(_history_plot(out, runs, lab, geom))
     # Fig. 20 / 22: global stress ratio, all meshes on the same axes
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for n in names:
