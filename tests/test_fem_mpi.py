@@ -102,4 +102,4 @@ def test_serial_and_two_ranks_agree(tmp_path):
     assert a["plastic_points"][-1] > 50          # the comparison covers plastic states
     # one set of outputs
     files = sorted(f.name for f in (tmp_path / "mpi").iterdir() if not f.name.startswith("checkpoint"))
-    assert files == ["history.csv", "history.png", "results.h5", "results.xdmf", "summary.json"]
+    assert files == ["history.csv", "history.png", "results.h5", "results.xdmf", "run.json", "summary.json"]
