@@ -101,12 +101,16 @@ def cmd_check(args) -> int:
 def cmd_demos(args) -> int:
     from .demos import list_demos
     demos = list_demos()
-    rows = [(str(d["file"].relative_to(d["file"].parent.parent)), d["run_time"] or "?", d["kind"], d["title"])
-            for d in demos]
+    import os
+    folder = demos[0]["file"].parent if demos else None
+    # paths as they can be typed from here: relative below the working folder, else absolute
+    shown = os.path.relpath(folder) if folder and Path.cwd() in (folder, *folder.parents) else str(folder)
+    rows = [(os.path.join(shown, d["file"].name), d["run_time"] or "?", d["kind"], d["title"]) for d in demos]
     w = [max(len(r[i]) for r in rows) for i in range(3)]
     for r in rows:
         print(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]}")
-    print("run one with: multiscale run demos/NAME.toml [--out DIR]   (times: 2 cores, nothing else running)")
+    print(f"run one with: multiscale run {os.path.join(shown, 'NAME.toml')} [--out DIR]   "
+          "(times: 2 cores, nothing else running)")
     return 0
 
 

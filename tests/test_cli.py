@@ -323,8 +323,8 @@ def test_demos_lists_every_demo_with_its_run_time(tmp_path):
     p = run_cli("demos", cwd=tmp_path)
     files = sorted((ROOT / "demos").glob("*.toml"))
     assert len(files) >= 10
-    for f in files:
-        line = next((ln for ln in p.stdout.splitlines() if ln.startswith(f"demos/{f.name} ")), None)
+    for f in files:   # run from elsewhere, the paths shown are absolute, so they can be typed as shown
+        line = next((ln for ln in p.stdout.splitlines() if ln.startswith(f"{ROOT / 'demos' / f.name} ")), None)
         assert line is not None, f"{f.name} not listed:\n{p.stdout}"
         cols = line.split("  ")
         assert " ? " not in f" {line} " and any(c.strip().endswith(("s (2 cores)", "min (2 cores)"))
