@@ -22,6 +22,7 @@ import dolfinx.mesh
 from dolfinx import fem
 
 VERSION = tuple(int(x) for x in dolfinx.__version__.split(".")[:2])
+VERSION_TEXT = dolfinx.__version__   # e.g. "0.5.2", for summaries
 V09 = VERSION >= (0, 8)   # the 0.8/0.9 API (functionspace, petsc_vec, basix.ufl elements)
 
 _BASIX_CELL = {

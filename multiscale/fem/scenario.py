@@ -390,15 +390,21 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
             interrupt.committed("fem", step)
             if stop_after is not None and step >= stop_after:
                 raise StoppedAfter(step)
-        if verbose or step % max(1, steps // 10) == 0:
-            log(f"fem: step {step} t = {t:.4f} newton {res.iterations} |R| {res.residuals[-1]:.2e}")
+        text = f"t = {t:.4f} newton {res.iterations} |R| {res.residuals[-1]:.2e}"
+        if verbose:
+            log(f"fem: step {step} {text}")
+        else:   # the load step reached (cut-back sub-steps share it), with the time left
+            progress.step(min(steps, int(round(t * steps))), text)
 
+    from ..progress import ProgressLine
+    progress = ProgressLine(steps, "fem", enabled=not verbose)
     stepper.on_step = on_step
     try:
         targets = [(i + 1) / steps for i in range(steps) if (i + 1) / steps > pb.t + 1e-12]
         for tt in targets:
             stepper.advance(tt)
     finally:
+        progress.close()
         if writer is not None:
             writer.close()
     cost = clock.totals()
@@ -425,7 +431,7 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         "time_accounting": ("wall/cpu time of the load stepping (rank 0; cpu incl. its LIGGGHTS children), "
                             "summed over the segments of an interrupted and resumed run (segments = 1: "
                             "uninterrupted) up to the last checkpoint of each"),
-        "dolfinx": ".".join(map(str, compat.VERSION)),
+        "dolfinx": compat.VERSION_TEXT,
     }
     if rank == 0:
         write_summary(out / "summary.json", summary)
