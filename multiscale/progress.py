@@ -73,7 +73,7 @@ class ProgressLine:
         now = self.clock()
         if self._k0 is None:          # the first step seen (k > 1 on a resumed run)
             self._k0 = k - 1
-        due = (self._last_k is None or k >= self.total
+        due = (self._last_k is None or (k >= self.total and self._last_k < self.total)
                or (k - self._last_k >= self.every * self.total and now - self._last_t >= self.min_interval))
         if not due:
             return

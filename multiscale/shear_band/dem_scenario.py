@@ -64,7 +64,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
         own = np.asarray(tags[: compat.num_owned_cells(mesh)])
         laws = make_laws(src, own, model, "drucker_prager", base.workdir, out / name, comm, crit_law)
         res = run_case(mesh, tags, geom.width, geom.height, laws, load, E=E, nu=nu,
-                       lvdt_heights=geom.lvdt_heights())
+                       lvdt_heights=geom.lvdt_heights(), progress=f"shear_band {name}")
         runs[name], laws_of[name] = res, laws
         if res.info["stopped"]:
             print(f"[dem] {name} stopped: {res.info['stopped']}", flush=True)
@@ -73,7 +73,8 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
         if tables is not None:
             clock = [0.0]
             ref_runs[name] = run_case(mesh, tags, geom.width, geom.height, tables(clock), load, E=E_tab, nu=nu_tab,
-                                      lvdt_heights=geom.lvdt_heights(), clock_ref=clock)
+                                      lvdt_heights=geom.lvdt_heights(), clock_ref=clock,
+                                      progress=f"shear_band {name} tables")
     for n, res in runs.items():
         write_csv(out / f"history_{n}.csv", res.columns, S.HISTORY_COMMENTS + [
             "dem_wall_s / dem_cpu_s: wall time of the step's cell updates and CPU time of their LIGGGHTS "

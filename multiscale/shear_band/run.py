@@ -95,7 +95,7 @@ def global_stress_ratio(sig_yy, sig_xx, sig_zz):
 
 def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2, probe=None,
              lvdt_heights=None, clock_ref=None, stop_on_failure=True, quadrature_degree=None,
-             log=None) -> CaseResult:
+             log=None, progress: str | None = None) -> CaseResult:
     """Run one specimen. ``laws``: {tag: law} (tags 0 outside, 1 band). ``probe``: (x, y) of the Gauss
     point followed by the localization analysis (default: the band point nearest the centre).
     ``clock_ref``: a one-element list the global-axial-strain laws read (set to the nominal axial strain
@@ -236,8 +236,13 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
                           StepperOptions(dt=1.0 / loading.steps, dt_min=1e-2 / loading.steps,
                                          max_strain_increment=loading.max_strain_increment))
 
+    from ..progress import ProgressLine
+    bar = ProgressLine(loading.steps, progress, enabled=progress is not None)   # over the load factor
+
     def on_step(step, t, res):
         record(step, t, res.iterations, pending["det"], pending["det_h"])
+        bar.step(min(loading.steps, int(round(t * loading.steps))),
+                 f"axial {100 * loading.axial_strain * t:.2f} % ratio {rows['stress_ratio'][-1]:.4f}")
         if log and step % max(1, loading.steps // 7) == 0:
             log(f"  step {step} axial {100 * loading.axial_strain * t:.2f} % ratio {rows['stress_ratio'][-1]:.4f}"
                 f" det {pending['det'][0]:.3f} newton {res.iterations}")

@@ -152,7 +152,8 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
             mesh, tags = band_mesh(comm, geom, r)
             clock = [0.0]
             res = run_case(mesh, tags, geom.width, geom.height, _laws(inside, outside, crit, measure, clock),
-                           load, E=E, nu=nu, lvdt_heights=geom.lvdt_heights(), clock_ref=clock)
+                           load, E=E, nu=nu, lvdt_heights=geom.lvdt_heights(), clock_ref=clock,
+                           progress=f"shear_band {geom.nx * geom.ny * r * r} elements")
             runs[f"{geom.nx * geom.ny * r * r}_elements"] = res
     else:
         for nx, ny in imp["meshes"]:
@@ -161,7 +162,8 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
             # softening everywhere (the 'inside' table); the imperfection has its dilatancy scaled
             laws = _laws(inside, inside, crit, measure, clock, factor_in=imp["weak_factor"])
             res = run_case(mesh, tags, geom.width, geom.height, laws, load, E=E, nu=nu,
-                           probe=tuple(np.mean(np.asarray(imp["box"], float), axis=0)), clock_ref=clock)
+                           probe=tuple(np.mean(np.asarray(imp["box"], float), axis=0)), clock_ref=clock,
+                           progress=f"shear_band {nx}x{ny}")
             runs[f"{nx}x{ny}"] = res
     names = list(runs)
     for n, res in runs.items():
