@@ -60,9 +60,8 @@ def element_dns(base_cell: Path, folder: Path, deps: float, steps: int, K: float
         return dns
     shutil.rmtree(folder / "cell", ignore_errors=True)      # an interrupted attempt
     cell = DEMCell.load(base_cell).clone(folder / "cell")
-    cell.params.advance_skip_relax = False                  # relaxed committed steps, as consolidate()
-    cell.params.stress_tol = STRESS_TOL                     # ... to a tight tolerance (module docstring)
-    cell._save_meta()
+    # relaxed committed steps, as consolidate(), to a tight tolerance (module docstring)
+    cell.update_params(advance_skip_relax=False, stress_tol=STRESS_TOL)
     eps, sig, wall, sf, cpu, wall_s, conv = [np.zeros(3)], [np.array(cell.stress)], \
         [np.array(cell.state["wall_stress"], float)], [float(cell.state["record"]["solid_fraction"])], [0.0], [0.0], [1]
     log(f"[element DNS] plane strain, {steps} x {deps:g} along y, x held at {wall[0][0]:.6g} Pa ...")

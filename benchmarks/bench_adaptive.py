@@ -165,8 +165,7 @@ def main():
         from multiscale.dem.cell import DEMCell
         from multiscale.dem.params import DEMParams
         a.cell = out / "cell"
-        if not (a.cell / "cell.json").exists():
-            DEMCell.prepare(a.cell, DEMParams(n_particles=a.n), seed=3)
+        DEMCell.open(a.cell, DEMParams(n_particles=a.n), seed=3)
     print(f"specimen {a.nx}x{2 * a.nx} (x2 triangles = {4 * a.nx * a.nx} Gauss points), {a.steps} steps, "
           f"top -{a.axial:g} H down, {a.shear:g} H sideways; {a.n}-grain cells")
     ref = run(out, "gauss", 'mapping = "gauss"', a)

@@ -71,7 +71,7 @@ def coupled_steps(cell: DEMCell, steps: int = 6) -> dict:
     chains = []
     for k, (label, fused, skip) in enumerate(VARIANTS):
         c = cell.clone(cell.workdir.parent / f"{cell.workdir.name}_v{k}")
-        c.params.advance_skip_relax = skip
+        c.update_params(advance_skip_relax=skip)
         chains.append({"label": label, "fused": fused, "cell": c, "t": [], "beta": []})
     for _ in range(steps):
         for ch in chains:

@@ -33,7 +33,6 @@ cell box.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 from pathlib import Path
@@ -60,10 +59,9 @@ def q_over_p(S) -> float:
 def committed(cell_dir: Path) -> list[dict]:
     """The cell's committed states (advances and the state it was cloned with), in order."""
     out = []
-    for p in sorted((cell_dir / "states").glob("*.json")):
-        st = json.loads(p.read_text())
+    for st in DEMCell.load(cell_dir).committed_states():
         if st.get("op") != "probe":
-            out.append({"index": int(p.stem), "lengths": np.array(st["hi"]) - np.array(st["lo"]),
+            out.append({"index": st["index"], "lengths": np.array(st["hi"]) - np.array(st["lo"]),
                         "q_p": q_over_p(st["stress"])})
     return out
 

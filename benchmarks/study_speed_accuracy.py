@@ -107,8 +107,7 @@ def reference(out: Path, confining: float, n=1000, boundary="walls"):
     d.mkdir(parents=True, exist_ok=True)
     p = _dem_params(n, boundary, False, confining)
     t0 = time.perf_counter()
-    cell = DEMCell.load(d / "prepared") if (d / "prepared" / "cell.json").exists() else \
-        DEMCell.prepare(d / "prepared", p, seed=1)
+    cell = DEMCell.open(d / "prepared", p, seed=1)
     K, G = elastic_probe(cell)
     meta = {"K": K, "G": G, "prepare_wall_s": time.perf_counter() - t0}
     dns = None
@@ -191,9 +190,8 @@ def run_one(name: str, out: Path) -> dict:
         for i in range(n_cells):
             c = base.clone(d / f"cell_{i}")
             # the relaxation switches are run-time parameters of the (cloned) cell
-            c.params.advance_skip_relax, c.params.probe_skip_relax = p.advance_skip_relax, p.probe_skip_relax
-            c.params.relax_fraction = p.relax_fraction
-            c._save_meta()
+            c.update_params(advance_skip_relax=p.advance_skip_relax, probe_skip_relax=p.probe_skip_relax,
+                            relax_fraction=p.relax_fraction)
             cells.append(c)
         groups = [np.arange(stepper.n_points)] if n_cells == 1 else [np.array([i]) for i in range(n_cells)]
         crit = critical_friction_from(dns, "drucker_prager")

@@ -33,8 +33,7 @@ def written(request, tmp_path_factory):
 
 
 def _states(cell):
-    import json
-    return [json.loads((cell.workdir / "states" / f"{k:04d}.json").read_text()) for k in range(cell.meta["state"] + 1)]
+    return cell.committed_states()
 
 
 def test_grains_match_the_cell(written):
@@ -160,7 +159,8 @@ def test_fem_region_cell_named_in_grains_table(coupling_cell, tmp_path):
     k0 = coupling_cell.meta["state"]
     assert sorted(p.name for p in (g / "all_1").glob("grains_*")) == [f"grains_{k:04d}.vtu" for k in range(k0, k0 + 4)]
     cd = tmp_path / "out" / "cells" / "all" / "rank0" / "g00001"
-    st = json.loads((cd / "states" / f"{k0 + 3:04d}.json").read_text())
+    from multiscale.dem.cell import DEMCell
+    st = DEMCell.load(cd).store.state(k0 + 3)
     m = meshio.read(g / "all_1" / f"grains_{k0 + 3:04d}.vtu")
     phi = (4.0 / 3.0) * math.pi * np.sum(m.point_data["radius"] ** 3) / np.prod(np.subtract(st["hi"], st["lo"]))
     assert phi == pytest.approx(st["record"]["solid_fraction"], rel=1e-12)

@@ -329,8 +329,7 @@ class DEMCellLaw:
             shutil.rmtree(wd, ignore_errors=True)
             cell = DEMCell.load(folder / f"cell{i}").clone(wd)
             if grains:   # a clone forgets its grain output (multiscale.dem.vtk): the cell it replaces had one
-                cell.meta["grains"] = grains
-                cell._save_meta()
+                cell.update_meta(grains=grains)
             if i < len(self.cells):
                 self.cells[i] = cell
             else:

@@ -128,12 +128,8 @@ class DEMRegionLaw:
         base_dir = root / "base"
         init_file = root / "initial.json"
         if comm.rank == 0:
-            if self.prepared is not None:
-                base = DEMCell.load(self.prepared)
-            elif (base_dir / "cell.json").exists():
-                base = DEMCell.load(base_dir)
-            else:
-                base = DEMCell.prepare(base_dir, self.params, seed=self.seed)
+            base = (DEMCell.load(self.prepared) if self.prepared is not None
+                    else DEMCell.open(base_dir, self.params, seed=self.seed))
             if self.resuming and init_file.exists():
                 init = tuple(json.loads(init_file.read_text()))
             else:

@@ -201,16 +201,14 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
         with lock:
             run_clock.write(out / "clock.json")
 
-    base_dir = out / "prepared"
-    if (base_dir / "cell.json").exists():
-        base = DEMCell.load(base_dir)
-        prep = Clock.read(out / "prepare_clock.json")
-    else:
-        interrupt.phase("prepare")
-        c_prep = Clock()
-        base = DEMCell.prepare(base_dir, params, seed=seed)
+    interrupt.phase("prepare")
+    c_prep = Clock()
+    base = DEMCell.open(out / "prepared", params, seed=seed)
+    if base.opened == "prepared":
         prep = c_prep.write(out / "prepare_clock.json")
         save_run_clock()
+    else:
+        prep = Clock.read(out / "prepare_clock.json")
     print(f"[prepare] {params.n_particles} grains at {confining:g} Pa in {prep['wall_s']:.1f} s", flush=True)
     interrupt.phase("elastic probe")
     K, G = elastic_probe(base)
@@ -225,7 +223,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     else:
         interrupt.phase("dns")
         c_dns = Clock()
-        c = base.clone(dns_dir / "cell") if not (dns_dir / "cell" / "cell.json").exists() else DEMCell.load(dns_dir / "cell")
+        c = DEMCell.open(dns_dir / "cell", clone_of=base)
         if grains is not None:
             grains.attach(c, "dns", 0, dns_dir)
         c.triaxial(axial, confining=confining, n_records=max(steps, 50), history=dns_dir / "history.csv")

@@ -20,13 +20,18 @@ Working directory layout (kept for inspection; see ``docs/dem.md``)::
 Every deck re-issues what a restart does not keep (material properties, walls, fixes, time step,
 neighbour settings). A committed state changes only when a run succeeded: the new restart is moved
 into ``states/`` and ``cell.json`` is rewritten atomically last.
+
+The cell is three parts: what bounds the grains (:mod:`multiscale.dem.boundary`: walls or a periodic
+box, one strategy object), the committed states on disk (:mod:`multiscale.dem.store`, public API:
+:meth:`DEMCell.open`, :meth:`DEMCell.committed_states`, :meth:`DEMCell.update_params`) and the engine
+that runs a deck: every deck goes through :meth:`DEMCell._run_deck`, the one call of ``self.runner``.
+This class plans the runs (servo targets, rates, step counts) and turns their thermo tables into records.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -34,12 +39,12 @@ import numpy as np
 from ..errors import DEMError
 from ..output import write_csv, HISTORY_HEADER
 from . import deck, measures as M
+from .boundary import BOUNDARIES, Boundary, boundary_of  # noqa: F401  (BOUNDARIES: part of the API)
 from .params import DEMParams
-from .runner import LiggghtsRunner, StepProgress, log_tail
-from .stl import write_plates
+from .runner import LiggghtsRunner, RunResult, StepProgress, log_tail
+from .store import CellStore
 
 QUASI_STATIC_I = 1.0e-3
-BOUNDARIES = ("walls", "periodic")
 
 
 def _refuse_inertial(rate: float, p: DEMParams, pressure: float, what: str) -> float:
@@ -51,13 +56,6 @@ def _refuse_inertial(rate: float, p: DEMParams, pressure: float, what: str) -> f
                        f"rate); lower the rate (quasi-static limit {rate * QUASI_STATIC_I / I:.4g} 1/s) or "
                        f"inertial_target (now {p.inertial_target:g})")
     return I
-
-
-def _write_json(path: Path, obj) -> None:
-    from ..output import _jsonable
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(obj), indent=2) + "\n")
-    os.replace(tmp, path)
 
 
 def make_packing(n: int, d_min: float, d_max: float, seed: int):
@@ -81,19 +79,60 @@ def make_packing(n: int, d_min: float, d_max: float, seed: int):
 class DEMCell:
     """A unit cell living in ``workdir``; see the module docstring for the layout.
 
-    >>> cell = DEMCell.prepare(workdir, DEMParams(), seed=1)        # doctest: +SKIP
+    >>> cell = DEMCell.open(workdir, DEMParams(), seed=1)           # doctest: +SKIP
     >>> cell.advance([0, 0, -1e-3])                                 # commits a new state
     >>> rec = cell.probe([0, 0, -1e-3], stress_controlled=(True, True, False))
     >>> rec["beta"], rec["eta"], rec["mn_phi"], rec["stress"]       # stress: 3x3, Pa, tension +
     """
 
-    def __init__(self, workdir: Path, params: DEMParams, meta: dict):
-        self.workdir = Path(workdir)
-        self.params = params
-        self.meta = meta
-        self.runner = LiggghtsRunner(params.binary, params.timeout)
+    def __init__(self, workdir: Path | CellStore, params: DEMParams | None = None, meta: dict | None = None):
+        self.store = workdir if isinstance(workdir, CellStore) else CellStore(workdir, params, meta)
+        self.boundary: Boundary = boundary_of(self.params)
+        #: how :meth:`open` got the cell: "loaded", "cloned" or "prepared" (None otherwise)
+        self.opened: str | None = None
+        self.runner = LiggghtsRunner(self.params.binary, self.params.timeout)
+
+    # the store's parameters and meta data (cell.json); change parameters with update_params
+    @property
+    def workdir(self) -> Path:
+        return self.store.workdir
+
+    @property
+    def params(self) -> DEMParams:
+        return self.store.params
+
+    @params.setter
+    def params(self, value: DEMParams):
+        self.store.params = value
+
+    @property
+    def meta(self) -> dict:
+        return self.store.meta
+
+    @meta.setter
+    def meta(self, value: dict):
+        self.store.meta = value
 
     # -- construction ------------------------------------------------------------------------------
+    @classmethod
+    def open(cls, workdir, params: DEMParams | None = None, *, seed: int = 0, clone_of=None,
+             state: int | None = None) -> "DEMCell":
+        """The cell of ``workdir``: loaded if the folder holds one (``cell.json``); else a clone of
+        ``clone_of`` (a :class:`DEMCell` or a cell folder; ``state``: an earlier committed state of it)
+        if given; else prepared with ``params`` and ``seed`` (:meth:`prepare`). ``cell.opened`` says
+        which ("loaded", "cloned", "prepared"). Loading ignores ``params``: a cell keeps the parameters
+        it was prepared with (change them with :meth:`update_params`)."""
+        workdir = Path(workdir)
+        if CellStore.holds_cell(workdir):
+            cell, how = cls.load(workdir), "loaded"
+        elif clone_of is not None:
+            src = clone_of if isinstance(clone_of, DEMCell) else cls.load(clone_of)
+            cell, how = src.clone(workdir, state=state), "cloned"
+        else:
+            cell, how = cls.prepare(workdir, params, seed=seed), "prepared"
+        cell.opened = how
+        return cell
+
     @classmethod
     def prepare(cls, workdir, params: DEMParams | None = None, *, seed: int = 0) -> "DEMCell":
         """Seeded packing, isotropic servo consolidation to ``params.confining`` with friction
@@ -104,9 +143,8 @@ class DEMCell:
         ``workdir/calibration/trial_K``; the closest one becomes the cell."""
         params = params or DEMParams()
         workdir = Path(workdir)
-        if params.boundary not in BOUNDARIES:
-            raise DEMError(f"DEMParams.boundary must be one of {BOUNDARIES}, got {params.boundary!r}")
-        if (workdir / "cell.json").exists():
+        boundary_of(params)    # DEMError for an unknown boundary
+        if CellStore.holds_cell(workdir):
             raise DEMError(f"{workdir} already holds a DEM cell; use DEMCell.load")
         if params.target_solid_fraction > 0:
             return cls._prepare_to_density(workdir, params, seed)
@@ -131,12 +169,11 @@ class DEMCell:
                 hi_mu = mu_try
             mu_try = 0.5 * (lo_mu + hi_mu)
         err, mu_best, phi, best = min(trials, key=lambda t: t[0])
-        for name in ("data.txt", "states", "runs"):
-            src = best.workdir / name
-            (shutil.copytree if src.is_dir() else shutil.copy2)(src, workdir / name)
         meta = dict(best.meta, calibration=[{"mu_prep": t[1], "solid_fraction": t[2]} for t in trials])
-        cell = cls(workdir, DEMParams.from_dict(dict(params.to_dict(), mu_prep=mu_best)), meta)
-        cell._save_meta()
+        store = CellStore(workdir, DEMParams.from_dict(dict(params.to_dict(), mu_prep=mu_best)), meta)
+        store.adopt(best.store)
+        store.save()
+        cell = cls(store)
         if err > params.solid_fraction_tol:
             import warnings
             warnings.warn(f"target solid fraction {target} not reached within {params.solid_fraction_tol} "
@@ -146,10 +183,8 @@ class DEMCell:
     @staticmethod
     def _new_packing(workdir: Path, params: DEMParams, seed: int):
         """The seeded loose packing of a new cell (:func:`make_packing`) and its meta data (time step
-        [s], neighbour skin [m], radii statistics), with the cell's folders made:
-        ``(x, r, lo, hi, meta)``; the caller sets ``meta["box"]`` (and the boundary)."""
-        (workdir / "states").mkdir(parents=True, exist_ok=True)
-        (workdir / "runs").mkdir(exist_ok=True)
+        [s], neighbour skin [m], radii statistics): ``(x, r, lo, hi, meta)``; the boundary sets
+        ``meta["box"]`` (and its name)."""
         x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed)
         dt = params.dt_factor * M.rayleigh_time(r.min(), params.density, params.E, params.nu)
         meta = {"seed": int(seed), "dt": dt, "skin": 0.3 * params.d_min, "r_mean": float(r.mean()),
@@ -158,18 +193,10 @@ class DEMCell:
 
     @classmethod
     def _prepare_once(cls, workdir: Path, params: DEMParams, seed: int) -> "DEMCell":
-        if params.boundary == "periodic":
-            return cls._prepare_once_periodic(workdir, params, seed)
         x, r, lo, hi, meta = cls._new_packing(workdir, params, seed)
-        dt, skin = meta["dt"], meta["skin"]
-        meta["box"] = box = 1.6 * float(hi[0])
-        deck.write_data(workdir / "data.txt", x, r, params.density, -box * np.ones(3), box * np.ones(3))
-        cell = cls(workdir, params, meta)
-        c = params.confining
-        plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, c], kp=params.kp,
-                             vel_max=min(5.0 * float(hi[0] - lo[0]), 0.4 * skin / (2 * dt)))
-        return cell._consolidate(plan, lambda tag: deck.converge(tag, params.chunk, params.max_chunks),
-                                 "consolidation")
+        cell = cls(CellStore.create(workdir, params, meta))
+        plan, converge, label = cell.boundary.prepare(cell.workdir, params, x, r, lo, hi, meta)
+        return cell._consolidate(plan, converge, label)
 
     def _consolidate(self, plan: deck.WallPlan, converge, label: str) -> "DEMCell":
         """The two consolidation stages of a preparation from ``data.txt``: A with ``mu_prep``, then B
@@ -190,53 +217,46 @@ class DEMCell:
 
     @classmethod
     def load(cls, workdir) -> "DEMCell":
-        workdir = Path(workdir)
-        f = workdir / "cell.json"
-        if not f.exists():
-            raise DEMError(f"{workdir}: no cell.json (not a DEM cell working directory)")
-        d = json.loads(f.read_text())
-        return cls(workdir, DEMParams.from_dict(d["params"]), d["meta"])
+        return cls(CellStore.load(workdir))
 
     def digest(self) -> str:
         """sha256 of the committed states and the metadata on disk: equal before and after a call exactly
         when that call committed nothing (tests and the stability suite check failures with it)."""
-        import hashlib
-        h = hashlib.sha256()
-        for p in sorted((self.workdir / "states").iterdir()):
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
-        h.update((self.workdir / "cell.json").read_bytes())
-        return h.hexdigest()
+        return self.store.digest()
 
     def clone(self, new_workdir, state: int | None = None) -> "DEMCell":
         """Copy the committed state (only) into a new working directory and return that cell.
         ``state``: the index of an earlier committed state to copy instead (one of ``states/``)."""
-        new = Path(new_workdir)
-        if (new / "cell.json").exists():
-            raise DEMError(f"{new} already holds a DEM cell")
-        k = self.meta["state"] if state is None else int(state)
-        if not (self.workdir / "states" / f"{k:04d}.restart").exists():
-            raise DEMError(f"{self.workdir}: no committed state {k} to clone")
-        (new / "states").mkdir(parents=True, exist_ok=True)
-        (new / "runs").mkdir(exist_ok=True)
-        shutil.copy2(self.workdir / "data.txt", new / "data.txt")
-        for ext in ("restart", "json"):
-            shutil.copy2(self.workdir / "states" / f"{k:04d}.{ext}", new / "states" / f"{k:04d}.{ext}")
-        meta = dict(self.meta, state=k,
-                    cloned_from=str(self.workdir.resolve()) + ("" if state is None else f" state {k}"))
-        meta.pop("grains", None)   # a clone is another cell: its owner chooses whether its grains are written
-        cell = DEMCell(new, DEMParams.from_dict(self.params.to_dict()), meta)
-        cell._save_meta()
-        return cell
+        return DEMCell(self.store.clone_to(new_workdir, state))
+
+    # -- parameters (cell.json) ----------------------------------------------------------------------
+    def update_params(self, **changes) -> DEMParams:
+        """Change run-time parameters of this cell (e.g. ``advance_skip_relax=False, stress_tol=1e-3``)
+        and write ``cell.json`` at once, so clones and :meth:`load` see them."""
+        return self.store.update_params(**changes)
+
+    def temporary_params(self, **changes) -> contextlib.AbstractContextManager:
+        """``with cell.temporary_params(advance_skip_relax=False): ...``: changed inside the block,
+        restored (and written) at its end, also on an error."""
+        return self.store.temporary_params(**changes)
+
+    def update_meta(self, **changes) -> dict:
+        """Set (value None: remove) keys of the cell's meta data (e.g. ``grains``) and write cell.json."""
+        return self.store.update_meta(**changes)
 
     # -- state ---------------------------------------------------------------------------------------
     @property
     def state(self) -> dict:
-        return json.loads((self.workdir / "states" / f"{self.meta['state']:04d}.json").read_text())
+        return self.store.state()
+
+    def committed_states(self) -> list[dict]:
+        """Every committed state kept in the folder (``states/NNNN.json`` dicts: ``index``, ``op``,
+        ``lo``, ``hi`` [m], ``stress``, ``wall_stress`` [Pa, tension positive], ``record``), in order."""
+        return self.store.committed_states()
 
     @property
     def restart_path(self) -> Path:
-        return self.workdir / "states" / f"{self.meta['state']:04d}.restart"
+        return self.store.restart_path()
 
     @property
     def stress(self) -> np.ndarray:
@@ -249,16 +269,11 @@ class DEMCell:
         return np.array(s["hi"]) - np.array(s["lo"])
 
     def _save_meta(self):
-        _write_json(self.workdir / "cell.json", {"params": self.params.to_dict(), "meta": self.meta})
+        """Kept for old callers: write ``cell.json`` (use :meth:`update_params` / :meth:`update_meta`)."""
+        self.store.save()
 
     def _commit(self, rundir: Path, rec: dict, op: str):
-        k = 0 if self.meta["state"] is None else self.meta["state"] + 1
-        st = self.workdir / "states"
-        os.replace(rundir / "out.restart", st / f"{k:04d}.restart")
-        state = self._state_dict(rec, op, k, str(rundir.name))
-        _write_json(st / f"{k:04d}.json", state)
-        self.meta["state"] = k
-        self._save_meta()
+        self.store.commit(rundir, self._state_dict(rec, op, None, str(rundir.name)))
         if self.meta.get("grains"):
             from .vtk import write_committed
             write_committed(self, rundir)
@@ -278,10 +293,10 @@ class DEMCell:
         :func:`deck.parse_grains` (SI: m, m/s, rad/s, N) and, if asked, the (n, 12) contact rows of
         :func:`deck.parse_contacts` (else None). Nothing is committed."""
         k = self.meta["state"] if state is None else int(state)
-        path = self.workdir / "states" / f"{k:04d}.restart"
+        path = self.store.restart_path(k)
         if not path.exists():
             raise DEMError(f"{self.workdir}: no committed state {k}")
-        st = json.loads((self.workdir / "states" / f"{k:04d}.json").read_text())
+        st = self.store.state(k)
         plan = deck.WallPlan(lo=np.array(st["lo"]), hi=np.array(st["hi"]))
         _, rundir = self._run("grains", plan, deck.read_restart_cmd(str(path.resolve())), self.params.mu,
                               deck.grain_dump("grains.txt", "contacts.txt" if contacts else None))
@@ -289,13 +304,9 @@ class DEMCell:
                 deck.parse_contacts(rundir / "contacts.txt") if contacts else None, rundir)
 
     # -- running -------------------------------------------------------------------------------------
-    def _next_rundir(self, op: str) -> Path:
-        runs = self.workdir / "runs"
-        runs.mkdir(exist_ok=True)
-        ks = [int(p.name[:4]) for p in runs.iterdir() if p.name[:4].isdigit()]
-        d = runs / f"{(max(ks) + 1 if ks else 0):04d}_{op}"
-        d.mkdir()
-        return d
+    @property
+    def periodic(self) -> bool:
+        return self.boundary.periodic
 
     def _progress(self, op: str, total: int | None = None):
         """The progress lines of a long run (preparation, triaxial DNS; :class:`StepProgress`)."""
@@ -308,23 +319,22 @@ class DEMCell:
 
     def _run(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str, thermo_every=None,
              total: int | None = None):
-        if self.periodic:
-            return self._run_periodic(op, plan, start, mu, run_block, thermo_every, total)
-        p = self.params
-        rundir = self._next_rundir(op)
-        write_plates(rundir, plan.lo, plan.hi)
-        text = deck.cell_deck(
-            title=f"{op} ({self.workdir.name})", start=start, skin=self.meta["skin"],
-            materials_block=deck.materials(p.E, p.nu, p.restitution, mu, p.rolling, p.rolling_model,
-                                           p.rolling_damping), dt=self.meta["dt"],
-            rolling_model=p.rolling_model,
-            walls_block=deck.walls(plan),
-            measures_block=deck.measures(plan, box_volume=(2 * self.meta['box']) ** 3, r_mean=self.meta["r_mean"], E_star=M.hertz_estar(p.E, p.nu),
-                                         stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol,
-                                         thermo_every=thermo_every or p.chunk),
-            run_block=run_block)
-        res = self.runner.calculate(rundir, text, progress=self._progress(op, total))
-        return res, rundir
+        """Build the deck of one run (``start``: read_data / read_restart; ``run_block``: the motions,
+        relaxations and writes) with the cell's boundary in a new ``runs/KKKK_<op>`` and run it:
+        ``(RunResult, rundir)``."""
+        rundir = self.store.next_rundir(op)
+        text = self.boundary.deck(rundir, title=f"{op} ({self.workdir.name})", start=start, params=self.params,
+                                  meta=self.meta, mu=mu, plan=plan, run_block=run_block,
+                                  thermo_every=thermo_every or self.params.chunk)
+        return self._run_deck(op, rundir, text, total), rundir
+
+    def _run_deck(self, op: str, rundir: Path, text: str, total: int | None = None) -> RunResult:
+        """THE place where a deck is run (every LIGGGHTS run of the cell goes through here): ``text`` is
+        the whole deck, to be run in ``rundir`` (its input files are there; it writes ``out.restart``
+        there when the run may be committed); ``op`` is the operation ("prepare", "advance", "probe",
+        "advance_probe", "triaxial", "grains", "contacts"); ``total`` the step count if known (progress).
+        Returns the parsed :class:`RunResult`; raises DEMError on any failure (nothing committed)."""
+        return self.runner.calculate(rundir, text, progress=self._progress(op, total))
 
     def _record(self, th: dict, L_ref, rates_imposed=None, ref_state=None) -> dict:
         """Per-row series and the final-row summary of one run.
@@ -335,16 +345,7 @@ class DEMCell:
         L = M.lengths(th)
         L_ref = L[0] if L_ref is None else np.asarray(L_ref, float)
         eps = M.log_strain(L, L_ref)
-        if self.periodic:   # no walls: "wall" stresses are the box's normal stresses, -P_ii
-            sig = sig_int = M.love_weber(th, boundary=False)
-            d = np.diagonal(sig, axis1=1, axis2=2).copy()
-            ws = {"mean": d, "hi": d, "lo": d}
-            f0 = [1.0]
-        else:
-            sig = M.love_weber(th)
-            sig_int = M.love_weber(th, boundary=False)
-            ws = M.wall_stresses(th)
-            f0 = [th[k][0] for k in ("f_xlo", "f_xhi", "f_ylo", "f_yhi", "f_zlo", "f_zhi")]
+        sig, sig_int, ws, f0 = self.boundary.stresses(th)
         if ref_state is not None and not any(f0):
             r = ref_state["record"]
             ws["hi"][0], ws["lo"][0], ws["mean"][0] = r["wall_stress_hi"], r["wall_stress_lo"], r["wall_stress"]
@@ -422,14 +423,12 @@ class DEMCell:
     def _increment_blocks(self, s: dict, tag: str = "R", skip_if_converged: bool = False) -> list[str]:
         """Deck blocks of an increment planned by :meth:`_increment_setup`: motion, then relaxation
         (none if ``skip_if_converged`` and the equilibrium criteria already hold after the motion)."""
-        if self.periodic:
-            return self._increment_blocks_periodic(s, tag, skip_if_converged)
         blocks = []
         if s["n_move"]:
-            start, stop = deck.moves(s["plan"])
+            start, stop = self.boundary.moves(s["plan"])
             blocks += [start, deck.run_cmd(s["n_move"]), stop]
-        return blocks + [deck.converge(tag, s["chunk"], self.params.relax_chunks,
-                                       check_first=skip_if_converged and s["n_move"] > 0)]
+        return blocks + [self.boundary.converge(tag, s["chunk"], self.params.relax_chunks, s["servo"],
+                                                check_first=skip_if_converged and s["n_move"] > 0)]
 
     def _increment_record(self, th: dict, converged, s: dict, st: dict, rundir: Path, res) -> dict:
         p = self.params
@@ -474,63 +473,6 @@ class DEMCell:
                 "stress": rec["stress"], "wall_stress": rec["wall_stress"],
                 "record": {kk: v for kk, v in rec.items() if kk != "series"}}
 
-    # -- periodic boundary (params.boundary == "periodic") -------------------------------------------
-    # The same operations on a periodic orthogonal box (deck.periodic_*): the box is the cell, its
-    # three lengths are driven by one fix deform (trate on strain-controlled axes, an in-deck servo on
-    # the pair pressure component of stress-controlled axes); stress = Love-Weber from the pair virial
-    # over the box volume, no wall term; the record's "wall" stresses are the box's normal stresses.
-    @property
-    def periodic(self) -> bool:
-        return self.params.boundary == "periodic"
-
-    @classmethod
-    def _prepare_once_periodic(cls, workdir: Path, params: DEMParams, seed: int) -> "DEMCell":
-        """:meth:`_prepare_once` in a periodic box: the loose lattice of :func:`make_packing` is the
-        periodic cell; all three lengths are servoed to ``confining`` (stage A with ``mu_prep``, stage
-        B with ``mu``), each stage until every pressure component is within ``stress_tol`` and the
-        ufr / KE criteria hold."""
-        x, r, lo, hi, meta = cls._new_packing(workdir, params, seed)
-        dt, skin = meta["dt"], meta["skin"]
-        meta.update(box=None, boundary="periodic")
-        deck.write_data(workdir / "data.txt", x, r, params.density, lo, hi)   # the lattice cell is the box
-        cell = cls(workdir, params, meta)
-        c = params.confining
-        servo = [c, c, c]
-        plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, kp=params.kp, remap="x",   # homogeneous compaction
-                             vel_max=min(5.0 * float(hi[0] - lo[0]), 0.4 * skin / (2 * dt)))
-        return cell._consolidate(
-            plan, lambda tag: deck.periodic_converge(tag, params.chunk, params.max_chunks, servo),
-            "periodic consolidation")
-
-    def _run_periodic(self, op: str, plan: deck.WallPlan, start: str, mu: float, run_block: str,
-                      thermo_every=None, total: int | None = None):
-        p = self.params
-        rundir = self._next_rundir(op)
-        text = deck.periodic_deck(
-            title=f"{op} ({self.workdir.name})", start=start, skin=self.meta["skin"],
-            materials_block=deck.materials(p.E, p.nu, p.restitution, mu, p.rolling, p.rolling_model,
-                                           p.rolling_damping), dt=self.meta["dt"],
-            rolling_model=p.rolling_model, box_block=deck.periodic_box(plan),
-            measures_block=deck.periodic_measures(plan, r_mean=self.meta["r_mean"], E_star=M.hertz_estar(p.E, p.nu),
-                                                  stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol,
-                                                  thermo_every=thermo_every or p.chunk),
-            run_block=run_block)
-        return self.runner.calculate(rundir, text, progress=self._progress(op, total)), rundir
-
-    def _moves(self, plan: deck.WallPlan) -> tuple[str, str]:
-        """(start, stop) deck commands of a motion: wall meshes, or the periodic box."""
-        return deck.periodic_moves(plan) if self.periodic else deck.moves(plan)
-
-    def _increment_blocks_periodic(self, s: dict, tag: str, skip_if_converged: bool) -> list[str]:
-        """:meth:`_increment_blocks` of a periodic cell (the servo's start lengths are frozen before
-        every run)."""
-        blocks = []
-        if s["n_move"]:
-            start, stop = deck.periodic_moves(s["plan"])
-            blocks += [start, deck.run_cmd(s["n_move"]), stop]
-        return blocks + [deck.periodic_converge(tag, s["chunk"], self.params.relax_chunks, s["servo"],
-                                                check_first=skip_if_converged and s["n_move"] > 0)]
-
     def contact_stress(self) -> dict:
         """The grain-grain contact stress of the committed state recomputed from the individual
         contacts (``compute pair/gran/local``, one ``run 0`` from the restart), for checking the
@@ -547,9 +489,7 @@ class DEMCell:
                                 self.params.mu, deck.contact_dump("contacts.txt"))
         rows = deck.parse_contacts(rundir / "contacts.txt")
         L = np.array(st["hi"]) - np.array(st["lo"])
-        l, f = rows[:, 0:3] - rows[:, 3:6], rows[:, 9:12]
-        if self.periodic:   # positions are the owners' (wrapped): the branch vector is the nearest image
-            l -= L * np.round(l / L)
+        l, f = self.boundary.branch(rows[:, 0:3] - rows[:, 3:6], L), rows[:, 9:12]
         sig_c = -np.einsum("ca,cb->ab", l, f) / L.prod()
         sig_p = M.love_weber(res.thermo, boundary=False)[-1]
         return {"stress_contacts": sig_c, "stress_pressure": sig_p, "n_contacts": int(len(rows)),
@@ -675,7 +615,7 @@ class DEMCell:
         L0 = hi - lo
         vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
         plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, -rate], vel_max=vmax, kp=p.kp)
-        start, stop = self._moves(plan)
+        start, stop = self.boundary.moves(plan)
         dump = [deck.write_grains_cmd("grains.txt")] if self.meta.get("grains") else []
         res, rundir = self._run("triaxial", plan, deck.read_restart_cmd(str(self.restart_path.resolve())),
                                 p.mu, "\n".join([start, deck.run_cmd(n)] + dump + [deck.write_restart_cmd("out.restart")]),
@@ -702,9 +642,7 @@ class DEMCell:
         cols["quasi_static"] = (s["inertial_number"] <= QUASI_STATIC_I).astype(int)
         if history is not None:
             write_csv(history, cols, HISTORY_HEADER + [
-                ("DEM triaxial DNS, periodic box: sig_* = Love-Weber contact stress (-pair pressure); wall_* = "
-                 "the box's normal stresses (the same)") if self.periodic else
-                "DEM triaxial DNS: sig_* = Love-Weber contact stress incl. wall contacts; wall_* = wall stresses",
+                self.boundary.history_note(),
                 f"confining = {c!r} Pa, axial log strain rate = {rate!r} 1/s, dt = {dt!r} s",
                 "beta = d eps_v / d eps_s between rows; quasi_static = inertial number <= 1e-3"])
         cols["_meta"] = {"confining": c, "rate": rate, "dt": dt, "rundir": str(rundir), "steps": n,

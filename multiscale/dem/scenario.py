@@ -56,17 +56,13 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     t0 = time.perf_counter()
     prep_clock = Clock()
     src = Path(resume) / "cell" if resume is not None else None
-    if src is not None and (src / "cell.json").exists():
-        cell = DEMCell.load(src)
-        if src.resolve() != (out / "cell").resolve():
-            cell = cell.clone(out / f"cell_resumed_{int(time.time())}")
+    if src is not None and (src / "cell.json").exists():   # a prepared cell of the run resumed
+        folder = out / "cell" if src.resolve() == (out / "cell").resolve() else out / f"cell_resumed_{int(time.time())}"
+        cell = DEMCell.open(folder, clone_of=src)
         prepared = "resumed"
-    elif (out / "cell" / "cell.json").exists():
-        cell = DEMCell.load(out / "cell")
-        prepared = "reused"
     else:
-        cell = DEMCell.prepare(out / "cell", params, seed=seed)
-        prepared = "prepared"
+        cell = DEMCell.open(out / "cell", params, seed=seed)
+        prepared = "reused" if cell.opened == "loaded" else "prepared"
     t_prep = time.perf_counter() - t0
     if grains is not None:
         grains.attach(cell, "cell", 0, out)

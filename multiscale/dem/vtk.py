@@ -89,9 +89,8 @@ class GrainOutput:
         whether the cell was chosen."""
         if not self.wants(region, index):
             return False
-        cell.meta["grains"] = {"folder": str((Path(folder) / "grains").resolve()), "name": f"{region}_{int(index)}",
-                               "every": int(self.every), "contacts": bool(self.contacts)}
-        cell._save_meta()
+        cell.update_meta(grains={"folder": str((Path(folder) / "grains").resolve()), "name": f"{region}_{int(index)}",
+                                 "every": int(self.every), "contacts": bool(self.contacts)})
         write_committed(cell, None)
         return True
 

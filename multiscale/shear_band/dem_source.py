@@ -247,13 +247,9 @@ def consolidate(cell, sigma_axial: float, sigma_lateral: float, *, max_increment
     # as soon as the wall stresses are within stress_tol (0.5 %) of their targets, and since each advance
     # holds the previous committed stress those errors add up along the path (measured: the lateral stress
     # drifted 3.5 % over 12 advances at 150 grains, against 0.02 % with relaxation)
-    saved = cell.params.advance_skip_relax
-    cell.params.advance_skip_relax = False
-    try:
+    # (restored and written at the end: the clones and DEMCell.load see the cell's own setting again)
+    with cell.temporary_params(advance_skip_relax=False):
         path = _consolidate(cell, sigma_axial, sigma_lateral, max_increment, tol, lateral_tol, max_advances)
-    finally:
-        cell.params.advance_skip_relax = saved
-        cell._save_meta()      # the clones and DEMCell.load see the cell's own setting again
     ws = np.asarray(cell.state["wall_stress"], float)
     for i in (0, 2):
         if abs(ws[i] / sigma_lateral - 1.0) > lateral_tol:
@@ -306,14 +302,11 @@ def base_cell(src: DEMSource, folder: Path, sigma_axial: float, sigma_lateral: f
     folder = Path(folder)
     info = {"folder": str(folder)}
     w0, c0 = time.perf_counter(), children_cpu_s()
-    if (folder / "cell.json").exists():
-        cell = DEMCell.load(folder)
+    cell = DEMCell.open(folder, src.params(), seed=src.seed, clone_of=src.prepared)
+    if cell.opened == "loaded":
         info["reused"] = True
-    elif src.prepared is not None:
-        cell = DEMCell.load(src.prepared).clone(folder)
+    elif cell.opened == "cloned":
         info["prepared_from"] = str(src.prepared)
-    else:
-        cell = DEMCell.prepare(folder, src.params(), seed=src.seed)
     info["prepare_wall_s"] = time.perf_counter() - w0
     info["prepare_cpu_s"] = children_cpu_s() - c0
     info["n_particles"] = int(cell.state["record"]["n_particles"])
