@@ -22,3 +22,8 @@ class ConvergenceError(MultiscaleError, RuntimeError):
 
 class DEMError(MultiscaleError, RuntimeError):
     """A LIGGGHTS run that failed: carries the deck path and the tail of its log."""
+
+
+class ContactModelError(DEMError):
+    """A DEM cell folder prepared with another contact model string than its parameters run now (found
+    before any LIGGGHTS run; a restart cannot change the contact-history model)."""

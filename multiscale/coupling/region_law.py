@@ -130,6 +130,7 @@ class DEMRegionLaw:
         if comm.rank == 0:
             base = (DEMCell.load(self.prepared) if self.prepared is not None
                     else DEMCell.open(base_dir, self.params, seed=self.seed))
+            base.check_contact_model()   # a prepared folder of another model string: refused before any run
             if self.resuming and init_file.exists():
                 init = tuple(json.loads(init_file.read_text()))
             else:

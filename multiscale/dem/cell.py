@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DEMError
+from ..errors import ContactModelError, DEMError
 from ..output import write_csv, HISTORY_HEADER
 from . import deck, measures as M
 from .boundary import BOUNDARIES, Boundary, boundary_of  # noqa: F401  (BOUNDARIES: part of the API)
@@ -131,6 +131,7 @@ class DEMCell:
         else:
             cell, how = cls.prepare(workdir, params, seed=seed), "prepared"
         cell.opened = how
+        cell.check_contact_model()
         return cell
 
     @classmethod
@@ -188,7 +189,8 @@ class DEMCell:
         x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed)
         dt = params.dt_factor * M.rayleigh_time(r.min(), params.density, params.E, params.nu)
         meta = {"seed": int(seed), "dt": dt, "skin": 0.3 * params.d_min, "r_mean": float(r.mean()),
-                "r_min": float(r.min()), "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": None}
+                "r_min": float(r.min()), "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": None,
+                "contact_model": deck.contact_model(params.rolling, params.rolling_model)}
         return x, r, lo, hi, meta
 
     @classmethod
@@ -228,6 +230,31 @@ class DEMCell:
         """Copy the committed state (only) into a new working directory and return that cell.
         ``state``: the index of an earlier committed state to copy instead (one of ``states/``)."""
         return DEMCell(self.store.clone_to(new_workdir, state))
+
+    # -- contact model -------------------------------------------------------------------------------
+    @property
+    def contact_model(self) -> str:
+        """The contact model string the cell was prepared with (``meta["contact_model"]``, stored at
+        preparation; a folder from before that key: the former string, with ``rolling_friction``)."""
+        return self.meta.get("contact_model") or deck.legacy_contact_model(self.params.rolling_model)
+
+    def check_contact_model(self) -> None:
+        """ContactModelError unless the cell's parameters run the model string it was prepared with
+        (a restart keeps the contact-history model: LIGGGHTS refuses it deep in ``read_restart``)."""
+        stored = self.contact_model
+        wanted = deck.contact_model(self.params.rolling, self.params.rolling_model)
+        if stored == wanted:
+            return
+        how = ("stored in its cell.json" if "contact_model" in self.meta else
+               "inferred: its cell.json stores no model string, so it predates the optimised kernel and its "
+               "decks carried rolling_friction even with a rolling coefficient of 0")
+        raise ContactModelError(
+            f"DEM cell {self.workdir}: prepared with the contact model '{stored}' ({how}), but its parameters "
+            f"(rolling = {self.params.rolling:g}, rolling_model = {self.params.rolling_model}) run '{wanted}'. "
+            "A LIGGGHTS restart keeps the contact-history model it was written with (LIGGGHTS: 'saved "
+            "simulation state used different contact history model - can not restart'), so this folder "
+            "cannot be migrated: prepare the cell again (remove the folder, or give another one; a "
+            "scenario's 'prepared' cell must be prepared again too)")
 
     # -- parameters (cell.json) ----------------------------------------------------------------------
     def update_params(self, **changes) -> DEMParams:
@@ -321,7 +348,9 @@ class DEMCell:
              total: int | None = None):
         """Build the deck of one run (``start``: read_data / read_restart; ``run_block``: the motions,
         relaxations and writes) with the cell's boundary in a new ``runs/KKKK_<op>`` and run it:
-        ``(RunResult, rundir)``."""
+        ``(RunResult, rundir)``. ContactModelError first if the cell was prepared with another contact
+        model string (:meth:`check_contact_model`)."""
+        self.check_contact_model()
         rundir = self.store.next_rundir(op)
         text = self.boundary.deck(rundir, title=f"{op} ({self.workdir.name})", start=start, params=self.params,
                                   meta=self.meta, mu=mu, plan=plan, run_block=run_block,

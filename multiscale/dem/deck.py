@@ -79,21 +79,42 @@ def write_data(path: Path, positions, radii, density: float, box_lo, box_hi) -> 
 ROLLING_MODELS = ("epsd", "epsd2", "cdt")
 
 
+def contact_model(rolling: float, rolling_model: str = "epsd2") -> str:
+    """The contact model string of the pair style and the walls (``gran model ...``).
+
+    ``hertz tangential history`` when there is no rolling resistance (``rolling == 0``): that chain is
+    in LIGGGHTS' compiled whitelist, so its optimised kernel runs (1.28x faster loop measured on a
+    1000-grain advance, docs/dem.md). With ``rolling > 0``: ``... rolling_friction <rolling_model>``,
+    which LIGGGHTS runs unoptimised (it warns that the model "is not located in any whitelist")."""
+    if rolling_model not in ROLLING_MODELS:
+        raise ValueError(f"rolling_model must be one of {ROLLING_MODELS}, got {rolling_model!r}")
+    base = "hertz tangential history"
+    return f"{base} rolling_friction {rolling_model}" if rolling > 0 else base
+
+
+def legacy_contact_model(rolling_model: str = "epsd2") -> str:
+    """The model string every deck carried before :func:`contact_model` (``rolling_friction`` even with a
+    rolling coefficient of 0): what a cell folder without a stored model string was prepared with."""
+    return f"hertz tangential history rolling_friction {rolling_model}"
+
+
 def materials(E: float, nu: float, restitution: float, mu: float, rolling: float,
               rolling_model: str = "epsd", rolling_damping: float = 0.3) -> str:
-    """Every ``fix property/global`` (fixed IDs, so re-issuing one replaces it, e.g. the friction)."""
+    """Every ``fix property/global`` (fixed IDs, so re-issuing one replaces it, e.g. the friction).
+    Without rolling resistance (``rolling == 0``, the model of :func:`contact_model` has no
+    ``rolling_friction``) the rolling coefficients are left out."""
     e = g(restitution)
     extra = []
-    if rolling_model == "epsd":
+    if rolling > 0 and rolling_model == "epsd":
         extra.append(f"fix m_rvd all property/global coefficientRollingViscousDamping peratomtypepair 2 "
                      f"{g(rolling_damping)} 0.0 0.0 0.0")
     return "\n".join(extra + [
         f"fix m_E all property/global youngsModulus peratomtype {g(E)} {g(E)}",
         f"fix m_nu all property/global poissonsRatio peratomtype {g(nu)} {g(nu)}",
         f"fix m_e all property/global coefficientRestitution peratomtypepair 2 {e} {e} {e} {e}",
-        friction(mu),
+        friction(mu)] + ([
         f"fix m_rmu all property/global coefficientRollingFriction peratomtypepair 2 {g(rolling)} 0.0 0.0 0.0",
-    ])
+    ] if rolling > 0 else []))
 
 
 def friction(mu: float) -> str:
@@ -377,20 +398,18 @@ def split_fused_log(log_text: str) -> tuple[str, str]:
 
 
 def _deck(name: str, *, title: str, start: str, skin: float, materials_block: str, dt: float,
-          measures_block: str, run_block: str, rolling_model: str, **boundary) -> str:
-    """A whole deck from template ``name``; ``boundary`` is the template's boundary block
-    (``walls=`` or ``box=``)."""
-    if rolling_model not in ROLLING_MODELS:
-        raise ValueError(f"rolling_model must be one of {ROLLING_MODELS}, got {rolling_model!r}")
+          measures_block: str, run_block: str, model: str, **boundary) -> str:
+    """A whole deck from template ``name``; ``model`` the contact model string (:func:`contact_model`)
+    of the pair style and the walls; ``boundary`` is the template's boundary block (``walls=`` or ``box=``)."""
     return render(template(name), title=title, start=start, skin=g(skin), materials=materials_block,
-                  dt=g(dt), measures=measures_block, run=run_block, rolling=rolling_model, **boundary)
+                  dt=g(dt), measures=measures_block, run=run_block, model=model, **boundary)
 
 
 def cell_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,
-              walls_block: str, measures_block: str, run_block: str, rolling_model: str = "epsd") -> str:
+              walls_block: str, measures_block: str, run_block: str,
+              model: str = "hertz tangential history") -> str:
     return _deck("cell.in", title=title, start=start, skin=skin, materials_block=materials_block, dt=dt,
-                 measures_block=measures_block, run_block=run_block, rolling_model=rolling_model,
-                 walls=walls_block)
+                 measures_block=measures_block, run_block=run_block, model=model, walls=walls_block)
 
 
 def read_data_cmd(path: str) -> str:
@@ -562,11 +581,11 @@ def periodic_converge(tag: str, chunk, max_chunks: int, servo, check_first: bool
 
 
 def periodic_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,
-                  box_block: str, measures_block: str, run_block: str, rolling_model: str = "epsd") -> str:
+                  box_block: str, measures_block: str, run_block: str,
+                  model: str = "hertz tangential history") -> str:
     """A periodic-cell deck from ``liggghts_templates/periodic_cell.in``."""
     return _deck("periodic_cell.in", title=title, start=start, skin=skin, materials_block=materials_block,
-                 dt=dt, measures_block=measures_block, run_block=run_block, rolling_model=rolling_model,
-                 box=box_block)
+                 dt=dt, measures_block=measures_block, run_block=run_block, model=model, box=box_block)
 
 
 def contact_dump(path: str) -> str:

@@ -16,7 +16,7 @@ class DEMParams:
     d_min: float = 0.8e-3          # m
     d_max: float = 1.2e-3          # m
     density: float = 2650.0        # kg/m3 (quartz; no density scaling)
-    # Hertz-Mindlin contact, tangential history, EPSD2 rolling resistance
+    # Hertz-Mindlin contact, tangential history; rolling resistance (rolling_friction) only if rolling > 0
     E: float = 1.0e8               # Pa, grain Young's modulus
     nu: float = 0.3
     restitution: float = 0.3

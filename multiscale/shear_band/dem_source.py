@@ -121,6 +121,9 @@ class DEMSource:
         s.prepared = t.path_value("prepared", base, None)
         if s.prepared is not None and not (s.prepared / "cell.json").exists():
             raise t.error("prepared", f"{s.prepared} is not a DEM cell directory (no cell.json)")
+        if s.prepared is not None:
+            from ..dem.cell import DEMCell
+            DEMCell.load(s.prepared).check_contact_model()   # refused at reading, before any run
         s.consolidate = t.boolean("consolidate", True)
         s.consolidation_increment = t.number("consolidation_increment", 2.5e-3, positive=True, hi=0.05)
         s.consolidation_tolerance = t.number("consolidation_tolerance", 0.005, positive=True, hi=0.2)
