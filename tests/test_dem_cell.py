@@ -220,3 +220,28 @@ def test_error_nonconverged_servo(fresh):
     with pytest.raises(DEMError, match="did not converge"):
         fresh.probe([0.0, 0.0, 5 * DEPS_Z], stress_controlled=(True, True, False))
     assert fresh.digest() == before
+
+
+@needs_liggghts
+def test_open_update_params_and_committed_states(cell, tmp_path):
+    """DEMCell.open loads, clones or prepares (one call for the scenarios); parameter changes go to
+    cell.json at once (update_params) or only inside a block (temporary_params, restored on an error)."""
+    a = DEMCell.open(tmp_path / "a", clone_of=cell.workdir)
+    assert a.opened == "cloned"
+    assert a.restart_path.read_bytes() == cell.restart_path.read_bytes()
+    b = DEMCell.open(tmp_path / "a", DEMParams(n_particles=5), seed=99)    # the folder holds a cell: loaded
+    assert b.opened == "loaded" and b.params.n_particles == 300
+    b.update_params(advance_skip_relax=False, stress_tol=1e-3)
+    again = DEMCell.load(tmp_path / "a").params
+    assert again.advance_skip_relax is False and again.stress_tol == 1e-3
+    with pytest.raises(RuntimeError, match="inside"):
+        with b.temporary_params(stress_tol=0.02):
+            assert DEMCell.load(tmp_path / "a").params.stress_tol == 1e-3 and b.params.stress_tol == 0.02
+            raise RuntimeError("inside")
+    assert b.params.stress_tol == 1e-3 and DEMCell.load(tmp_path / "a").params.stress_tol == 1e-3
+    with pytest.raises(DEMError, match="unknown DEM cell parameter"):
+        b.update_params(stress_tolerance=1e-3)
+    st = cell.committed_states()
+    assert [s["index"] for s in st] == list(range(cell.meta["state"] + 1)) and st[0]["op"] == "prepare"
+    assert [s["index"] for s in a.committed_states()] == [cell.meta["state"]]     # a clone keeps one state
+    assert st[-1] == cell.state
