@@ -35,7 +35,7 @@ from ..errors import DEMError
 from ..output import write_csv, HISTORY_HEADER
 from . import deck, measures as M
 from .params import DEMParams
-from .runner import LiggghtsRunner, StepProgress, log_tail
+from .runner import StepProgress, log_tail, make_runner
 from .stl import write_plates
 
 QUASI_STATIC_I = 1.0e-3
@@ -91,7 +91,7 @@ class DEMCell:
         self.workdir = Path(workdir)
         self.params = params
         self.meta = meta
-        self.runner = LiggghtsRunner(params.binary, params.timeout)
+        self.runner = make_runner(params.binary, params.timeout)   # engine: multiscale.dem.engine
 
     # -- construction ------------------------------------------------------------------------------
     @classmethod

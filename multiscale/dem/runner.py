@@ -277,3 +277,16 @@ class LiggghtsRunner:
         if len(thermo["step"]) == 0:
             raise DEMError(f"LIGGGHTS printed no thermo rows\ndeck: {p}\nlog tail:\n{log_tail(log)}")
         return RunResult(p, log, thermo, conv, dt, txt)
+
+
+def make_runner(binary: str | os.PathLike = "liggghts", timeout: float = 3600.0, engine: str | None = None):
+    """The runner of a cell's decks on ``engine`` (default: the run-level setting of
+    :mod:`multiscale.dem.engine`, ``"library"`` unless configured): :class:`LiggghtsRunner` for
+    ``"process"``, :class:`multiscale.dem.engine.LibraryRunner` for ``"library"``."""
+    from . import engine as _engine
+    name = engine or _engine.settings.engine
+    if name == "process":
+        return LiggghtsRunner(binary, timeout)
+    if name == "library":
+        return _engine.LibraryRunner(binary, timeout)
+    raise DEMError(f"DEM engine must be one of {_engine.ENGINES}, got {name!r}")

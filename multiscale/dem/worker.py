@@ -1,0 +1,141 @@
+"""The worker process of the library engine: one LIGGGHTS instance, decks run command by command.
+
+Started by :mod:`multiscale.dem.engine` as ``python -m multiscale.dem.worker SLOT REPLY_FD LIBRARY``
+(its own session, parent-death signal SIGKILL). Requests arrive as JSON lines on stdin, replies
+leave as JSON lines on the file descriptor ``REPLY_FD``:
+
+* start: ``{"ready": true, "pid", "rss_kb"}`` once the instance is open (or ``{"ready": false,
+  "error"}`` if the library cannot be loaded);
+* ``{"op": "run", "seq", "dir", "deck", "log", "screen"}``: in directory ``dir`` (the worker changes
+  into it: decks name their files relative to it), the log of the run goes to ``log`` (LIGGGHTS
+  ``log`` command), its screen output (C ``stdout``, where an instance opened without ``-screen``
+  prints; Open MPI's messages on ``stderr`` too) to ``screen``, as with the ``liggghts`` binary; the
+  deck's commands run one by one (:func:`multiscale.dem.library.run_commands`); then the log is
+  closed and ``clear`` drops the cell, so that nothing of it stays between runs. Reply ``{"seq",
+  "ok", "error", "rss_kb", "hwm_kb", "exec_s"}``; ``rss_kb`` is the resident size at the end of the
+  deck, before ``clear`` (the instance holding the cell);
+* ``{"op": "quit"}``.
+
+Before each command, its index is written to the shared slot (the file ``SLOT``, mapped: 8 bytes run
+sequence, 8 bytes command index), so that the parent names the command during which the worker
+died (a LIGGGHTS ``ERROR`` ends this process; so does a kill).
+
+Between runs LIGGGHTS keeps its input state across ``clear`` (``Input`` and its variables are not
+reset): every variable a deck defined is deleted before the next run (a loop variable left by a loop
+that ended early would otherwise make the next ``variable itR loop N`` a no-op), so each run starts
+as a fresh process does.
+"""
+from __future__ import annotations
+
+import ctypes
+import json
+import mmap
+import os
+import struct
+import sys
+import time
+
+from . import library
+
+SLOT_SIZE = 16
+
+
+def _status_kb(key: str) -> int:
+    try:
+        with open("/proc/self/status") as f:
+            for ln in f:
+                if ln.startswith(key + ":"):
+                    return int(ln.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def _libc():
+    libc = ctypes.CDLL(None)
+    libc.fflush.argtypes = [ctypes.c_void_p]
+    return libc
+
+
+def main(argv):
+    slot_path, reply_fd, libpath = argv[0], int(argv[1]), argv[2]
+    reply = os.fdopen(reply_fd, "w", buffering=1)
+
+    def send(obj):
+        reply.write(json.dumps(obj) + "\n")
+        reply.flush()
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    libc = _libc()
+    # LIGGGHTS' screen is C stdout: line-buffered, so that a line printed right before an abort is kept
+    try:
+        stdout_p = ctypes.c_void_p.in_dll(libc, "stdout")
+        libc.setvbuf.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_size_t]
+        libc.setvbuf(stdout_p, None, 1, 0)   # _IOLBF
+    except (ValueError, AttributeError):
+        pass
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    with open(slot_path, "r+b") as f:
+        slot = mmap.mmap(f.fileno(), SLOT_SIZE)
+    try:
+        lib = library.Library(libpath)
+    except OSError as e:
+        send({"ready": False, "error": str(e)})
+        return 3
+    rewind = slot_path + ".in"            # 'jump SELF' rewinds the instance's input file: an empty one
+    open(rewind, "w").close()
+    inst = lib.open(["-in", rewind, "-log", "none", "-echo", "none"])
+    send({"ready": True, "pid": os.getpid(), "rss_kb": _status_kb("VmRSS")})
+    variables: set[str] = set()
+    for line in sys.stdin:
+        req = json.loads(line)
+        if req.get("op") == "quit":
+            break
+        seq = int(req["seq"])
+        struct.pack_into("qq", slot, 0, seq, -1)
+        t0 = time.perf_counter()
+        err = None
+        fatal = False
+        try:
+            os.chdir(req["dir"])
+            text = open(req["deck"]).read()
+            cmds = library.deck_commands(text)
+            library.check_deck(cmds)
+            for name in sorted(variables):
+                inst.command(f"variable {name} delete")
+            for _, c in cmds:
+                w = library._first_words(c)
+                if len(w) >= 2 and w[0] == "variable":
+                    variables.add(w[1])
+            fd = os.open(req["screen"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            libc.fflush(None)
+            os.dup2(fd, 1)
+            os.dup2(fd, 2)
+            os.close(fd)
+            inst.command(f"log {req['log']}")
+            try:
+                library.run_commands(inst, cmds, at=lambda k: struct.pack_into("q", slot, 8, k))
+            except RuntimeError as e:
+                err, fatal = str(e), True    # LIGGGHTS is still scanning for a label: replace the worker
+            struct.pack_into("q", slot, 8, -2)
+            inst.command("log none")
+        except (OSError, ValueError) as e:
+            err = str(e)
+        finally:
+            libc.fflush(None)
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+        rss = _status_kb("VmRSS")
+        if not fatal:
+            inst.command("clear")
+        send({"seq": seq, "ok": err is None, "error": err, "fatal": fatal, "rss_kb": rss,
+              "hwm_kb": _status_kb("VmHWM"), "rss_after_clear_kb": _status_kb("VmRSS"),
+              "exec_s": time.perf_counter() - t0})
+        if fatal:
+            return 4
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
