@@ -217,6 +217,7 @@ class Worker:
 
     def run(self, directory: Path, deck: str, log: str, screen: str, timeout: float | None) -> dict:
         self.seq += 1
+        self.directory, self.deck = Path(directory), deck     # what it runs (for tests and messages)
         req = {"op": "run", "seq": self.seq, "dir": str(Path(directory).resolve()), "deck": deck, "log": log,
                "screen": screen}
         try:
