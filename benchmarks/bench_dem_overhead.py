@@ -5,7 +5,9 @@ driver (deck rendering, STL writing, process start, restart I/O, parsing), and r
 ``in.lmp`` by hand in a copy of its run directory (same Open MPI settings). Prints the wall times
 and the overhead fraction (driver - raw) / driver. Then, for sequences of committed increments, the
 share of wall time not spent time-stepping (process start, deck, restart I/O, LIGGGHTS setup,
-parsing): the price of one process per increment. Usage: python benchmarks/bench_dem_overhead.py [N] [workdir]
+parsing), for both engines (``process``: one ``liggghts`` process per increment; ``library``, the
+default: decks run in a long-lived worker, :mod:`multiscale.dem.engine`); the last line is that share
+for 5 committed advances of 1e-3 on the default engine. Usage: python benchmarks/bench_dem_overhead.py [N] [workdir]
 
 Coupled steps, separate vs fused: ``python benchmarks/bench_dem_overhead.py coupled [N ...] [--steps K]``
 (default N = 300 500, K = 6) prepares one cell per N and runs K coupled steps of 0.2 % (the advance
@@ -29,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multiscale.dem import DEMCell, DEMParams
+from multiscale.dem import DEMCell, DEMParams, engine
 from multiscale.dem.runner import MPI_ENV
 
 
@@ -155,21 +157,31 @@ def main():
     for label, a, b, o in rows:
         print(f"{label:20s} {a:10.3f} {b:10.3f} {o:9.1%}")
     # everything that is not time stepping (process start, deck, restart read/write, setup, parsing)
-    # in a sequence of committed increments, from LIGGGHTS' own loop times
+    # in a sequence of committed increments, from LIGGGHTS' own loop times; both engines, each on its
+    # own clone of the same state, their advances interleaved so that machine noise hits both alike
+    shares = {}
     for inc in (1e-3, 5e-3):
-        runs_before = set((cell.workdir / "runs").iterdir())
-        t0 = time.perf_counter()
+        chains = {}
+        for eng in engine.ENGINES:
+            with engine.using(eng):
+                chains[eng] = {"cell": cell.clone(cell.workdir.parent / f"{cell.workdir.name}_{eng}_{inc:g}"),
+                               "wall": 0.0}
         for _ in range(5):
-            cell.advance([0, 0, -inc])
-        wall = time.perf_counter() - t0
-        loop = 0.0
-        for d in sorted(set((cell.workdir / "runs").iterdir()) - runs_before):
-            loop += sum(float(m.group(1)) for m in re.finditer(r"Loop time of ([0-9.eE+-]+)",
-                                                               (d / "log.lammps").read_text()))
-        print(f"5 advances of {inc:g}: wall {wall:.2f} s, time stepping {loop:.2f} s, "
-              f"everything else {(wall - loop) / wall:.1%}")
+            for eng, ch in chains.items():
+                t0 = time.perf_counter()
+                ch["cell"].advance([0, 0, -inc])
+                ch["wall"] += time.perf_counter() - t0
+        for eng, ch in chains.items():
+            loop = _loop_time(sorted((ch["cell"].workdir / "runs").iterdir()))
+            wall = ch["wall"]
+            shares[(eng, inc)] = (wall - loop) / wall
+            print(f"5 advances of {inc:g}, engine {eng:8s}: wall {wall:.2f} s, time stepping {loop:.2f} s, "
+                  f"everything else {(wall - loop) / wall:.1%} ({(wall - loop) / 5 * 1e3:.0f} ms per advance)")
+    print(engine.memory_summary())
     print_coupled([coupled_steps(cell)])
-
+    for eng in engine.ENGINES:
+        print(f"engine {eng}: non-stepping share of wall time: {100 * shares[(eng, 1e-3)]:.1f} %")
+    print(f"non-stepping share of wall time: {100 * shares[(engine.DEFAULT_ENGINE, 1e-3)]:.1f} %")
 
 if __name__ == "__main__":
     main()

@@ -166,14 +166,17 @@ def test_nearby_increments_give_nearby_stresses_before_the_peak(cell, tmp_path):
 
 @needs_liggghts
 def test_error_missing_binary(fresh):
+    # the binary is the process engine's (the library engine's counterpart: test_dem_engine.py)
+    from multiscale.dem.runner import make_runner
     fresh.params.binary = "/nonexistent/liggghts"
-    fresh.runner.binary = fresh.params.binary
+    fresh.runner = make_runner(fresh.params.binary, engine="process")
     with pytest.raises(DEMError, match="apt-get install -y --no-install-recommends liggghts"):
         fresh.probe([0, 0, DEPS_Z])
 
 
 def test_error_missing_binary_at_prepare(tmp_path):
-    with pytest.raises(DEMError, match="not found"):
+    from multiscale.dem import engine
+    with engine.using("process"), pytest.raises(DEMError, match="not found"):
         DEMCell.prepare(tmp_path / "c", DEMParams(binary="/nonexistent/liggghts"))
 
 

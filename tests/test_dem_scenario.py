@@ -39,3 +39,32 @@ def test_dem_triaxial_scenario(tmp_path):
     assert s["quasi_static"] and s["n_particles"] == 150
     for f in ("stress_ratio.png", "volumetric_strain.png", "summary.json"):
         assert (tmp_path / f).stat().st_size > 1000 or f == "summary.json"
+
+
+def test_engine_key_checked_before_work(tmp_path):
+    root = Table({"kind": "dem_triaxial", "cell": {"engine": "gpu"}}, "", "s.toml")
+    root.string("kind")
+    with pytest.raises(ScenarioError, match=r"\[cell\] engine"):
+        runner("dem_triaxial")(root, tmp_path)
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.skipif(shutil.which("liggghts") is None, reason="liggghts binary not installed")
+def test_dem_triaxial_engines_agree(tmp_path):
+    """[cell] engine chooses the engine of the run; both give the same history (bit for bit: the same
+    decks in the same LIGGGHTS code, tests/test_dem_engine.py) and report their peak memory."""
+    from multiscale.dem import engine
+    hist, sums = {}, {}
+    for eng in ("process", "library"):
+        root = Table({"kind": "dem_triaxial", "seed": 2, "cell": {"n_particles": 150, "engine": eng},
+                      "triaxial": {"axial_strain": 0.005, "n_records": 5}}, "", "s.toml")
+        root.string("kind")
+        sums[eng] = runner("dem_triaxial")(root, tmp_path / eng)
+        hist[eng] = read_csv(tmp_path / eng / "history.csv")
+    engine.configure("library")
+    for k in hist["process"]:
+        assert np.array_equal(hist["process"][k], hist["library"][k], equal_nan=True), k
+    for eng, s in sums.items():
+        m = s["dem_memory"]
+        assert m["engine"] == eng and m["python_peak_rss_mb"] > 0
+    assert sums["library"]["dem_memory"]["worker_peak_rss_mb"] > 0

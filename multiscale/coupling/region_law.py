@@ -17,6 +17,7 @@
     stress_axes = ["x"]          # axes held at the committed stress during a probe
     probe_scale = 1.0
     workers = 2
+    engine = "library"           # or "process": how the decks run (multiscale.dem.engine), run-level
     [material.band.dem.cell]     # DEMParams of the prepared cell (if it is prepared here)
     n_particles = 300
     [material.band.dem.grains]   # optional: VTK files of these cells' grains in OUT/grains/ (multiscale.dem.vtk)
@@ -102,6 +103,9 @@ class DEMRegionLaw:
                                  stress_axes=tuple(axes), probe_scale=t.number("probe_scale", 1.0, positive=True),
                                  elastic=(el.K, el.G), workers=t.integer("workers", 1, lo=1),
                                  min_plastic_fraction=t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0))
+        from ..dem import engine as dem_engine
+        self.engine = dem_engine.read_table(t)   # run-level (multiscale.dem.engine): the last region read sets it
+        dem_engine.configure(self.engine)
         self.params = DEMParams.from_table(t.table("cell", None))
         from ..dem.vtk import GrainOutput
         self.grains = GrainOutput.from_table(t.table("grains", None), (name,))

@@ -158,7 +158,10 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     from ..dem.params import DEMParams
     out = Path(out)
     seed = root.integer("seed", 0, lo=0)
-    params = DEMParams.from_table(root.table("cell", {}))
+    from ..dem import engine as dem_engine
+    ct = root.table("cell", {})
+    engine = dem_engine.read_table(ct)          # run-level: how the decks run (multiscale.dem.engine)
+    params = DEMParams.from_table(ct)
     test = root.table("test", {})
     confining = test.number("confining", params.confining, positive=True)
     axial = test.number("axial_strain", 0.1, positive=True, hi=0.5)
@@ -188,6 +191,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     root.finish()
     if check_only:
         return None
+    dem_engine.configure(engine)
 
     if resume is None and any((out / d).exists() for d in ("prepared", "dns", *modes)):
         raise ScenarioError(f"{out} already holds a run of this scenario; continue it with --resume {out}, "
@@ -278,7 +282,8 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
                                                  "(axial_strain = -eps_zz, shortening positive); SI, tension positive"])
     _plots(out, dns, results)
     tot = run_clock.write(out / "clock.json")
-    summary.update(wall_time_s=tot["wall_s"], cpu_time_s=tot["cpu_s"], segments=tot["segments"])
+    summary.update(wall_time_s=tot["wall_s"], cpu_time_s=tot["cpu_s"], segments=tot["segments"],
+                   dem_memory=dem_engine.memory_summary())
     write_summary(out / "summary.json", summary)
     return summary
 

@@ -229,6 +229,7 @@ class Worker:
         rep = self._reply(timeout)
         self.runs += 1
         self.rss_kb, self.hwm_kb = int(rep.get("rss_kb", 0)), max(self.hwm_kb, int(rep.get("hwm_kb", 0)))
+        self.rss_after_clear_kb = int(rep.get("rss_after_clear_kb", 0))
         return rep
 
     def close(self, kill: bool = False):

@@ -6,6 +6,7 @@ TOML layout (every key optional except ``kind``)::
     seed = 1                      # packing seed
     [cell]                        # any DEMParams field (multiscale.dem.params), SI units
     n_particles = 300
+    engine = "library"            # or "process" (multiscale.dem.engine; run-level, not stored in cell.json)
     [triaxial]
     axial_strain = 0.1            # final axial (z) log strain, compression magnitude
     confining = 1e5               # Pa, lateral servo stress (default: cell.confining)
@@ -31,6 +32,7 @@ import numpy as np
 from ..clock import Clock
 from ..output import pyplot, write_summary
 from ..scenario import MAX_STEPS, Table
+from . import engine
 from .cell import DEMCell
 from .params import DEMParams
 
@@ -39,7 +41,9 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     """``check_only``: read and validate the scenario, then return None (no LIGGGHTS run, nothing written)."""
     out = Path(out)
     seed = root.integer("seed", 0, lo=0)
-    params = DEMParams.from_table(root.table("cell", {}))
+    ct = root.table("cell", {})
+    dem_engine = engine.read_table(ct)          # run-level: how the decks run (multiscale.dem.engine)
+    params = DEMParams.from_table(ct)
     tri = root.table("triaxial", {})
     axial = tri.number("axial_strain", 0.1, positive=True, hi=0.5)
     confining = tri.number("confining", params.confining, positive=True)
@@ -51,6 +55,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     root.finish()
     if check_only:
         return None
+    engine.configure(dem_engine)
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -99,6 +104,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
         "residual_phi_deg": float(np.degrees(np.arcsin(3 * np.mean(h["mu"][tail]) / (6 + np.mean(h["mu"][tail]))))),
         "eps_v_final": float(h["eps_v"][-1]), "max_beta": float(np.nanmax(h["beta"])),
         "wall_time_prepare": prep["wall_s"], "wall_time_triaxial": t_tri,
+        "dem_memory": engine.memory_summary(),
     }
     plt = pyplot()
     for name, y, lab in (("stress_ratio", h["mu"], r"$\eta = q/p$"),

@@ -427,6 +427,9 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
                             "uninterrupted) up to the last checkpoint of each"),
         "dolfinx": ".".join(map(str, compat.VERSION)),
     }
+    if dem_laws:
+        from ..dem import engine as dem_engine
+        summary["dem_memory"] = dem_engine.memory_summary()
     if rank == 0:
         write_summary(out / "summary.json", summary)
     comm.barrier()

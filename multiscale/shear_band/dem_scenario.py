@@ -88,6 +88,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
                "mappings": {"band": src.inside, "outside": src.outside}, "stress_axes": src.stress_axes,
                "base_cell": base_info, "elasticity": elastic,
                "tables_elasticity": {"E": E_tab, "nu": nu_tab}, "runs": {}}
+    from ..dem import engine as dem_engine
     n_cells_total = 0
     dem_wall = base_info["prepare_wall_s"] + base_info.get("consolidation_wall_s", 0.0) + elastic.get("wall_s", 0.0)
     dem_cpu = base_info["prepare_cpu_s"] + base_info.get("consolidation_cpu_s", 0.0) + elastic.get("cpu_s", 0.0)
@@ -112,6 +113,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
         dem_cpu += c
     first = runs[next(iter(runs))]
     summary["n_cells"] = n_cells_total
+    summary["dem_memory"] = dem_engine.memory_summary()
     summary["peak_stress_ratio"] = first.info["peak_stress_ratio"]
     summary["peak_axial_strain"] = first.info["peak_axial_strain"]
     summary["stopped_at_axial_strain"] = {n: (r.info["final_axial_strain"] if r.info["stopped"] else None)

@@ -21,6 +21,7 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       stress_axes = ["x"]       # axes held at the committed stress during every probe
       probe_scale = 1.0
       workers = 2               # cells run concurrently
+      engine = "library"        # or "process": how the decks run (multiscale.dem.engine)
       min_plastic_fraction = 0.1
       E = "cell"                # continuum elasticity of the DEM run: "cell" (default, elastic probe of the
       nu = "cell"               # consolidated cell, cell_elasticity) or numbers [Pa], [-]
@@ -101,6 +102,7 @@ class DEMSource:
     stress_axes: list = field(default_factory=lambda: ["x"])
     probe_scale: float = 1.0
     workers: int = 1
+    engine: str = "library"     # multiscale.dem.engine: "library" or "process"
     min_plastic_fraction: float = 0.1
     tolerance: float = 0.05         # adaptive mappings only (multiscale.coupling.adaptive)
     E: float | None = None          # None: from the consolidated cell (cell_elasticity)
@@ -136,6 +138,8 @@ class DEMSource:
                                          "controlled; hold 'x' (the lateral faces' pressure)")
         s.probe_scale = t.number("probe_scale", 1.0, positive=True)
         s.workers = t.integer("workers", 1, lo=1)
+        from ..dem import engine as dem_engine
+        s.engine = dem_engine.read_table(t)   # "library" (default) or "process": multiscale.dem.engine
         s.min_plastic_fraction = t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0)
         if t.has("tolerance") and "adaptive" not in (s.inside, s.outside):
             raise t.error("tolerance", f'only used with an "adaptive" mapping (inside = {s.inside!r}, '
@@ -169,7 +173,7 @@ class DEMSource:
         data = {"mapping": self.inside if tag == 1 else self.outside, "mode": self.mode,
                 "prepared": str(Path(base_cell).resolve()), "seed": self.seed,
                 "initial_probe": list(self.initial_probe), "stress_axes": list(self.stress_axes),
-                "probe_scale": self.probe_scale, "workers": self.workers,
+                "probe_scale": self.probe_scale, "workers": self.workers, "engine": self.engine,
                 "min_plastic_fraction": self.min_plastic_fraction}
         if data["mapping"] == "adaptive":
             data["tolerance"] = self.tolerance
