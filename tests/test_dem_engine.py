@@ -276,3 +276,19 @@ def test_deck_check_refuses_file_reader_commands():
         with pytest.raises(ValueError, match="engine"):
             library.check_deck(library.deck_commands(bad + "\n"))
     library.check_deck(library.deck_commands('if "${conv} == 1" then "jump SELF doneR"\njump SELF loopR\n'))
+
+
+@needs_liggghts
+def test_memory_budget_closes_idle_workers(lib_cell, tmp_path, monkeypatch):
+    """Beyond the budget an idle worker is closed; the next run starts a new one and gives the same
+    record (to the last bit: no cell state lives in a worker)."""
+    with engine.using("library"):
+        a, b = lib_cell.clone(tmp_path / "a"), lib_cell.clone(tmp_path / "b")
+    ra = a.advance([0.0, 0.0, -1e-3])
+    monkeypatch.setattr(engine.settings, "memory_budget_mb", 1.0)
+    s0 = engine.pool.stats()
+    rb = b.advance([0.0, 0.0, -1e-3])
+    s1 = engine.pool.stats()
+    assert s1["workers_closed_for_memory"] == s0["workers_closed_for_memory"] + 1
+    assert not engine.pool.idle
+    _same(ra, rb)

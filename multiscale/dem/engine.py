@@ -164,11 +164,9 @@ class Worker:
         self._slot = open(self.slot_path, "rb")
         r, w = os.pipe()
         env = child_env(os.environ)
-        pkg = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = pkg + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         try:
             self.proc = _spawner.popen(
-                [sys.executable, "-m", "multiscale.dem.worker", self.slot_path, str(w), libpath],
+                [sys.executable, str(Path(__file__).with_name("worker.py")), self.slot_path, str(w), libpath],
                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, pass_fds=(w,),
                 env=env, start_new_session=True, preexec_fn=die_with_parent())
         finally:

@@ -1,6 +1,7 @@
 """The worker process of the library engine: one LIGGGHTS instance, decks run command by command.
 
-Started by :mod:`multiscale.dem.engine` as ``python -m multiscale.dem.worker SLOT REPLY_FD LIBRARY``
+Started by :mod:`multiscale.dem.engine` as ``python .../multiscale/dem/worker.py SLOT REPLY_FD LIBRARY``
+(a script, so that it imports only :mod:`multiscale.dem.library`, not the package and numpy)
 (its own session, parent-death signal SIGKILL). Requests arrive as JSON lines on stdin, replies
 leave as JSON lines on the file descriptor ``REPLY_FD``:
 
@@ -35,7 +36,10 @@ import struct
 import sys
 import time
 
-from . import library
+if __package__:
+    from . import library
+else:   # run as a script (how engine.Worker starts it): no import of the multiscale package (numpy, ...)
+    import library
 
 SLOT_SIZE = 16
 
