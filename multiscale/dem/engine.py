@@ -356,11 +356,7 @@ class LibraryRunner(LiggghtsRunner):
         log, screen = wd / "log.lammps", wd / "screen.txt"
         if interrupt.stopping():
             raise interrupt.Interrupted(f"run interrupted: {deck_path} not started")
-        commands = library.deck_commands(deck_path.read_text())
-        try:
-            library.check_deck(commands)
-        except ValueError as e:
-            raise DEMError(f"deck {deck_path}: {e}") from None
+        # (the worker reads and checks the deck itself: the parent reads it only to name a failing command)
         t0 = time.perf_counter()
         w = pool.acquire()
         watch = LogWatch(log, progress) if progress is not None else None
@@ -377,7 +373,7 @@ class LibraryRunner(LiggghtsRunner):
             dead = True
             if interrupt.stopping():
                 raise interrupt.Interrupted(f"run interrupted: {deck_path} killed") from None
-            raise self._died(deck_path, commands, e, log, screen) from None
+            raise self._died(deck_path, library.deck_commands(deck_path.read_text()), e, log, screen) from None
         except BaseException:      # KeyboardInterrupt while waiting: the worker ends with us
             dead = True
             w.close(kill=True)
