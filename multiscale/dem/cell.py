@@ -41,7 +41,7 @@ from ..output import write_csv, HISTORY_HEADER
 from . import deck, measures as M
 from .boundary import BOUNDARIES, Boundary, boundary_of  # noqa: F401  (BOUNDARIES: part of the API)
 from .params import DEMParams
-from .runner import LiggghtsRunner, RunResult, StepProgress, log_tail
+from .runner import RunResult, StepProgress, log_tail, make_runner
 from .store import CellStore
 
 QUASI_STATIC_I = 1.0e-3
@@ -90,7 +90,7 @@ class DEMCell:
         self.boundary: Boundary = boundary_of(self.params)
         #: how :meth:`open` got the cell: "loaded", "cloned" or "prepared" (None otherwise)
         self.opened: str | None = None
-        self.runner = LiggghtsRunner(self.params.binary, self.params.timeout)
+        self.runner = make_runner(self.params.binary, self.params.timeout)   # engine: multiscale.dem.engine
 
     # the store's parameters and meta data (cell.json); change parameters with update_params
     @property
