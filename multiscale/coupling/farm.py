@@ -1,0 +1,280 @@
+"""A cell farm: the DEM cell runs of one update, of every MPI rank, on one pool of workers balanced by cost.
+
+A cell's state lives entirely in its folder (the committed restart, ``states/NNNN.json`` and
+``cell.json``), so any rank can run any cell on a shared filesystem. One update of the cells of a
+region is one collective call of :meth:`CellFarm.run` on every rank:
+
+1. every rank gives the runs of its own cells as :class:`Job` descriptors (the cell folder, the
+   operation and its increments, a cost estimate in seconds: the cell's last measured run);
+2. the descriptors are all-gathered and every rank computes the same assignment (:func:`lpt`,
+   longest processing time first) of the jobs to ``ranks x workers`` slots; slot ``s`` is thread
+   ``s % workers`` of rank ``s // workers``;
+3. each rank runs its jobs on ``workers`` threads (the LIGGGHTS runs are subprocesses), longest first:
+   a cell owned elsewhere is loaded from its folder (``DEMCell.load``), one of its own is run in place;
+   a failed run is retried once from the committed state, as before;
+4. the results go back to the owners (all-to-all); an owner whose cell ran elsewhere reloads that
+   cell's committed metadata (:func:`refresh`). The measured costs of all jobs are all-gathered, so
+   every rank has the same :class:`FarmStats` (imbalance, makespan) for its records.
+
+The history does not depend on where a cell ran: the same deck runs from the same committed restart in
+the same folder, and LIGGGHTS is deterministic for a given restart and deck. A DEM failure of any job
+(after its retry) is raised on every rank (the same message), so the job ends with one line.
+
+The pure scheduling (:func:`lpt`, :func:`slot_loads`, :func:`imbalance`, :func:`schedule`) is numpy only
+and knows neither MPI nor LIGGGHTS. Costs are wall seconds; imbalance = largest slot load / mean slot
+load over all slots (1 = perfect; a lone job on 2 slots gives 2).
+"""
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DEMError, ParameterError
+
+
+# -- pure scheduling ---------------------------------------------------------------------------------
+
+def lpt(costs, n_slots: int) -> np.ndarray:
+    """Longest processing time first: the slot (0..n_slots-1) of each job, deterministic.
+
+    Jobs are taken by decreasing cost (equal costs: lower job index first) and each goes to the slot
+    with the least load so far (equal loads: the lower slot). Graham's bound: the makespan is at most
+    ``(4/3 - 1/(3 n_slots))`` times the optimum. ``costs`` [s] must be finite and non-negative."""
+    c = np.asarray(costs, float).reshape(-1)
+    if n_slots < 1:
+        raise ParameterError(f"a schedule needs at least one slot, got {n_slots}")
+    if not np.all(np.isfinite(c)) or np.any(c < 0):
+        raise ParameterError(f"job costs must be finite and non-negative, got {c}")
+    order = sorted(range(c.size), key=lambda j: (-c[j], j))
+    load = np.zeros(n_slots)
+    slot = np.empty(c.size, int)
+    for j in order:
+        s = int(np.argmin(load))        # argmin returns the first (lowest) slot among equal loads
+        slot[j] = s
+        load[s] += c[j]
+    return slot
+
+
+def slot_loads(costs, slots, n_slots: int) -> np.ndarray:
+    """Summed cost [s] of every slot."""
+    return np.bincount(np.asarray(slots, int), weights=np.asarray(costs, float), minlength=n_slots)[:n_slots]
+
+
+def imbalance(loads) -> float:
+    """Largest load / mean load (1.0 when nothing ran)."""
+    loads = np.asarray(loads, float)
+    m = loads.mean() if loads.size else 0.0
+    return float(loads.max() / m) if m > 0 else 1.0
+
+
+def schedule(costs, n_slots: int) -> dict:
+    """``{"slots", "loads", "makespan", "imbalance"}`` of the LPT schedule of ``costs`` on ``n_slots``."""
+    s = lpt(costs, n_slots)
+    ld = slot_loads(costs, s, n_slots)
+    return {"slots": s, "loads": ld, "makespan": float(ld.max()) if ld.size else 0.0, "imbalance": imbalance(ld)}
+
+
+def fill_estimates(estimates, grains) -> np.ndarray:
+    """Cost estimates [s] with the unknown ones (nan: a cell that never ran here) filled in: its grains
+    times the median seconds per grain of the known ones, or (none known) the grain count itself, so the
+    first update is balanced by grain count (equal cells: equal costs)."""
+    e = np.asarray(estimates, float).copy()
+    g = np.maximum(np.asarray(grains, float), 1.0)
+    known = np.isfinite(e)
+    if np.all(known):
+        return e
+    e[~known] = g[~known] * (float(np.median(e[known] / g[known])) if np.any(known) else 1.0)
+    return e
+
+
+# -- the farm ----------------------------------------------------------------------------------------
+
+@dataclass
+class Job:
+    """One cell run: ``op`` is "advance" (args: the principal increment), "advance_probe" (advance,
+    probe increment, stress-controlled flags) or "probe" (increment, flags); ``estimate`` [s] (nan if
+    unknown); ``label`` names the cell in error messages."""
+
+    workdir: str
+    op: str
+    args: tuple
+    estimate: float = float("nan")
+    grains: int = 1
+    label: str = ""
+
+
+@dataclass
+class FarmStats:
+    """One :meth:`CellFarm.run`, the same on every rank. Per job (in the global order: rank by rank,
+    each rank's jobs in its order): ``owner``, ``index`` (in the owner's list), ``rank``, ``slot`` that
+    ran it, ``estimate_s`` (after :func:`fill_estimates`), ``cost_s`` (measured wall time of the run,
+    retries included). ``makespan_s`` = the largest measured slot load, ``imbalance`` = that / the mean
+    slot load, ``planned_imbalance`` the same from the estimates, ``wall_s`` the longest rank's wall time
+    of running its jobs."""
+
+    n_slots: int = 1
+    jobs: list = field(default_factory=list)
+    makespan_s: float = 0.0
+    imbalance: float = 1.0
+    planned_imbalance: float = 1.0
+    wall_s: float = 0.0
+
+    @property
+    def total_s(self) -> float:
+        return float(sum(j["cost_s"] for j in self.jobs))
+
+    def ranks_used(self) -> list[int]:
+        return sorted({j["rank"] for j in self.jobs})
+
+
+def execute(cell, op: str, args):
+    """Run one job on a :class:`multiscale.dem.cell.DEMCell` (commits as the operation does)."""
+    if op == "advance":
+        return cell.advance(args[0])
+    if op == "advance_probe":
+        return cell.advance_and_probe(args[0], args[1], args[2])
+    if op == "probe":
+        return cell.probe(args[0], args[1])
+    raise ParameterError(f"unknown cell operation {op!r}")
+
+
+def refresh(cell):
+    """After a cell ran on another rank: its owner's object takes the committed metadata from disk."""
+    from ..dem.cell import DEMCell
+    fresh = DEMCell.load(cell.workdir)
+    cell.meta, cell.params = fresh.meta, fresh.params
+
+
+def _open(workdir: str):
+    from ..dem.cell import DEMCell
+    return DEMCell.load(workdir)
+
+
+class CellFarm:
+    """Runs the cell jobs of all ranks of ``comm`` (None: this process alone) on ``workers`` threads per
+    rank; see the module docstring. ``retries``: reruns of a failed job from its committed state."""
+
+    def __init__(self, comm=None, workers: int = 1, retries: int = 1):
+        if workers < 1:
+            raise ParameterError(f"workers must be >= 1, got {workers}")
+        self.comm = comm if (comm is not None and comm.size > 1) else None
+        self.workers, self.retries = int(workers), int(retries)
+        self.last = FarmStats(n_slots=self.n_slots)
+        self.history: list[FarmStats] = []
+
+    @property
+    def size(self) -> int:
+        return self.comm.size if self.comm is not None else 1
+
+    @property
+    def rank(self) -> int:
+        return self.comm.rank if self.comm is not None else 0
+
+    @property
+    def n_slots(self) -> int:
+        return self.size * self.workers
+
+    def run(self, jobs: list[Job], cells=None) -> list:
+        """Collective: run ``jobs`` (this rank's) and those of every other rank; returns the results of
+        this rank's jobs in order. ``cells[i]`` (optional): this rank's cell object of job i, run in
+        place when the job is assigned here and refreshed from disk when it ran elsewhere."""
+        comm = self.comm
+        mine = [(j.workdir, j.op, j.args, float(j.estimate), int(j.grains), j.label) for j in jobs]
+        every = comm.allgather(mine) if comm is not None else [mine]
+        glob = [(r, i, d) for r, lst in enumerate(every) for i, d in enumerate(lst)]
+        est = fill_estimates([d[3] for _, _, d in glob], [d[4] for _, _, d in glob])
+        slots = lpt(est, self.n_slots)
+        planned = imbalance(slot_loads(est, slots, self.n_slots))
+        here = [g for g, s in enumerate(slots) if s // self.workers == self.rank]
+        here.sort(key=lambda g: (-est[g], g))    # longest first on this rank's threads
+
+        t0 = time.perf_counter()
+        outcomes = {}                             # global index -> (ok, value, cost_s, thread)
+        counter = itertools.count()
+        local = threading.local()
+
+        def one(g):
+            if not hasattr(local, "thread"):
+                local.thread = next(counter)
+            owner, i, (wd, op, args, _, _, label) = glob[g]
+            ta = time.perf_counter()
+            cell = cells[i] if (cells is not None and owner == self.rank) else _open(wd)
+            for attempt in range(self.retries + 1):
+                try:
+                    val = execute(cell, op, args)
+                    outcomes[g] = (True, val, time.perf_counter() - ta, local.thread)
+                    return
+                except DEMError as e:
+                    if attempt == self.retries:
+                        msg = (f"cell {label or i} ({wd}) failed {attempt + 1} times; the run stops at its last "
+                               f"committed step. Last error:\n{e}")
+                        outcomes[g] = (False, msg, time.perf_counter() - ta, local.thread)
+
+        if self.workers > 1 and len(here) > 1:
+            with ThreadPoolExecutor(max_workers=self.workers) as ex:
+                list(ex.map(one, here))
+        else:
+            for g in here:
+                one(g)
+        wall = time.perf_counter() - t0
+
+        # results to their owners, costs to everybody
+        ran = [(g, outcomes[g][2], self.rank * self.workers + outcomes[g][3]) for g in here]
+        if comm is not None:
+            box = [[] for _ in range(self.size)]
+            for g in here:
+                box[glob[g][0]].append((glob[g][1], outcomes[g][:2]))
+            got = comm.alltoall(box)
+            back = {i: o for lst in got for i, o in lst}
+            ran_all = [x for lst in comm.allgather(ran) for x in lst]
+            wall = max(comm.allgather(wall))
+            errors = [m for lst in comm.allgather([o[1] for o in outcomes.values() if not o[0]]) for m in lst]
+        else:
+            back = {glob[g][1]: outcomes[g][:2] for g in here}
+            ran_all = ran
+            errors = [o[1] for o in outcomes.values() if not o[0]]
+
+        cost = np.zeros(len(glob))
+        slot_ran = np.zeros(len(glob), int)
+        for g, c, s in ran_all:
+            cost[g], slot_ran[g] = c, s
+        loads = slot_loads(cost, slot_ran, self.n_slots)
+        self.last = FarmStats(
+            n_slots=self.n_slots, makespan_s=float(loads.max()) if loads.size else 0.0, imbalance=imbalance(loads),
+            planned_imbalance=planned, wall_s=float(wall),
+            jobs=[{"owner": r, "index": i, "rank": int(slot_ran[g] // self.workers), "slot": int(slot_ran[g]),
+                   "estimate_s": float(est[g]), "cost_s": float(cost[g]), "op": d[1]}
+                  for g, (r, i, d) in enumerate(glob)])
+        self.history.append(self.last)
+        if errors:
+            raise DEMError(errors[0])
+        # an owner's cell that ran on another rank: take its new committed state from disk
+        if cells is not None:
+            for g, (r, i, _) in enumerate(glob):
+                if r == self.rank and slot_ran[g] // self.workers != self.rank:
+                    refresh(cells[i])
+        return [back[i][1] for i in range(len(jobs))]
+
+    def last_cost(self, owner: int | None = None) -> dict:
+        """``{index: measured cost_s}`` of the last run's jobs owned by ``owner`` (default: this rank)."""
+        o = self.rank if owner is None else owner
+        return {j["index"]: j["cost_s"] for j in self.last.jobs if j["owner"] == o}
+
+
+def cost_rows(stats: FarmStats, update: int) -> dict:
+    """Columns of the per-job cost log (``costs.csv``) for one update."""
+    keys = ("owner", "index", "rank", "slot", "estimate_s", "cost_s")
+    out = {"update": [update] * len(stats.jobs)}
+    for k in keys:
+        out[k] = [j[k] for j in stats.jobs]
+    return out
+
+
+def as_path(p) -> str:
+    return str(Path(p).resolve())
