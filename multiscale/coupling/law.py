@@ -34,8 +34,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +43,7 @@ from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel, to_mandel
 from ..errors import DEMError, ParameterError
 from ..dem.measures import plastic_increments
+from .farm import CellFarm, Job, as_path
 from .upscaling import measurable, parameters_from_probe, plastic_alignment
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -97,7 +96,7 @@ class CellLawConfig:
     probe_scale: float = 1.0                # probe increment = probe_scale * last converged increment
     dilatancy: str = "plastic"              # "plastic" (elastic part removed with K, G) or "total"
     elastic: tuple | None = None            # (K, G) [Pa] for the elastic correction
-    workers: int = 1                        # cells run concurrently (threads driving subprocesses)
+    workers: int = 1                        # cells run concurrently per MPI rank (threads driving subprocesses)
     retries: int = 1
     min_plastic_fraction: float = 0.1       # plastic dilatancy is measured only when d eps_s^p >= this * d eps_s
 
@@ -113,6 +112,12 @@ class CellLog:
     probes: list = field(default_factory=list)
     advance_s: float = 0.0          # advance-only runs (unloading cells), summed over cells
     advance_probe_s: float = 0.0    # fused advance + probe runs, summed over cells
+    # the farm's run of the update (multiscale.coupling.farm.FarmStats; over all MPI ranks' cells)
+    imbalance: float = 1.0          # largest worker slot's summed cell seconds / the mean slot's
+    makespan_s: float = 0.0         # largest worker slot's summed cell seconds
+    farm_wall_s: float = 0.0        # wall time of the farm's run (the slowest rank)
+    slots: int = 1                  # ranks x workers
+    ranks_used: int = 1             # ranks that ran at least one cell
 
     def columns(self) -> dict:
         """Mean probe diagnostics of the step (history columns; nan when nothing was probed)."""
@@ -121,7 +126,9 @@ class CellLog:
             v = [p[k] for p in self.probes]
             out[f"cell_{k}"] = float(np.mean(v)) if v else float("nan")
         out.update(dem_cells=float(self.n_cells), dem_cells_new=float(self.n_new),
-                   dem_cells_advanced_only=float(self.n_advanced - self.n_probed))
+                   dem_cells_advanced_only=float(self.n_advanced - self.n_probed),
+                   dem_imbalance=float(self.imbalance), dem_makespan_s=float(self.makespan_s),
+                   dem_farm_wall_s=float(self.farm_wall_s), dem_slots=float(self.slots))
         return out
 
 
@@ -134,7 +141,7 @@ class DEMCellLaw:
     """
 
     def __init__(self, cfg: CellLawConfig, cells, groups, n_points: int, initial=None, grouping=None,
-                 new_cell=None):
+                 new_cell=None, farm: CellFarm | None = None):
         if len(cells) != len(groups):
             raise ParameterError("one group of points per cell")
         if grouping is not None:
@@ -156,6 +163,10 @@ class DEMCellLaw:
         self._initial = initial
         self.log = CellLog(n_cells=len(self.cells))
         self.records: list[list[dict]] = []
+        # the pool the cells run on (all MPI ranks' cells when it is shared by the ranks of a region:
+        # multiscale.coupling.farm); the cost estimate of each cell is its last measured run [s]
+        self.farm = farm if farm is not None else CellFarm(None, cfg.workers, cfg.retries)
+        self.cost = np.full(len(self.cells), np.nan)
 
     # -- the law interface --------------------------------------------------------------------------
     def initial(self, n):
@@ -166,7 +177,9 @@ class DEMCellLaw:
 
     def initial_from_probe(self, deps_principal, stress_axes=None):
         """Initial parameters of every cell from a probe of its committed state (nothing committed)."""
-        res = self._map(lambda i: self._probe(i, np.asarray(deps_principal, float), stress_axes))
+        d = np.asarray(deps_principal, float)
+        out = self._map([self._job(i, "probe", (d, self._control(stress_axes))) for i in range(len(self.cells))])
+        res = [self._upscale(i, rec) for i, rec in enumerate(out)]
         fr = np.zeros(self.n)
         di = np.zeros(self.n)
         for i, (f, d, rec) in enumerate(res):
@@ -183,26 +196,29 @@ class DEMCellLaw:
         fr, di = np.array(friction, float, copy=True), np.array(dilatancy, float, copy=True)
         n_new = self._regroup(strain) if self.grouping is not None else 0
 
-        def job(i):
-            g = self.groups[i]
+        jobs = []
+        for i, g in enumerate(self.groups):
             d6 = deps[g].mean(axis=0)
             vals, V = principal_frame(d6)
             vals = quantize(vals)
-            ta = time.perf_counter()
             if np.all(unloading[g]):
                 # elastic unloading: advanced with the points, keeps its parameters, costs no probe
-                self._retry(i, lambda: self.cells[i].advance(vals))
-                times[i, 0] = time.perf_counter() - ta
-                return None
-            # advance (committed) and probe (discarded) in one LIGGGHTS process; on failure nothing is
-            # committed, so a retry repeats both
-            rec_a, rec = self._retry(i, lambda: self.cells[i].advance_and_probe(
-                vals, self.cfg.probe_scale * vals, self._control(None)))
-            times[i, 1] = time.perf_counter() - ta
-            return self._upscale(i, rec)
-
+                jobs.append(self._job(i, "advance", (vals,)))
+            else:
+                # advance (committed) and probe (discarded) in one LIGGGHTS process; on failure nothing
+                # is committed, so a retry repeats both
+                jobs.append(self._job(i, "advance_probe", (vals, self.cfg.probe_scale * vals, self._control(None))))
+        out = self._map(jobs)
         times = np.zeros((len(self.cells), 2))
-        res = self._map(job)
+        res = []
+        for i, (j, o) in enumerate(zip(jobs, out)):
+            c = self.cost[i]
+            if j.op == "advance":
+                times[i, 0] = c
+                res.append(None)
+            else:
+                times[i, 1] = c
+                res.append(self._upscale(i, o[1]))
         recs = []
         for i, r in enumerate(res):
             if r is None:
@@ -216,7 +232,8 @@ class DEMCellLaw:
                          "stress_ratio": float(inv.stress_ratio(to_mandel(np.asarray(rec["stress"]))[None])[0])})
         self.log = CellLog(n_advanced=len(self.cells), n_probed=len(recs), n_cells=len(self.cells), n_new=n_new,
                            probes=recs,
-                           advance_s=float(times[:, 0].sum()), advance_probe_s=float(times[:, 1].sum()))
+                           advance_s=float(times[:, 0].sum()), advance_probe_s=float(times[:, 1].sum()),
+                           **self._farm_log())
         self.records.append(recs)
         self.prev_strain = strain.copy()
         self.prev_gamma = np.asarray(gamma_p, float).copy()
@@ -237,15 +254,30 @@ class DEMCellLaw:
                 cell = parent.clone(Path(self.cells[0].workdir).parent / f"g{sp.child:05d}")
             self.cells.append(cell)
             self.beta = np.append(self.beta, self.beta[sp.parent])
+            self.cost = np.append(self.cost, self.cost[sp.parent])   # a clone costs what its parent did
         self.groups = [np.asarray(g) for g in self.grouping.groups]
         return len(splits)
 
-    def _map(self, fn):
-        idx = range(len(self.cells))
-        if self.cfg.workers > 1 and len(self.cells) > 1:
-            with ThreadPoolExecutor(max_workers=self.cfg.workers) as ex:
-                return list(ex.map(fn, idx))
-        return [fn(i) for i in idx]
+    def _job(self, i, op, args) -> Job:
+        c = self.cells[i]
+        return Job(workdir=as_path(c.workdir), op=op, args=args, estimate=float(self.cost[i]),
+                   grains=int(c.params.n_particles), label=str(i))
+
+    def _map(self, jobs):
+        """Run the cells' jobs (one per cell, in cell order) on the farm: every rank's cells of this update
+        on ``ranks x workers`` slots, longest (last measured cost) first; returns the results in order
+        and records each cell's measured cost for the next update's estimate."""
+        if len(jobs) != len(self.cells):
+            raise ParameterError("one job per cell")
+        out = self.farm.run(jobs, self.cells)
+        for i, c in self.farm.last_cost().items():
+            self.cost[i] = c
+        return out
+
+    def _farm_log(self) -> dict:
+        st = self.farm.last
+        return {"imbalance": st.imbalance, "makespan_s": st.makespan_s, "farm_wall_s": st.wall_s,
+                "slots": st.n_slots, "ranks_used": len(st.ranks_used())}
 
     def _retry(self, i, call):
         for attempt in range(self.cfg.retries + 1):
@@ -338,3 +370,4 @@ class DEMCellLaw:
         for c in self.cells[info["n_cells"]:]:
             shutil.rmtree(Path(c.workdir), ignore_errors=True)
         del self.cells[info["n_cells"]:]
+        self.cost = np.full(len(self.cells), np.nan)   # re-measured at the first update after the resume

@@ -61,6 +61,7 @@ import numpy as np
 from ..errors import ScenarioError
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
+from .farm import CellFarm, cost_rows
 from .law import AXES, CellLawConfig, DEMCellLaw
 from .mapping import MODES as MAPPINGS
 from .mapping import groups as make_groups
@@ -112,6 +113,8 @@ class DEMRegionLaw:
         self.inner = None
         self.shared = self.gathered = False
         self.cell_log: dict[str, list] = {}
+        self.cost_log: dict[str, list] = {}   # costs.csv: one row per cell run
+        self.farm = None
         self.resuming = False   # set by the FE scenario on --resume, before initial(): see load()
 
     def bind(self, n_cells: int, out: Path, comm):
@@ -153,6 +156,8 @@ class DEMRegionLaw:
                 shutil.rmtree(d, ignore_errors=True)
             comm.barrier()
         nq = n // self.n_cells if self.n_cells else 1
+        # one pool for the cells of every rank (multiscale.coupling.farm): `workers` threads per rank
+        self.farm = CellFarm(comm, self.cfg.workers, self.cfg.retries)
         if self.mapping == "adaptive":
             # serial: this rank's points; MPI: every point of the region, gathered on rank 0
             self.gathered = comm.size > 1
@@ -163,7 +168,8 @@ class DEMRegionLaw:
                 cells = [base.clone(root / "rank0" / "g00000")] if ntot else []
                 self._attach_grains(cells)
                 self.inner = DEMCellLaw(self.cfg, cells, make_groups(np.arange(ntot), nq, "adaptive"), ntot,
-                                        initial=(fr0, di0), grouping=grouping, new_cell=self._new_cell)
+                                        initial=(fr0, di0), grouping=grouping, new_cell=self._new_cell,
+                                        farm=self.farm)
             else:
                 self.inner = None
         elif self.mapping == "region" and comm.size > 1:
@@ -172,13 +178,14 @@ class DEMRegionLaw:
             cells = [base.clone(root / "shared")] if comm.rank == 0 else []
             self._attach_grains(cells)
             grp = [np.arange(1)] if comm.rank == 0 else []
-            self.inner = DEMCellLaw(self.cfg, cells, grp, 1, initial=(fr0, di0)) if comm.rank == 0 else None
+            self.inner = (DEMCellLaw(self.cfg, cells, grp, 1, initial=(fr0, di0), farm=self.farm)
+                          if comm.rank == 0 else None)
         else:
             self.shared = False
             grp = make_groups(np.arange(n), nq, self.mapping)
             cells = [base.clone(root / f"rank{comm.rank}" / f"g{i:05d}") for i in range(len(grp))]
             self._attach_grains(cells)
-            self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0))
+            self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0), farm=self.farm)
         self.n = n
         self._shared_params = (np.array([fr0]), np.array([di0]))   # the shared cell's current parameters
         return np.full(n, fr0), np.full(n, di0)
@@ -216,6 +223,7 @@ class DEMRegionLaw:
             cuts = np.cumsum(self.counts)[:-1]
             res = list(zip(np.split(np.asarray(f), cuts), np.split(np.asarray(d), cuts)))
         else:
+            self.farm.run([])   # rank 0's cells of the region also run here (the farm's collective call)
             res = None
         return comm.scatter(res, root=0)
 
@@ -229,16 +237,32 @@ class DEMRegionLaw:
         if self.comm.rank != 0:
             return
         k = len(self.cell_log.get("update", [])) + 1
+        st = self.farm.last
         row = {"update": k, "cells": int(tot[0]), "new_cells": int(tot[1]), "cells_run": int(tot[2]),
-               "cells_probed": int(tot[3]), "advance_s": float(tot[4]), "advance_probe_s": float(tot[5])}
+               "cells_probed": int(tot[3]), "advance_s": float(tot[4]), "advance_probe_s": float(tot[5]),
+               "dem_slots": st.n_slots, "dem_ranks_used": len(st.ranks_used()), "dem_imbalance": st.imbalance,
+               "dem_planned_imbalance": st.planned_imbalance, "dem_makespan_s": st.makespan_s,
+               "dem_farm_wall_s": st.wall_s}
         for key, v in row.items():
             self.cell_log.setdefault(key, []).append(v)
-        write_csv(self.out / "cells" / self.name / "cells.csv", self.cell_log,
+        root = self.out / "cells" / self.name
+        write_csv(root / "cells.csv", self.cell_log,
                   [f"DEM cells of region {self.name} (mapping {self.mapping}"
                    + (f", tolerance {self.tolerance:g}" if self.tolerance is not None else "") + ") per update;"
-                   " cells_run = advance only + advance and probe; wall seconds of the cell runs, summed over cells"])
+                   " cells_run = advance only + advance and probe; wall seconds of the cell runs, summed over cells;"
+                   " the farm (multiscale.coupling.farm): dem_slots = ranks x workers, dem_imbalance = largest"
+                   " slot's summed cell seconds / mean slot's (measured; planned: from the estimates),"
+                   " dem_makespan_s = largest slot's seconds, dem_farm_wall_s = wall time of the cell runs"])
+        for key, v in cost_rows(st, k).items():
+            self.cost_log.setdefault(key, []).extend(v)
+        write_csv(root / "costs.csv", self.cost_log,
+                  [f"DEM cell runs of region {self.name}, one row per cell and update: owner = the rank owning"
+                   " the cell's points, index = the cell's number on that rank, rank/slot = where it ran"
+                   " (slot = rank x workers + thread), estimate_s = the scheduler's estimate (the cell's last"
+                   " measured run; first update: grain count), cost_s = measured wall seconds of the run"])
         print(f"[dem {self.name}] update {k}: cells {row['cells']} (+{row['new_cells']} new), ran {row['cells_run']}"
-              f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s", flush=True)
+              f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s, farm {st.wall_s:.2f} s on"
+              f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})", flush=True)
 
     def _update_shared(self, strain, stress, gamma_p, friction, dilatancy):
         comm = self.comm
@@ -254,6 +278,7 @@ class DEMRegionLaw:
             self._shared_params = (np.asarray(f), np.asarray(d))
             res = (float(f[0]), float(d[0]))
         else:
+            self.farm.run([])   # the shared cell may run on any rank (the farm's collective call)
             res = None
         f, d = comm.bcast(res, root=0)
         return np.full(len(strain), f), np.full(len(strain), d)
@@ -275,6 +300,7 @@ class DEMRegionLaw:
         np.savez(d / "region.npz", shared_friction=self._shared_params[0], shared_dilatancy=self._shared_params[1])
         if self.comm.rank == 0:
             (d / "cell_log.json").write_text(json.dumps(self.cell_log))
+            (d / "cost_log.json").write_text(json.dumps(self.cost_log))
         (d / "done").write_text("")   # the snapshot is complete
 
     def load(self, folder: Path):
@@ -290,3 +316,5 @@ class DEMRegionLaw:
         self._shared_params = (z["shared_friction"], z["shared_dilatancy"])
         if self.comm.rank == 0:
             self.cell_log = json.loads((d / "cell_log.json").read_text())
+            c = d / "cost_log.json"
+            self.cost_log = json.loads(c.read_text()) if c.exists() else {}

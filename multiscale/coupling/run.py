@@ -101,7 +101,8 @@ def run_steps(stepper, law, steps: int, out: Path, row: Callable[[int, object, n
         write_csv(out / "history.csv", _columns(rows), comments)
         pl.step(k, f"eps_zz {r.get('eps_zz', float('nan')):+.4e} stress_ratio {r.get('stress_ratio', float('nan')):.4f} "
                    f"newton {r['newton_iterations']} dem {t2 - t1:.2f}s cells run {r['n_cells_run']:.0f} "
-                   f"probes {r['n_probes']:.0f}")
+                   f"probes {r['n_probes']:.0f}"
+                   + (f" imbalance {r['dem_imbalance']:.2f}" if "dem_imbalance" in r else ""))
         if stop_after is not None and k >= stop_after:
             break
     pl.close()

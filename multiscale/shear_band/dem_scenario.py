@@ -193,9 +193,9 @@ def _element_csv(out, runs, elements_of):
 def _cells_csv(out, runs, laws_of, elements_of):
     a = {k: [] for k in ("mesh_cells", "step", "axial_strain", "region", "cells", "probed", "advanced",
                          "dem_wall_s", "dem_cpu_s", "cells_advance_s", "cells_advance_probe_s", "unmeasured",
-                         "inadmissible_kept")}
+                         "inadmissible_kept", "dem_imbalance", "dem_makespan_s")}
     b = {k: [] for k in ("mesh_cells", "step", "axial_strain", "region", "cell", "element", "mesh_element",
-                         "friction", "dilatancy")}
+                         "friction", "dilatancy", "cost_s")}
     for n, res in runs.items():
         mc = res.info["cells"]
         ax = res.columns["axial_strain"]
@@ -216,6 +216,9 @@ def _cells_csv(out, runs, laws_of, elements_of):
                 a["cells_advance_probe_s"].append(s["advance_probe_s"])
                 a["unmeasured"].append(s.get("unmeasured", 0))
                 a["inadmissible_kept"].append(s.get("inadmissible_kept", 0))
+                a["dem_imbalance"].append(s.get("imbalance", 1.0))
+                a["dem_makespan_s"].append(s.get("makespan_s", 0.0))
+                costs = s.get("cell_costs", [])
                 for i, (f, d) in enumerate(s["params"]):
                     b["mesh_cells"].append(mc)
                     b["step"].append(k)
@@ -226,17 +229,21 @@ def _cells_csv(out, runs, laws_of, elements_of):
                     b["mesh_element"].append(mesh_el[i] if i < len(mesh_el) else -1)
                     b["friction"].append(f)
                     b["dilatancy"].append(d)
+                    b["cost_s"].append(costs[i] if i < len(costs) else float("nan"))
     write_csv(out / "cells.csv", a, [
         "DEM cells per mesh, load step and region (1 band, 0 outside); step 0 = the initial probe",
         "cells: cells of the region; probed: cells probed (unloading cells are only advanced); dem_wall_s: "
         "wall time of the region's update; dem_cpu_s: CPU time of its LIGGGHTS processes; cells_advance*_s: "
         "summed per-cell run times (> dem_wall_s when cells run concurrently) [s]; unmeasured: probes whose "
         "plastic dilatancy was not measurable (nearly elastic, or unloading the cell: the last value kept); "
-        "inadmissible_kept: points whose cell gave dilatancy > friction, kept at their previous parameters"])
+        "inadmissible_kept: points whose cell gave dilatancy > friction, kept at their previous parameters; "
+        "dem_imbalance: the cell farm's largest worker slot load / mean slot load, dem_makespan_s: largest "
+        "slot load [s] (multiscale.coupling.farm)"])
     write_csv(out / "cell_parameters.csv", b, [
         "friction eta and dilatancy beta (Drucker-Prager) each DEM cell gave its points after the step; "
         "element = index of the element among the region's elements, mesh_element its mesh cell index "
-        "(-1: the cell serves several elements)"])
+        "(-1: the cell serves several elements); cost_s: wall seconds of the cell's run in that step (the "
+        "farm's estimate for the next; nan for step 0)"])
 
 
 def _parameter_plot(out, runs, laws_of):

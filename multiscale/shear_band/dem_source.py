@@ -368,6 +368,8 @@ class TimedRegionLaw(DEMRegionLaw):
                            "cpu_s": children_cpu_s() - c0, "advance_s": log.advance_s,
                            "advance_probe_s": log.advance_probe_s, "params": self._cells_params(f, d),
                            "unmeasured": sum(1 for p in log.probes if not p.get("measured", True)),
+                           "imbalance": log.imbalance, "makespan_s": log.makespan_s,
+                           "cell_costs": [float(c) for c in self.inner.cost],
                            "inadmissible_kept": kept})
         return f, d
 
