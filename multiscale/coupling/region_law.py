@@ -16,7 +16,7 @@
     initial_probe = [0.0, -1e-3, 0.0]   # principal increment of the initial probe (x, y, z)
     stress_axes = ["x"]          # axes held at the committed stress during a probe
     probe_scale = 1.0
-    workers = 2
+    workers = 2                  # cells run concurrently on each MPI rank (threads; default 1)
     [material.band.dem.cell]     # DEMParams of the prepared cell (if it is prepared here)
     n_particles = 300
     [material.band.dem.grains]   # optional: VTK files of these cells' grains in OUT/grains/ (multiscale.dem.vtk)
@@ -25,23 +25,31 @@
 
 One cell is prepared (or loaded) and cloned for every group of points, so all start from the same
 packing; the initial friction and dilatancy come from one probe of it. The elastic correction of the
-dilatancy uses the region's E and nu. Under MPI each rank runs the cells of the points it owns; a
-``region`` cell spanning ranks is run by rank 0 on the all-reduced mean strain increment and its
-parameters are broadcast, so the result does not depend on the partition.
+dilatancy uses the region's E and nu. Under MPI each rank owns the cells of the points it owns; a
+``region`` cell spanning ranks is owned by rank 0, driven by the all-reduced mean strain increment, and
+its parameters are broadcast, so the result does not depend on the partition.
+
+Who *runs* a cell is not who owns it: every update of the region is one call of the cell farm
+(:mod:`multiscale.coupling.farm`) on all ranks, which puts the cells of every rank on ``ranks x
+workers`` slots by their last measured cost (longest first) and runs each where it was put, from its
+folder (a shared filesystem). A band concentrated on one rank's partition so runs on all ranks; the
+history is the same (the same decks from the same restarts).
 
 ``adaptive``: all points of the region start in one cell; after each converged step, before the cells
 run, points whose accumulated strain leaves their cell's path by more than ``tolerance`` times the
 region's largest accumulated strain get cells of their own, clones of their group cell's committed
 state (:mod:`multiscale.coupling.adaptive` defines the rule; groups never merge). ``tolerance = 0``
 reproduces ``gauss``, a tolerance of 2 or more ``region``. Under MPI the grouping is decided on the
-gathered histories of all the region's points: rank 0 gathers the converged states, runs every cell
-of the region (``workers`` threads) and scatters the parameters back. The result then does not depend
+gathered histories of all the region's points: rank 0 gathers the converged states, has every cell run
+of the region (on the farm, so on every rank's workers) and scatters the parameters back. The result then does not depend
 on the partition, except that the points are numbered rank by rank, which can change which of two
 equally good seeds a cluster forms around.
 
 Cell log: after every update rank 0 appends a row to ``OUT/cells/REGION/cells.csv`` (cells in
-existence, new cells, cells run, cells probed, DEM seconds; summed over ranks) and prints one line
-``[dem REGION] update k: ...``.
+existence, new cells, cells run, cells probed, DEM seconds summed over ranks; the farm's slots, ranks
+that ran cells, load imbalance and makespan), one row per cell run to ``OUT/cells/REGION/costs.csv``
+(owner, where it ran, estimate, measured seconds) and prints one line ``[dem REGION] update k: ...,
+farm X s on N slots (imbalance I)``.
 
 Resume: with every FE checkpoint the scenario calls :meth:`DEMRegionLaw.save` (a snapshot of this
 rank's cells' committed states, the law's state and the cell log); ``--resume`` sets ``resuming``
