@@ -18,7 +18,7 @@
    a measured cell's cost history, the refined mesh's band). Writes ``--fig`` (PNG + CSV).
 
 Run:  .venv/bin/python benchmarks/bench_farm.py [--n 300] [--cells 8] [--band /tmp/band_costs]
-      [--fig docs/figures/farm_scaling] [--skip-pool] [--skip-ranks]
+      [--fig docs/figures/farm_scaling] [--repeat 3] [--skip-pool] [--skip-ranks]
 All times are wall-clock on this machine and indicative only (other jobs may share the cores).
 """
 import argparse
@@ -167,6 +167,7 @@ def main():
     ap.add_argument("--band", type=Path, default=None, help="output folder of a shear_band_dem run")
     ap.add_argument("--replicate", type=int, default=16)
     ap.add_argument("--fig", type=Path, default=Path("docs/figures/farm_scaling"))
+    ap.add_argument("--repeat", type=int, default=1, help="pool measurements (1 and 2 workers alternating)")
     ap.add_argument("--skip-pool", action="store_true")
     ap.add_argument("--skip-ranks", action="store_true")
     ap.add_argument("--ranks-child", nargs=2, default=None, help=argparse.SUPPRESS)
@@ -179,19 +180,31 @@ def main():
         if not (a.skip_pool and a.skip_ranks):
             base = make_base(tmp, a.n)
         if not a.skip_pool:
-            t1, _ = pool(base, tmp, a.cells, 1)
-            t2, hist = pool(base, tmp, a.cells, 2)
-            imb = np.mean([s.imbalance for s in hist])
-            measured["pool"] = t1 / t2
-            print(f"1. pool: {a.cells} equal cells of {a.n} grains x 3 updates, 1 worker {t1:.2f} s, 2 workers "
-                  f"{t2:.2f} s: speed-up {t1 / t2:.2f} (target >= 1.9); mean imbalance on 2 workers {imb:.3f}")
+            ratios = []
+            for rep in range(a.repeat):     # 1 and 2 workers alternate, so a change of load hits both
+                t1, _ = pool(base, tmp / f"rep{rep}", a.cells, 1)
+                t2, hist = pool(base, tmp / f"rep{rep}", a.cells, 2)
+                imb = np.mean([s.imbalance for s in hist])
+                ratios.append(t1 / t2)
+                print(f"1. pool: {a.cells} equal cells of {a.n} grains x 3 updates, 1 worker {t1:.2f} s, 2 workers "
+                      f"{t2:.2f} s: speed-up {t1 / t2:.2f} (target >= 1.9); mean imbalance on 2 workers {imb:.3f}",
+                      flush=True)
+            measured["pool"] = float(np.median(ratios))
+            if a.repeat > 1:
+                print(f"   pool speed-ups {', '.join(f'{r:.2f}' for r in ratios)}: median {np.median(ratios):.2f}")
         if not a.skip_ranks:
-            w1, u1, _ = mpirun(1, ["--cells", str(a.cells), "--ranks-child", str(base.workdir), str(tmp / "rk")])
-            w2, u2, i2 = mpirun(2, ["--cells", str(a.cells), "--ranks-child", str(base.workdir), str(tmp / "rk")])
-            measured["ranks"] = (w1, w2)
-            print(f"2. ranks: {a.cells} cells owned by rank 0, 1 worker per rank x 3 updates: mpirun -n 1 {w1:.2f} s, "
-                  f"-n 2 {w2:.2f} s (ranks that ran cells: {u2}; mean imbalance {i2:.3f}): speed-up {w1 / w2:.2f}"
-                  " (owner-computes: 1.00)")
+            ratios = []
+            for rep in range(a.repeat):
+                args = ["--cells", str(a.cells), "--ranks-child", str(base.workdir), str(tmp / f"rk{rep}")]
+                w1, u1, _ = mpirun(1, args)
+                w2, u2, i2 = mpirun(2, args)
+                ratios.append(w1 / w2)
+                print(f"2. ranks: {a.cells} cells owned by rank 0, 1 worker per rank x 3 updates: mpirun -n 1 {w1:.2f} s, "
+                      f"-n 2 {w2:.2f} s (ranks that ran cells: {u2}; mean imbalance {i2:.3f}): speed-up {w1 / w2:.2f}"
+                      " (owner-computes: 1.00)", flush=True)
+            measured["ranks"] = float(np.median(ratios))
+            if a.repeat > 1:
+                print(f"   ranks speed-ups {', '.join(f'{r:.2f}' for r in ratios)}: median {np.median(ratios):.2f}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if a.band is None:
@@ -223,8 +236,8 @@ def main():
             print(f"   check of the model: 1 rank x 2 workers (the demo's setting) predicted {w:.1f} s of cell runs; "
                   f"the run's measured DEM wall time {ws:.1f} s (includes the initial probe and the Python between runs)")
     if "ranks" in measured:
-        w1, w2 = measured["ranks"]
-        print(f"   measured here, 1 against 2 ranks (8 equal cells on one rank's partition): {w1 / w2:.2f}")
+        print(f"   measured here, 1 against 2 ranks ({a.cells} equal cells on one rank's partition): {measured['ranks']:.2f}"
+              + (" (median)" if a.repeat > 1 else ""))
     fig = a.fig
     fig.parent.mkdir(parents=True, exist_ok=True)
     from multiscale.output import pyplot, write_csv
@@ -238,7 +251,7 @@ def main():
         " longest cell), owner_computes = every cell on its points' rank (band on one partition)",
         f"per-cell costs from {a.band} ({srcs})"])
     plt = pyplot()
-    f, ax = plt.subplots(figsize=(6, 4))
+    f, ax = plt.subplots(figsize=(8.5, 4.2))
     for case, mk in ((0, "o"), (1, "s")):
         sel = [i for i, c in enumerate(cols["case"]) if c == case]
         r = np.array(cols["ranks"])[sel]
@@ -247,12 +260,12 @@ def main():
         ax.loglog(r, np.array(cols["ideal_s"])[sel], mk + ":", label=f"{lab}: ideal", alpha=0.6)
         ax.loglog(r, np.array(cols["owner_computes_s"])[sel], mk + "--", label=f"{lab}: owner computes", alpha=0.6)
     if "ranks" in measured:
-        w1, w2 = measured["ranks"]
-        ax.plot([], [], " ", label=f"measured here, 8 equal cells: 1 -> 2 ranks x{w1 / w2:.2f}")
+        ax.plot([], [], " ", label=f"measured here, {a.cells} equal cells on one rank:\n1 -> 2 ranks x{measured['ranks']:.2f}"
+                + (f" (median of {a.repeat})" if a.repeat > 1 else ""))
     ax.set_xlabel("MPI ranks (1 worker each)")
     ax.set_ylabel("DEM wall time of the run [s]")
     ax.set_xticks(ranks, [str(r) for r in ranks])
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     ax.set_title("shear band DEM demo: predicted DEM wall time")
     f.tight_layout()
     f.savefig(fig.with_suffix(".png"), dpi=120)
