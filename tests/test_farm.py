@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from multiscale.coupling.farm import CellFarm, Job, fill_estimates, imbalance, lpt, schedule, slot_loads
-from multiscale.errors import ParameterError
+from multiscale.errors import DEMError, ParameterError
 from multiscale.output import read_csv
 
 from conftest import ROOT, mpirun_cmd, mpirun_env, run_cli
@@ -98,6 +98,31 @@ def test_one_rank_runs_longest_first_and_records_costs():
     assert st.n_slots == 1 and st.imbalance == 1.0 and st.ranks_used() == [0]
     assert [j["estimate_s"] for j in st.jobs] == [1.0, 3.0, 2.0, 3.0]
     assert all(j["cost_s"] >= 0 for j in st.jobs) and st.makespan_s == pytest.approx(st.total_s)
+
+
+class Flaky(Recorder):
+    """A stand-in whose first run fails as a LIGGGHTS run would (DEMError)."""
+
+    def advance(self, deps):
+        if self.name not in self.log:
+            self.log.append(self.name)
+            raise DEMError("LIGGGHTS failed: lost particles")
+        return super().advance(deps)
+
+
+def test_a_failed_run_is_retried_once_and_a_missing_folder_is_named(tmp_path):
+    log = []
+    farm = CellFarm(None, workers=2)
+    jobs = [Job(f"/nonexistent/{i}", "advance", (np.zeros(3),), estimate=1.0) for i in range(2)]
+    out = farm.run(jobs, [Flaky("a", log), Recorder("b", log)])
+    assert sorted(log) == ["a", "a", "b"] and len(out) == 2          # a failed, was retried, succeeded
+    # a job of a cell this process does not hold is opened from its folder: a folder that is not there
+    # (a rank without the shared filesystem) stops the run with a message naming it, after the others ran
+    farm = CellFarm(None, workers=1)
+    with pytest.raises(DEMError, match=r"(?s)cell 7 \(.*nowhere\) cannot be opened on rank 0 .*no cell\.json.*"
+                                       r"filesystem that all ranks see"):
+        farm.run([Job(str(tmp_path / "nowhere"), "advance", (np.zeros(3),), label="7")])
+    assert farm.last.jobs[0]["rank"] == 0
 
 
 # -- the farm across ranks on real cells ---------------------------------------------------------------

@@ -204,7 +204,15 @@ class CellFarm:
                 local.thread = next(counter)
             owner, i, (wd, op, args, _, _, label) = glob[g]
             ta = time.perf_counter()
-            cell = cells[i] if (cells is not None and owner == self.rank) else _open(wd)
+            try:
+                cell = cells[i] if (cells is not None and owner == self.rank) else _open(wd)
+            except DEMError as e:
+                import socket
+                outcomes[g] = (False, f"cell {label or i} ({wd}) cannot be opened on rank {self.rank} "
+                                      f"({socket.gethostname()}): {e}\nEvery rank runs cells of every rank: the cell "
+                                      "folders (under --out) must be on a filesystem that all ranks see at the "
+                                      "same path.", time.perf_counter() - ta, local.thread)
+                return
             for attempt in range(self.retries + 1):
                 try:
                     val = execute(cell, op, args)

@@ -20,7 +20,8 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       initial_probe = [0.0, -1e-3, 0.0]  # principal increment (x, y, z) of the probe giving the initial parameters
       stress_axes = ["x"]       # axes held at the committed stress during every probe
       probe_scale = 1.0
-      workers = 2               # cells run concurrently
+      workers = 2               # cells run concurrently per MPI rank (threads of the cell farm,
+                                # multiscale.coupling.farm; default 1)
       min_plastic_fraction = 0.1
       E = "cell"                # continuum elasticity of the DEM run: "cell" (default, elastic probe of the
       nu = "cell"               # consolidated cell, cell_elasticity) or numbers [Pa], [-]
