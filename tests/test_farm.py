@@ -232,3 +232,26 @@ def test_cells_of_one_rank_run_on_both_ranks_with_the_serial_history(small_cell,
             continue
         assert np.array_equal(h_s[k], h_m[k], equal_nan=True), k
     assert h_s["stress_ratio"][-1] > 0.05     # the cells' friction drove the response
+
+
+def test_costs_csv_is_appended_and_cut_back_to_a_resumed_checkpoint(tmp_path):
+    from pathlib import Path
+    from multiscale.constitutive.drucker_prager import DruckerPrager
+    from multiscale.coupling.farm import FarmStats, cost_rows
+    from multiscale.coupling.region_law import DEMRegionLaw
+    from multiscale.scenario import Table
+    law = DEMRegionLaw("band", "drucker_prager", DruckerPrager(5.6e6, 0.11), Table({}, "material.band.dem"),
+                       Path("."))
+    f = tmp_path / "costs.csv"
+    for k in (1, 2, 3):
+        st = FarmStats(n_slots=2, jobs=[{"owner": 0, "index": i, "rank": i % 2, "slot": i % 2,
+                                         "estimate_s": 1.0, "cost_s": 0.1 * k + i} for i in range(2)])
+        law._append_costs(f, cost_rows(st, k))
+    c = read_csv(f)
+    assert list(c["update"]) == [1, 1, 2, 2, 3, 3] and list(c["rank"]) == [0, 1] * 3
+    assert c["cost_s"][3] == 0.2 + 1            # repr of the float: read back exactly
+    assert f.read_text().startswith("# DEM cell runs of region band")
+    DEMRegionLaw._truncate_costs(f, 2)          # --resume from the checkpoint of update 2
+    assert list(read_csv(f)["update"]) == [1, 1, 2, 2]
+    law._append_costs(f, cost_rows(st, 3))
+    assert list(read_csv(f)["update"]) == [1, 1, 2, 2, 3, 3]

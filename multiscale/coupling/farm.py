@@ -29,6 +29,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,8 @@ import numpy as np
 
 from ..errors import DEMError, ParameterError
 
+
+HISTORY = 64   # FarmStats kept in CellFarm.history
 
 # -- pure scheduling ---------------------------------------------------------------------------------
 
@@ -166,7 +169,7 @@ class CellFarm:
         self.comm = comm if (comm is not None and comm.size > 1) else None
         self.workers, self.retries = int(workers), int(retries)
         self.last = FarmStats(n_slots=self.n_slots)
-        self.history: list[FarmStats] = []
+        self.history = deque(maxlen=HISTORY)   # the last runs' stats (benchmarks)
 
     @property
     def size(self) -> int:

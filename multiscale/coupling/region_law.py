@@ -61,6 +61,7 @@ restart files, so its history is the uninterrupted one.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -75,6 +76,10 @@ from .mapping import MODES as MAPPINGS
 from .mapping import groups as make_groups
 
 
+COSTS_HEADER = ("DEM cell runs of region {region}, one row per cell and update: owner = the rank owning the cell's "
+                "points, index = the cell's number on that rank, rank/slot = where it ran (slot = rank x workers + "
+                "thread), estimate_s = the scheduler's estimate (the cell's last measured run; first update: "
+                "grain count), cost_s = measured wall seconds of the run")
 DEFAULT_TOLERANCE = 0.05   # adaptive: <= 1.2 % error at 0.32-0.41 of the gauss cell runs (benchmarks/bench_adaptive.py)
 
 
@@ -121,7 +126,6 @@ class DEMRegionLaw:
         self.inner = None
         self.shared = self.gathered = False
         self.cell_log: dict[str, list] = {}
-        self.cost_log: dict[str, list] = {}   # costs.csv: one row per cell run
         self.farm = None
         self.resuming = False   # set by the FE scenario on --resume, before initial(): see load()
 
@@ -261,16 +265,37 @@ class DEMRegionLaw:
                    " the farm (multiscale.coupling.farm): dem_slots = ranks x workers, dem_imbalance = largest"
                    " slot's summed cell seconds / mean slot's (measured; planned: from the estimates),"
                    " dem_makespan_s = largest slot's seconds, dem_farm_wall_s = wall time of the cell runs"])
-        for key, v in cost_rows(st, k).items():
-            self.cost_log.setdefault(key, []).extend(v)
-        write_csv(root / "costs.csv", self.cost_log,
-                  [f"DEM cell runs of region {self.name}, one row per cell and update: owner = the rank owning"
-                   " the cell's points, index = the cell's number on that rank, rank/slot = where it ran"
-                   " (slot = rank x workers + thread), estimate_s = the scheduler's estimate (the cell's last"
-                   " measured run; first update: grain count), cost_s = measured wall seconds of the run"])
+        self._append_costs(root / "costs.csv", cost_rows(st, k))
         print(f"[dem {self.name}] update {k}: cells {row['cells']} (+{row['new_cells']} new), ran {row['cells_run']}"
               f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s, farm {st.wall_s:.2f} s on"
               f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})", flush=True)
+
+    def _append_costs(self, path: Path, rows: dict):
+        """Append one update's rows to costs.csv (rank 0; appended, not rewritten: it grows with cells x
+        updates). A new file (or the first update) starts with the header."""
+        cols = list(rows)
+        fresh = not path.exists() or rows["update"][:1] == [1]
+        with open(path, "w" if fresh else "a", newline="") as f:
+            if fresh:
+                f.write(f"# {COSTS_HEADER.format(region=self.name)}\n")
+                f.write(",".join(cols) + "\n")
+            for r in zip(*(rows[c] for c in cols)):
+                f.write(",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in r) + "\n")
+
+    @staticmethod
+    def _truncate_costs(path: Path, updates: int):
+        """On resume: keep the rows of costs.csv up to the checkpoint's update."""
+        if not path.exists():
+            return
+        lines = path.read_text().splitlines(keepends=True)
+        head = [ln for ln in lines if ln.startswith("#")]
+        body = [ln for ln in lines if not ln.startswith("#")]
+        if not body:
+            return
+        keep = [body[0]] + [ln for ln in body[1:] if int(ln.split(",", 1)[0]) <= updates]
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text("".join(head + keep))
+        os.replace(tmp, path)
 
     def _update_shared(self, strain, stress, gamma_p, friction, dilatancy):
         comm = self.comm
@@ -308,7 +333,6 @@ class DEMRegionLaw:
         np.savez(d / "region.npz", shared_friction=self._shared_params[0], shared_dilatancy=self._shared_params[1])
         if self.comm.rank == 0:
             (d / "cell_log.json").write_text(json.dumps(self.cell_log))
-            (d / "cost_log.json").write_text(json.dumps(self.cost_log))
         (d / "done").write_text("")   # the snapshot is complete
 
     def load(self, folder: Path):
@@ -324,5 +348,4 @@ class DEMRegionLaw:
         self._shared_params = (z["shared_friction"], z["shared_dilatancy"])
         if self.comm.rank == 0:
             self.cell_log = json.loads((d / "cell_log.json").read_text())
-            c = d / "cost_log.json"
-            self.cost_log = json.loads(c.read_text()) if c.exists() else {}
+            self._truncate_costs(self.out / "cells" / self.name / "costs.csv", len(self.cell_log.get("update", [])))
