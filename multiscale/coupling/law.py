@@ -28,6 +28,11 @@ cells run in a step, the grouping is revisited with the step's converged strains
 points) that leaves its group gets a new cell, a clone of the group cell's committed state (the state
 before this step), which inherits the group's last measurable dilatancy. Then every cell runs as above.
 
+The runs of a step go to a cell farm (:mod:`multiscale.coupling.farm`): longest first (each cell's
+last measured run as its estimate) on ``workers`` threads, and, when the farm is shared by the ranks
+of an MPI job (:class:`multiscale.coupling.region_law.DEMRegionLaw`), on the workers of every rank.
+Where a cell runs does not change its history (the same deck from the same committed restart).
+
 Strains are tension positive, the cell's increments are logarithmic principal strains; stresses in Pa.
 """
 from __future__ import annotations
@@ -41,7 +46,7 @@ import numpy as np
 
 from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel, to_mandel
-from ..errors import DEMError, ParameterError
+from ..errors import ParameterError
 from ..dem.measures import plastic_increments
 from .farm import CellFarm, Job, as_path
 from .upscaling import measurable, parameters_from_probe, plastic_alignment
@@ -138,6 +143,9 @@ class DEMCellLaw:
     ``grouping`` (optional, :class:`multiscale.coupling.adaptive.AdaptiveGrouping`) makes the groups
     adaptive: it must start with the groups given, and the new cells of its splits are made by
     ``new_cell(parent_cell, index)`` (default: a clone into ``g{index:05d}`` beside the first cell).
+    ``farm`` (optional, :class:`multiscale.coupling.farm.CellFarm`): the pool the cells run on (default:
+    this process's own, ``cfg.workers`` threads); a farm shared by MPI ranks must be called on every
+    rank at every update (``farm.run([])`` where a rank has no law).
     """
 
     def __init__(self, cfg: CellLawConfig, cells, groups, n_points: int, initial=None, grouping=None,
@@ -279,26 +287,12 @@ class DEMCellLaw:
         return {"imbalance": st.imbalance, "makespan_s": st.makespan_s, "farm_wall_s": st.wall_s,
                 "slots": st.n_slots, "ranks_used": len(st.ranks_used())}
 
-    def _retry(self, i, call):
-        for attempt in range(self.cfg.retries + 1):
-            try:
-                return call()
-            except DEMError as e:
-                if attempt == self.cfg.retries:
-                    raise DEMError(f"cell {i} ({self.cells[i].workdir}) failed {attempt + 1} times; the run "
-                                   f"stops at its last committed step. Last error:\n{e}") from None
-
     def _control(self, stress_axes):
         axes = self.cfg.stress_axes if stress_axes is None else stress_axes
         ctl = [False, False, False]
         for a in axes:
             ctl[AXES[a]] = True
         return tuple(ctl)
-
-    def _probe(self, i, deps_principal, stress_axes):
-        """Probe the committed state (nothing committed) and upscale."""
-        rec = self._retry(i, lambda: self.cells[i].probe(deps_principal, self._control(stress_axes)))
-        return self._upscale(i, rec)
 
     def _upscale(self, i, rec):
         """(friction, dilatancy, record) from a probe record; updates the cell's measurable beta."""
