@@ -16,7 +16,7 @@
     initial_probe = [0.0, -1e-3, 0.0]   # principal increment of the initial probe (x, y, z)
     stress_axes = ["x"]          # axes held at the committed stress during a probe
     probe_scale = 1.0
-    workers = 2
+    workers = 2                  # cells run concurrently on each MPI rank (threads; default 1)
     engine = "library"           # or "process": how the decks run (multiscale.dem.engine), run-level
     [material.band.dem.cell]     # DEMParams of the prepared cell (if it is prepared here)
     n_particles = 300
@@ -26,23 +26,31 @@
 
 One cell is prepared (or loaded) and cloned for every group of points, so all start from the same
 packing; the initial friction and dilatancy come from one probe of it. The elastic correction of the
-dilatancy uses the region's E and nu. Under MPI each rank runs the cells of the points it owns; a
-``region`` cell spanning ranks is run by rank 0 on the all-reduced mean strain increment and its
-parameters are broadcast, so the result does not depend on the partition.
+dilatancy uses the region's E and nu. Under MPI each rank owns the cells of the points it owns; a
+``region`` cell spanning ranks is owned by rank 0, driven by the all-reduced mean strain increment, and
+its parameters are broadcast, so the result does not depend on the partition.
+
+Who *runs* a cell is not who owns it: every update of the region is one call of the cell farm
+(:mod:`multiscale.coupling.farm`) on all ranks, which puts the cells of every rank on ``ranks x
+workers`` slots by their last measured cost (longest first) and runs each where it was put, from its
+folder (a shared filesystem). A band concentrated on one rank's partition so runs on all ranks; the
+history is the same (the same decks from the same restarts).
 
 ``adaptive``: all points of the region start in one cell; after each converged step, before the cells
 run, points whose accumulated strain leaves their cell's path by more than ``tolerance`` times the
 region's largest accumulated strain get cells of their own, clones of their group cell's committed
 state (:mod:`multiscale.coupling.adaptive` defines the rule; groups never merge). ``tolerance = 0``
 reproduces ``gauss``, a tolerance of 2 or more ``region``. Under MPI the grouping is decided on the
-gathered histories of all the region's points: rank 0 gathers the converged states, runs every cell
-of the region (``workers`` threads) and scatters the parameters back. The result then does not depend
+gathered histories of all the region's points: rank 0 gathers the converged states, has every cell run
+of the region (on the farm, so on every rank's workers) and scatters the parameters back. The result then does not depend
 on the partition, except that the points are numbered rank by rank, which can change which of two
 equally good seeds a cluster forms around.
 
 Cell log: after every update rank 0 appends a row to ``OUT/cells/REGION/cells.csv`` (cells in
-existence, new cells, cells run, cells probed, DEM seconds; summed over ranks) and prints one line
-``[dem REGION] update k: ...``.
+existence, new cells, cells run, cells probed, DEM seconds summed over ranks; the farm's slots, ranks
+that ran cells, load imbalance and makespan), one row per cell run to ``OUT/cells/REGION/costs.csv``
+(owner, where it ran, estimate, measured seconds) and prints one line ``[dem REGION] update k: ...,
+farm X s on N slots (imbalance I)``.
 
 Resume: with every FE checkpoint the scenario calls :meth:`DEMRegionLaw.save` (a snapshot of this
 rank's cells' committed states, the law's state and the cell log); ``--resume`` sets ``resuming``
@@ -54,6 +62,7 @@ restart files, so its history is the uninterrupted one.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -62,11 +71,16 @@ import numpy as np
 from ..errors import ScenarioError
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
+from .farm import CellFarm, cost_rows
 from .law import AXES, CellLawConfig, DEMCellLaw
 from .mapping import MODES as MAPPINGS
 from .mapping import groups as make_groups
 
 
+COSTS_HEADER = ("DEM cell runs of region {region}, one row per cell and update: owner = the rank owning the cell's "
+                "points, index = the cell's number on that rank, rank/slot = where it ran (slot = rank x workers + "
+                "thread), estimate_s = the scheduler's estimate (the cell's last measured run; first update: "
+                "grain count), cost_s = measured wall seconds of the run")
 DEFAULT_TOLERANCE = 0.05   # adaptive: <= 1.2 % error at 0.32-0.41 of the gauss cell runs (benchmarks/bench_adaptive.py)
 
 
@@ -116,6 +130,7 @@ class DEMRegionLaw:
         self.inner = None
         self.shared = self.gathered = False
         self.cell_log: dict[str, list] = {}
+        self.farm = None
         self.resuming = False   # set by the FE scenario on --resume, before initial(): see load()
 
     def bind(self, n_cells: int, out: Path, comm):
@@ -154,6 +169,8 @@ class DEMRegionLaw:
                 shutil.rmtree(d, ignore_errors=True)
             comm.barrier()
         nq = n // self.n_cells if self.n_cells else 1
+        # one pool for the cells of every rank (multiscale.coupling.farm): `workers` threads per rank
+        self.farm = CellFarm(comm, self.cfg.workers, self.cfg.retries)
         if self.mapping == "adaptive":
             # serial: this rank's points; MPI: every point of the region, gathered on rank 0
             self.gathered = comm.size > 1
@@ -164,7 +181,8 @@ class DEMRegionLaw:
                 cells = [base.clone(root / "rank0" / "g00000")] if ntot else []
                 self._attach_grains(cells)
                 self.inner = DEMCellLaw(self.cfg, cells, make_groups(np.arange(ntot), nq, "adaptive"), ntot,
-                                        initial=(fr0, di0), grouping=grouping, new_cell=self._new_cell)
+                                        initial=(fr0, di0), grouping=grouping, new_cell=self._new_cell,
+                                        farm=self.farm)
             else:
                 self.inner = None
         elif self.mapping == "region" and comm.size > 1:
@@ -173,13 +191,14 @@ class DEMRegionLaw:
             cells = [base.clone(root / "shared")] if comm.rank == 0 else []
             self._attach_grains(cells)
             grp = [np.arange(1)] if comm.rank == 0 else []
-            self.inner = DEMCellLaw(self.cfg, cells, grp, 1, initial=(fr0, di0)) if comm.rank == 0 else None
+            self.inner = (DEMCellLaw(self.cfg, cells, grp, 1, initial=(fr0, di0), farm=self.farm)
+                          if comm.rank == 0 else None)
         else:
             self.shared = False
             grp = make_groups(np.arange(n), nq, self.mapping)
             cells = [base.clone(root / f"rank{comm.rank}" / f"g{i:05d}") for i in range(len(grp))]
             self._attach_grains(cells)
-            self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0))
+            self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0), farm=self.farm)
         self.n = n
         self._shared_params = (np.array([fr0]), np.array([di0]))   # the shared cell's current parameters
         return np.full(n, fr0), np.full(n, di0)
@@ -217,6 +236,7 @@ class DEMRegionLaw:
             cuts = np.cumsum(self.counts)[:-1]
             res = list(zip(np.split(np.asarray(f), cuts), np.split(np.asarray(d), cuts)))
         else:
+            self.farm.run([])   # rank 0's cells of the region also run here (the farm's collective call)
             res = None
         return comm.scatter(res, root=0)
 
@@ -230,16 +250,53 @@ class DEMRegionLaw:
         if self.comm.rank != 0:
             return
         k = len(self.cell_log.get("update", [])) + 1
+        st = self.farm.last
         row = {"update": k, "cells": int(tot[0]), "new_cells": int(tot[1]), "cells_run": int(tot[2]),
-               "cells_probed": int(tot[3]), "advance_s": float(tot[4]), "advance_probe_s": float(tot[5])}
+               "cells_probed": int(tot[3]), "advance_s": float(tot[4]), "advance_probe_s": float(tot[5]),
+               "dem_slots": st.n_slots, "dem_ranks_used": len(st.ranks_used()), "dem_imbalance": st.imbalance,
+               "dem_planned_imbalance": st.planned_imbalance, "dem_makespan_s": st.makespan_s,
+               "dem_farm_wall_s": st.wall_s}
         for key, v in row.items():
             self.cell_log.setdefault(key, []).append(v)
-        write_csv(self.out / "cells" / self.name / "cells.csv", self.cell_log,
+        root = self.out / "cells" / self.name
+        write_csv(root / "cells.csv", self.cell_log,
                   [f"DEM cells of region {self.name} (mapping {self.mapping}"
                    + (f", tolerance {self.tolerance:g}" if self.tolerance is not None else "") + ") per update;"
-                   " cells_run = advance only + advance and probe; wall seconds of the cell runs, summed over cells"])
+                   " cells_run = advance only + advance and probe; wall seconds of the cell runs, summed over cells;"
+                   " the farm (multiscale.coupling.farm): dem_slots = ranks x workers, dem_imbalance = largest"
+                   " slot's summed cell seconds / mean slot's (measured; planned: from the estimates),"
+                   " dem_makespan_s = largest slot's seconds, dem_farm_wall_s = wall time of the cell runs"])
+        self._append_costs(root / "costs.csv", cost_rows(st, k))
         print(f"[dem {self.name}] update {k}: cells {row['cells']} (+{row['new_cells']} new), ran {row['cells_run']}"
-              f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s", flush=True)
+              f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s, farm {st.wall_s:.2f} s on"
+              f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})", flush=True)
+
+    def _append_costs(self, path: Path, rows: dict):
+        """Append one update's rows to costs.csv (rank 0; appended, not rewritten: it grows with cells x
+        updates). A new file (or the first update) starts with the header."""
+        cols = list(rows)
+        fresh = not path.exists() or rows["update"][:1] == [1]
+        with open(path, "w" if fresh else "a", newline="") as f:
+            if fresh:
+                f.write(f"# {COSTS_HEADER.format(region=self.name)}\n")
+                f.write(",".join(cols) + "\n")
+            for r in zip(*(rows[c] for c in cols)):
+                f.write(",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in r) + "\n")
+
+    @staticmethod
+    def _truncate_costs(path: Path, updates: int):
+        """On resume: keep the rows of costs.csv up to the checkpoint's update."""
+        if not path.exists():
+            return
+        lines = path.read_text().splitlines(keepends=True)
+        head = [ln for ln in lines if ln.startswith("#")]
+        body = [ln for ln in lines if not ln.startswith("#")]
+        if not body:
+            return
+        keep = [body[0]] + [ln for ln in body[1:] if int(ln.split(",", 1)[0]) <= updates]
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text("".join(head + keep))
+        os.replace(tmp, path)
 
     def _update_shared(self, strain, stress, gamma_p, friction, dilatancy):
         comm = self.comm
@@ -255,6 +312,7 @@ class DEMRegionLaw:
             self._shared_params = (np.asarray(f), np.asarray(d))
             res = (float(f[0]), float(d[0]))
         else:
+            self.farm.run([])   # the shared cell may run on any rank (the farm's collective call)
             res = None
         f, d = comm.bcast(res, root=0)
         return np.full(len(strain), f), np.full(len(strain), d)
@@ -291,3 +349,4 @@ class DEMRegionLaw:
         self._shared_params = (z["shared_friction"], z["shared_dilatancy"])
         if self.comm.rank == 0:
             self.cell_log = json.loads((d / "cell_log.json").read_text())
+            self._truncate_costs(self.out / "cells" / self.name / "costs.csv", len(self.cell_log.get("update", [])))

@@ -20,7 +20,8 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       initial_probe = [0.0, -1e-3, 0.0]  # principal increment (x, y, z) of the probe giving the initial parameters
       stress_axes = ["x"]       # axes held at the committed stress during every probe
       probe_scale = 1.0
-      workers = 2               # cells run concurrently
+      workers = 2               # cells run concurrently per MPI rank (threads of the cell farm,
+                                # multiscale.coupling.farm; default 1)
       engine = "library"        # or "process": how the decks run (multiscale.dem.engine)
       min_plastic_fraction = 0.1
       E = "cell"                # continuum elasticity of the DEM run: "cell" (default, elastic probe of the
@@ -368,6 +369,8 @@ class TimedRegionLaw(DEMRegionLaw):
                            "cpu_s": children_cpu_s() - c0, "advance_s": log.advance_s,
                            "advance_probe_s": log.advance_probe_s, "params": self._cells_params(f, d),
                            "unmeasured": sum(1 for p in log.probes if not p.get("measured", True)),
+                           "imbalance": log.imbalance, "makespan_s": log.makespan_s,
+                           "cell_costs": [float(c) for c in self.inner.cost],
                            "inadmissible_kept": kept})
         return f, d
 
