@@ -8,6 +8,11 @@ is this N's); and the per-run cost that is not time stepping (``read_restart``, 
 ``write_restart``, Python), which is what reloading a cell from its committed restart costs: the library
 engine holds no cell between runs, so that cost is its "eviction" cost, paid by every run.
 Usage: python benchmarks/bench_dem_memory.py [N ...]   (default 300 1000 4000)
+       python benchmarks/bench_dem_memory.py --cells K [--grains N] [--workers W]
+The second form holds K cells of N grains (default 512 of 400): clones of one prepared cell, each taken
+through one coupled step (a committed advance and a mixed probe) on W threads (default 2) of the default
+engine; it prints the run's peak memory (engine.memory_summary) against the budget, the cells' disk
+footprint, and the per-run cost that is not time stepping.
 """
 from __future__ import annotations
 
@@ -25,7 +30,45 @@ def loop_time(rundir: Path) -> float:
     return sum(float(m.group(1)) for m in re.finditer(r"Loop time of ([0-9.eE+-]+)", (rundir / "log.lammps").read_text()))
 
 
+def many_cells(k: int, n: int, workers: int):
+    from concurrent.futures import ThreadPoolExecutor
+    root = Path(tempfile.mkdtemp(prefix="bench_dem_cells_"))
+    t0 = time.perf_counter()
+    base = DEMCell.prepare(root / "base", DEMParams(n_particles=n), seed=1)
+    print(f"prepare N={n}: {time.perf_counter() - t0:.1f} s; engine {engine.settings.engine}", flush=True)
+    t0 = time.perf_counter()
+    cells = [base.clone(root / f"c{i:04d}") for i in range(k)]
+    print(f"{k} clones: {time.perf_counter() - t0:.1f} s", flush=True)
+    other = []
+
+    def step(c):
+        ta = time.perf_counter()
+        rec, probe = c.advance_and_probe([2e-4, 2e-4, -1e-3], [2e-4, 2e-4, -1e-3], (True, True, False))
+        other.append(time.perf_counter() - ta - loop_time(rec["rundir"]))
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=workers) as ex:
+        for i, _ in enumerate(ex.map(step, cells)):
+            if (i + 1) % 64 == 0:
+                print(f"  {i + 1}/{k} cells stepped, {time.perf_counter() - t0:.0f} s", flush=True)
+    wall = time.perf_counter() - t0
+    disk = sum(f.stat().st_size for f in root.rglob("*") if f.is_file()) / 2 ** 20
+    m = engine.memory_summary()
+    peak = m["python_peak_rss_mb"] + m.get("workers_peak_total_rss_mb", 0.0) + m["children_peak_rss_mb"]
+    print(f"{k} cells of {n} grains, one coupled step each on {workers} threads: {wall:.1f} s "
+          f"({wall / k * 1e3:.0f} ms per cell), non-stepping {1e3 * sorted(other)[len(other) // 2]:.0f} ms per run "
+          f"(median: the reload of a cell from its committed restart, setup, write_restart, Python)")
+    print(f"peak memory {peak:.0f} MB (Python {m['python_peak_rss_mb']:.0f}, workers "
+          f"{m.get('workers_peak_total_rss_mb', 0.0):.0f} in {m.get('workers_peak', 0)} workers, largest child "
+          f"{m['children_peak_rss_mb']:.0f}) against the budget {m['memory_budget_mb']:.0f} MB; "
+          f"cells on disk {disk:.0f} MB")
+    print(m)
+
+
 def main():
+    if "--cells" in sys.argv:
+        a = sys.argv
+        opt = {k: int(a[a.index(k) + 1]) for k in ("--cells", "--grains", "--workers") if k in a}
+        return many_cells(opt["--cells"], opt.get("--grains", 400), opt.get("--workers", 2))
     ns = [int(a) for a in sys.argv[1:]] or [300, 1000, 4000]
     root = Path(tempfile.mkdtemp(prefix="bench_dem_memory_"))
     rows = []

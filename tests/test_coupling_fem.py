@@ -12,7 +12,7 @@ import pytest
 
 from multiscale.output import read_csv
 
-from conftest import ROOT, mpirun_cmd, mpirun_env, run_cli
+from conftest import ROOT, mpirun_cmd, mpirun_env, run_cli, triaxial_box_loading
 
 pytestmark = pytest.mark.dem
 
@@ -32,33 +32,7 @@ allow_dilatancy_above_friction = true
 mapping = "{mapping}"
 prepared = "{prepared}"
 initial_probe = [0.0, 0.0, -2e-3]
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "xmin"
-component = "x"
-[[dirichlet]]
-boundary = "ymin"
-component = "y"
-[[dirichlet]]
-boundary = "zmin"
-component = "z"
-[[dirichlet]]
-boundary = "zmax"
-component = "z"
-value = -0.012
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[[traction]]
-boundary = "ymax"
-pressure = 100e3
-[stepping]
-steps = 3
-[output]
-xdmf = false
-"""
+""" + triaxial_box_loading(-0.012, 3, xdmf=False)
 
 
 def scenario(tmp_path, mapping, cell):

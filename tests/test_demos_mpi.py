@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT, mpirun_cmd, mpirun_env
+from conftest import ROOT, mpirun_cmd, mpirun_env, triaxial_box_loading
 from multiscale.output import read_csv
 
 pytestmark = pytest.mark.mpi
@@ -237,30 +237,4 @@ nu = 0.2
 mapping = "element"
 prepared = "{prepared}"
 initial_probe = [0.0, 0.0, -2e-3]
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "xmin"
-component = "x"
-[[dirichlet]]
-boundary = "ymin"
-component = "y"
-[[dirichlet]]
-boundary = "zmin"
-component = "z"
-[[dirichlet]]
-boundary = "zmax"
-component = "z"
-value = -0.006
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[[traction]]
-boundary = "ymax"
-pressure = 100e3
-[stepping]
-steps = 3
-[output]
-xdmf = false
-"""
+""" + triaxial_box_loading(-0.006, 3, xdmf=False)

@@ -20,7 +20,7 @@ from multiscale.coupling.farm import CellFarm, Job, fill_estimates, imbalance, l
 from multiscale.errors import DEMError, ParameterError
 from multiscale.output import read_csv
 
-from conftest import ROOT, mpirun_cmd, mpirun_env, run_cli
+from conftest import ROOT, mpirun_cmd, mpirun_env, run_cli, triaxial_box_loading
 
 
 def brute_force_makespan(costs, m):
@@ -144,33 +144,7 @@ mapping = "gauss"
 prepared = "{prepared}"
 initial_probe = [0.0, 0.0, -2e-3]
 workers = 1
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "xmin"
-component = "x"
-[[dirichlet]]
-boundary = "ymin"
-component = "y"
-[[dirichlet]]
-boundary = "zmin"
-component = "z"
-[[dirichlet]]
-boundary = "zmax"
-component = "z"
-value = -0.004
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[[traction]]
-boundary = "ymax"
-pressure = 100e3
-[stepping]
-steps = 2
-[output]
-xdmf = false
-"""
+""" + triaxial_box_loading(-0.004, 2, xdmf=False)
 
 
 @pytest.fixture(scope="module")

@@ -30,6 +30,7 @@ meshio = pytest.importorskip("meshio")
 from multiscale.output import read_csv
 from multiscale.runners import runner
 from multiscale.scenario import load
+from conftest import triaxial_box_loading
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = {"displacement", "stress", "strain", "plastic_shear_strain", "friction", "dilatancy"}
@@ -206,31 +207,7 @@ critical_friction = 30.0
 measure = "eps_s"
 x = [0.0, 0.01, 0.03]
 dilatancy = [0.0, 12.0, 8.0]
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "xmin"
-component = "x"
-[[dirichlet]]
-boundary = "ymin"
-component = "y"
-[[dirichlet]]
-boundary = "zmin"
-component = "z"
-[[dirichlet]]
-boundary = "zmax"
-component = "z"
-value = -0.03
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[[traction]]
-boundary = "ymax"
-pressure = 100e3
-[stepping]
-steps = 10
-"""
+""" + triaxial_box_loading(-0.03, 10)
 
 
 def test_matsuoka_nakai_friction_is_radians_in_both_files(tmp_path):
