@@ -30,7 +30,6 @@ machine and indicative only (other jobs may share the cores). CPU time (this pro
 LIGGGHTS included) is printed beside the wall time.
 """
 import argparse
-import resource
 import shutil
 import subprocess
 import sys
@@ -89,9 +88,7 @@ xdmf = false
 """
 
 
-def cpu_s():
-    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+from multiscale.clock import cpu_s  # noqa: E402  (this process + its LIGGGHTS children and workers)
 
 
 def run(out: Path, name: str, mapping: str, a) -> dict:

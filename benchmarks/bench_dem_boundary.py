@@ -30,9 +30,7 @@ from multiscale.output import pyplot, write_csv
 LEVELS = (0.02, 0.05, 0.10)
 
 
-def cpu_seconds() -> float:
-    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+from multiscale.clock import cpu_s as cpu_seconds  # noqa: E402  (this process + its LIGGGHTS children and workers)
 
 
 def timed(fn, *args, **kw):

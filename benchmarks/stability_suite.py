@@ -29,7 +29,6 @@ import json
 import math
 import os
 import re
-import resource
 import shutil
 import signal
 import subprocess
@@ -53,10 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 GROUPS = ("return_maps", "newton", "dem", "coupling")
 
 
-def cpu() -> float:
-    s = resource.getrusage(resource.RUSAGE_SELF)
-    c = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+from multiscale.clock import cpu_s as cpu  # noqa: E402  (this process + its LIGGGHTS children and workers)
 
 
 def first_line(e: BaseException) -> str:

@@ -37,7 +37,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -122,9 +121,7 @@ def reference(out: Path, confining: float, n=1000, boundary="walls"):
     return cell, meta, dns
 
 
-def _cpu():
-    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+from multiscale.clock import cpu_s as _cpu  # noqa: E402  (this process + its LIGGGHTS children and workers)
 
 
 def fit_dp_hardening(dns, K, G, knots=0.005):

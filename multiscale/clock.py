@@ -25,10 +25,39 @@ from pathlib import Path
 ZERO = {"wall_s": 0.0, "cpu_s": 0.0, "segments": 0}
 
 
-def cpu_s() -> float:
-    """User + system CPU seconds of this process and of its waited-for children."""
+#: callables giving the CPU seconds [s] so far of child processes that are still running (the library
+#: engine's long-lived LIGGGHTS workers, multiscale.dem.engine): a child's CPU time reaches
+#: ``os.times()`` only once it has ended and been waited for, so without these a run on the library
+#: engine would count none of its DEM work
+_LIVE_CHILDREN: list = []
+
+
+def register_live_children(fn) -> None:
+    """Count ``fn()`` (CPU seconds of live children, which must leave the sum once they are waited for)."""
+    _LIVE_CHILDREN.append(fn)
+
+
+def children_cpu_s() -> float:
+    """User + system CPU seconds [s] of this process's children: those waited for and the live ones."""
     t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
+    return t.children_user + t.children_system + sum(f() for f in _LIVE_CHILDREN)
+
+
+def cpu_s() -> float:
+    """User + system CPU seconds [s] of this process and of its children (waited for, or still running
+    and registered with :func:`register_live_children`)."""
+    t = os.times()
+    return t.user + t.system + children_cpu_s()
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds [s] of a running process (Linux ``/proc/PID/stat``; 0 when it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime, stime
 
 
 class Clock:

@@ -234,6 +234,26 @@ def test_probe_leaves_no_trace(lib_cell, tmp_path):
 
 
 @needs_liggghts
+def test_library_cpu_time_counts_the_workers(lib_cell, tmp_path):
+    """The CPU clock (multiscale.clock.cpu_s) must count the LIGGGHTS work done in the library workers,
+    which are not waited-for children while they run. Reference: the same advance (same deck, same
+    restart, same steps) on the process engine, whose child CPU the kernel accounts for. Measured here
+    (200 grains, 3 repetitions): library / process = 0.81-0.85 (the process also pays its start-up);
+    without the workers' share the library side was 0.00-0.03 of it (Python alone). Bounds 0.5-1.2
+    leave room for a loaded machine."""
+    from multiscale.clock import cpu_s
+    cost = {}
+    for eng in ("library", "process"):
+        with engine.using(eng):
+            c = lib_cell.clone(tmp_path / eng)
+            c0 = cpu_s()
+            c.advance([0.0, 0.0, -6e-3])
+            cost[eng] = cpu_s() - c0
+    assert cost["process"] > 0.2, cost          # enough stepping for the ratio to mean something
+    assert 0.5 < cost["library"] / cost["process"] < 1.2, cost
+
+
+@needs_liggghts
 def test_interrupt_stops_the_workers(lib_cell, tmp_path):
     """interrupt.stop_children (what Ctrl-C calls) kills a busy worker: the run ends with Interrupted,
     not a DEMError (so it is not retried), and nothing is committed."""

@@ -49,6 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import interrupt
+from ..clock import process_cpu_s, register_live_children
 from ..errors import DEMError
 from . import library
 from .runner import LiggghtsRunner, LogWatch, child_env, die_with_parent, log_tail
@@ -320,6 +321,13 @@ class WorkerPool:
         for w in ws:
             w.close()
 
+    def live_cpu_s(self) -> float:
+        """CPU seconds [s] so far of the workers still running: they are waited for only when closed, so
+        until then their LIGGGHTS work is not in ``os.times()`` (:func:`multiscale.clock.cpu_s` adds it)."""
+        with self.lock:
+            ws = list(self.idle) + list(self.busy)
+        return sum(process_cpu_s(w.proc.pid) for w in ws if w.proc.returncode is None)
+
     def stats(self) -> dict:
         with self.lock:
             return {"workers_started": self.started, "workers_replaced": self.replaced,
@@ -330,6 +338,7 @@ class WorkerPool:
 
 pool = WorkerPool()
 atexit.register(pool.shutdown)
+register_live_children(pool.live_cpu_s)
 
 
 def memory_summary() -> dict:

@@ -77,9 +77,10 @@ REGION_NAMES = {1: "band", 0: "outside"}
 
 
 def children_cpu_s() -> float:
-    """User + system CPU time [s] of this process's terminated children (the LIGGGHTS runs)."""
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
+    """User + system CPU time [s] of this process's LIGGGHTS work: its terminated children (process
+    engine) and its live library workers (:func:`multiscale.clock.children_cpu_s`)."""
+    from ..clock import children_cpu_s as cpu
+    return cpu()
 
 
 def self_cpu_s() -> float:
