@@ -14,6 +14,8 @@ for the other along the axes a user can turn:
 * relaxation of the cell after each motion (old default) against none once in equilibrium (default), and
   the relaxation chunk (``relax_fraction``; ``demo_settings`` is the shipped demo: 25 steps, 0.25);
 * independent against stress-dilatancy mode;
+* the inertial number of the cells' motions (2.5e-4 default, 5e-4, 1e-3: the strain rate, the cost knob DEM
+  users turn first) and the engine (library default against one ``liggghts`` process per deck);
 * the baseline a user would otherwise pick: a phenomenological Drucker-Prager hardening law (friction and
   plastic dilatancy as piecewise-linear functions of the deviatoric strain) fitted to the DNS. In-sample its
   error is small by construction, so it is also run *out of sample*: fitted at 100 kPa, predicting a DNS at
@@ -50,7 +52,7 @@ AXIAL = 0.10
 #: name -> (family, options); options override DEFAULT
 DEFAULT = {"n": 1000, "steps": 50, "probe_scale": 1.0, "mode": "independent", "mapping": "region",
            "boundary": "walls", "relax": False, "relax_fraction": 1.0, "confining": CONFINING,
-           "model": "multiscale"}
+           "model": "multiscale", "inertial": 2.5e-4, "engine": "library"}
 VARIANTS = {
     "default": ("default", {}),
     "demo_settings": ("default", {"steps": 25, "relax_fraction": 0.25}),   # demos/dem_triaxial_multiscale.toml
@@ -68,6 +70,12 @@ VARIANTS = {
     "relaxed": ("relaxation", {"relax": True}),
     "periodic": ("boundary", {"boundary": "periodic"}),
     "dp_hardening": ("baseline", {"model": "dp_hardening"}),
+    # the cost knob DEM users turn first: the strain rate of the cells' motions, as an inertial number
+    # (the DNS reference stays at 2.5e-4; DEMCell refuses I > 1e-3), and the engine that runs the decks
+    "inertial_5e-4": ("inertial number", {"inertial": 5e-4}),
+    "inertial_1e-3": ("inertial number", {"inertial": 1e-3}),
+    "engine_process": ("engine", {"engine": "process"}),
+    "inertial_1e-3_process": ("engine", {"inertial": 1e-3, "engine": "process"}),
     "default_200kPa": ("out of sample", {"confining": 2e5}),
     "dp_hardening_200kPa": ("out of sample", {"model": "dp_hardening", "confining": 2e5}),
 }
@@ -180,15 +188,17 @@ def run_one(name: str, out: Path) -> dict:
     stepper = triaxial_brick(model, conf, -AXIAL, o["steps"])
     c0, t0 = _cpu(), time.perf_counter()
     if o["model"] == "multiscale":
-        from multiscale.dem.cell import DEMCell
+        from multiscale.dem import engine
+        engine.configure(o["engine"])               # read when the clones below are made
         p = _dem_params(o["n"], o["boundary"], o["relax"], conf, o["relax_fraction"])
         n_cells = 1 if o["mapping"] == "region" else stepper.n_points
         cells = []
         for i in range(n_cells):
             c = base.clone(d / f"cell_{i}")
-            # the relaxation switches are run-time parameters of the (cloned) cell
+            # the relaxation switches and the motions' inertial number are run-time parameters of the
+            # (cloned) cell
             c.update_params(advance_skip_relax=p.advance_skip_relax, probe_skip_relax=p.probe_skip_relax,
-                            relax_fraction=p.relax_fraction)
+                            relax_fraction=p.relax_fraction, inertial_target=o["inertial"])
             cells.append(c)
         groups = [np.arange(stepper.n_points)] if n_cells == 1 else [np.array([i]) for i in range(n_cells)]
         crit = critical_friction_from(dns, "drucker_prager")
@@ -219,7 +229,7 @@ def pareto(points):
 def chart(out: Path, recs: list[dict]):
     from multiscale.output import pyplot, write_csv
     keys = ["name", "family", "n", "steps", "probe_scale", "mode", "mapping", "boundary", "relax", "confining",
-            "model", "n_cells", "wall_s", "cpu_s", "stress_ratio_error", "eps_v_error_relative", "dns_wall_s",
+            "model", "inertial", "engine", "n_cells", "wall_s", "cpu_s", "stress_ratio_error", "eps_v_error_relative", "dns_wall_s",
             "dns_cpu_s"]
     cols = {k: [r.get(k) for r in recs] for k in keys}
     cols = {k: (np.array(v, float) if all(isinstance(x, (int, float, bool, np.floating)) for x in v) else v)
