@@ -26,13 +26,15 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "demos" / "shear_band_dem.toml"
 
 
-def variant_file(out: Path, name: str, engine: str | None) -> Path:
-    text = DEMO.read_text()
+def variant_file(out: Path, name: str, engine: str | None, tree: Path | None = None) -> Path:
+    """The demo of this tree (or of ``tree``: its own demo file, whose keys it knows) with ``engine``."""
+    root = tree or ROOT
+    text = (root / "demos" / DEMO.name).read_text()
     if engine is not None:
         text = text.replace("[dem]\n", f"[dem]\nengine = \"{engine}\"\n", 1)
     out.mkdir(parents=True, exist_ok=True)
     f = out / f"{name}.toml"
-    f.write_text(text.replace('"data/', f'"{ROOT / "demos" / "data"}/'))
+    f.write_text(text.replace('"data/', f'"{root / "demos" / "data"}/'))
     return f
 
 
@@ -64,7 +66,7 @@ def main(argv=None):
         variants.append(("legacy", None, a.legacy_tree.resolve()))
     res = {}
     for name, engine, tree in variants:
-        res[name] = run(name, variant_file(a.out, name, engine), a.out, tree)
+        res[name] = run(name, variant_file(a.out, name, engine, tree), a.out, tree)
     base = "legacy" if "legacy" in res else "process"
     mesh = next(iter(sorted((a.out / "library").glob("history_*elements.csv")))).name
     ref = read_csv(a.out / "library" / mesh)
