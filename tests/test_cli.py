@@ -276,6 +276,11 @@ def test_material_point_and_lab_predict_print_progress(tmp_path):
 # -- quiet form compilation ------------------------------------------------------------------------
 
 def test_form_compilation_is_quiet_unless_verbose(tmp_path):
+    """dolfinx 0.5.2's FFCx logs every compilation at INFO on the root logger (28 lines per FE run):
+    gone without -v, back with it. dolfinx 0.9's FFCx compiles without those records, so there only the
+    quiet half can be checked (and is)."""
+    import dolfinx
+    logs_compilation = tuple(int(x) for x in dolfinx.__version__.split(".")[:2]) < (0, 8)
     text = (ROOT / "demos" / "single_element_triaxial.toml").read_text().replace("steps = 200", "steps = 2")
     f = scenario(tmp_path, text)
     for verbose, cache in ((False, "c1"), (True, "c2")):
@@ -285,7 +290,7 @@ def test_form_compilation_is_quiet_unless_verbose(tmp_path):
         p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
         assert p.returncode == 0, p.stderr
         assert any((tmp_path / cache / "fenics").rglob("*.so"))             # forms were compiled here
-        assert ("INFO:root:running build_ext" in p.stderr) == verbose, p.stderr[-2000:]
+        assert ("INFO:root:running build_ext" in p.stderr) == (verbose and logs_compilation), p.stderr[-2000:]
 
 
 # -- the terminal summary --------------------------------------------------------------------------

@@ -154,9 +154,10 @@ DEPS = [0.0, 0.0, -3e-3]
 @needs_liggghts
 def test_killed_worker_error_replacement_and_retry(lib_cell, tmp_path):
     """kill -9 of the worker in the middle of a run: DEMError naming the command and the signal, the
-    committed state unchanged, the worker replaced, and the coupling layer's retry (law._retry)
-    succeeds with the record of an undisturbed run (equal to the last bit: same deck, same restart)."""
-    from multiscale.coupling.law import CellLawConfig, DEMCellLaw
+    committed state unchanged, the worker replaced, and the coupling layer's retry (the cell farm's,
+    multiscale.coupling.farm) succeeds with the record of an undisturbed run (equal to the last bit:
+    same deck, same restart)."""
+    from multiscale.coupling.farm import CellFarm, Job
     with engine.using("library"):
         ref = lib_cell.clone(tmp_path / "ref")
         want = ref.advance(DEPS)
@@ -180,8 +181,14 @@ def test_killed_worker_error_replacement_and_retry(lib_cell, tmp_path):
         finally:
             t.join()
 
-    law = DEMCellLaw(CellLawConfig(model="drucker_prager", dilatancy="total"), [cell], [np.array([0])], 1)
-    got = law._retry(0, attempt)
+    class Victim:       # the cell, whose first advance has its worker killed mid-run
+        workdir = cell.workdir
+
+        @staticmethod
+        def advance(deps):
+            return attempt()
+
+    got, = CellFarm(None, workers=1, retries=1).run([Job(str(cell.workdir), "advance", (DEPS,))], [Victim()])
     assert len(calls) == 2 and "pid" in box
     msg = box["error"]
     assert "killed by signal 9" in msg and "in.lmp line" in msg and ": run " in msg, msg

@@ -86,7 +86,7 @@ def _histories(out: Path) -> dict[str, Path]:
     return files
 
 
-TIMING = re.compile(r"(wall|_s$|seconds|cpu)")
+TIMING = re.compile(r"(wall|_s$|seconds|cpu|imbalance)")   # measured times and the farm's ratios of them
 
 
 def _compare(a: dict, b: dict, exact: bool) -> float:

@@ -34,6 +34,20 @@ LIGGGHTS = shutil.which("liggghts")
 needs_liggghts = pytest.mark.skipif(LIGGGHTS is None, reason="liggghts binary not installed")
 
 
+def dem_children(pid: int) -> list[int]:
+    """Live children of ``pid`` that run LIGGGHTS: ``liggghts`` processes (process engine) and library
+    workers (``multiscale/dem/worker.py``, library engine)."""
+    out = []
+    for c, n in children(pid):
+        try:
+            cmd = Path(f"/proc/{c}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if n == "liggghts" or b"dem/worker.py" in cmd:
+            out.append(c)
+    return out
+
+
 def children(pid: int) -> list[tuple[int, str]]:
     """Live (not zombie) child processes of ``pid``: (pid, command name)."""
     out = []
@@ -247,8 +261,8 @@ def test_ctrl_c_one_line_exit_130_no_child_then_resume_finishes(triaxial_referen
         for line in p.stdout:
             if "[independent] step 1/4" in line:
                 break
-        wait_for(lambda: any(n == "liggghts" for _, n in children(p.pid)), 60, "a liggghts child in step 2")
-        kids = [c for c, n in children(p.pid) if n == "liggghts"]
+        wait_for(lambda: dem_children(p.pid), 60, "a LIGGGHTS child in step 2")
+        kids = dem_children(p.pid)
         os.kill(p.pid, signal.SIGINT)
         rest, err = p.communicate(timeout=120)
     finally:
@@ -343,16 +357,16 @@ def test_fem_dem_sigkilled_and_resumed_equals_uninterrupted(coupling_cell, tmp_p
             if line.startswith("[dem all] update 1:"):
                 break
         ck = out / "checkpoint_1ranks_rank0.npz"
-        wait_for(lambda: ck.exists() and any(n == "liggghts" for _, n in children(p.pid)), 120,
-                 "the step-1 checkpoint and a liggghts child of step 2")
-        kids = [c for c, n in children(p.pid) if n == "liggghts"]
+        wait_for(lambda: ck.exists() and dem_children(p.pid), 120,
+                 "the step-1 checkpoint and a LIGGGHTS child of step 2")
+        kids = dem_children(p.pid)
         os.kill(p.pid, signal.SIGKILL)
         p.wait(timeout=30)
     finally:
         if p.poll() is None:
             p.kill()
     for c in kids:
-        wait_for(lambda: not alive(c), 5, f"liggghts {c} to end with its killed parent")
+        wait_for(lambda: not alive(c), 5, f"LIGGGHTS child {c} to end with its killed parent")
     step = int(np.load(out / "checkpoint_1ranks_rank0.npz")["step"])
     assert 1 <= step < 3
     p = subprocess.run(base + ["--resume", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=900)
