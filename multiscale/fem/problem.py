@@ -299,6 +299,11 @@ class MechanicsProblem:
             self.ksp.solve(b, x)
         except PETSc.Error as e:
             self.ksp.reset()
+            if b is self.b:
+                # KSPSolve locks its right-hand side read-only and a PETSc error unwinds without the
+                # unlock (PETSc 3.22: the next assembly into it fails with "Object is in wrong state");
+                # the residual is reassembled from zero anyway, so a fresh vector takes its place
+                self.b = b.duplicate()
             raise LinearSolveFailure(f"linear solver {self.linear_solver} failed inside PETSc (error "
                                      f"{getattr(e, 'ierr', e)}): the tangent is singular or indefinite, "
                                      "e.g. a softening or strongly non-associative state") from None

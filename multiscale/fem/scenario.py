@@ -394,7 +394,7 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         if verbose:
             log(f"fem: step {step} {text}")
         else:   # the load step reached (cut-back sub-steps share it), with the time left
-            progress.step(min(steps, int(round(t * steps))), text)
+            progress.step(min(steps, int(t * steps + 1e-9)), text)
 
     from ..progress import ProgressLine
     progress = ProgressLine(steps, "fem", enabled=not verbose)

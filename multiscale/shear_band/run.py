@@ -241,7 +241,7 @@ def run_case(mesh, tags, width, height, laws, loading: Loading, *, E=4e7, nu=0.2
 
     def on_step(step, t, res):
         record(step, t, res.iterations, pending["det"], pending["det_h"])
-        bar.step(min(loading.steps, int(round(t * loading.steps))),
+        bar.step(min(loading.steps, int(t * loading.steps + 1e-9)),
                  f"axial {100 * loading.axial_strain * t:.2f} % ratio {rows['stress_ratio'][-1]:.4f}")
         if log and step % max(1, loading.steps // 7) == 0:
             log(f"  step {step} axial {100 * loading.axial_strain * t:.2f} % ratio {rows['stress_ratio'][-1]:.4f}"
