@@ -82,7 +82,7 @@ def wait_for(cond, timeout, what):
     return time.monotonic() - t0
 
 
-def same_history(a: dict, b: dict, skip=("wall", "dem_advance")):
+def same_history(a: dict, b: dict, skip=("wall", "dem_advance", "makespan", "imbalance")):   # timings
     assert list(a) == list(b)
     for k in a:
         if any(s in k for s in skip):
