@@ -52,7 +52,7 @@ from .. import interrupt
 from ..clock import process_cpu_s, register_live_children
 from ..errors import DEMError
 from . import library
-from .runner import LiggghtsRunner, LogWatch, child_env, die_with_parent, log_tail
+from .runner import LiggghtsRunner, LogWatch, child_env, die_with_parent, failure_report, log_tail
 
 ENGINES = ("library", "process")
 DEFAULT_ENGINE = "library"
@@ -413,13 +413,6 @@ class LibraryRunner(LiggghtsRunner):
             where = "before the first command"
         else:
             where = "after the last command"
-        text = log.read_text(errors="replace") if log.exists() else ""
-        bad = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
-        if not bad and screen.exists():
-            bad = [ln for ln in screen.read_text(errors="replace").splitlines() if "ERROR" in ln]
-        what = bad[0] if bad else f"the library worker {how}"
-        if "Lost atoms" in what:
-            what = "lost particles: " + what
-        tail = log_tail(log) if text else log_tail(screen)
+        _, what, tail = failure_report(log, screen, f"the library worker {how}")
         return DEMError(f"LIGGGHTS failed: {what}\nthe library worker {how} during {where}\n"
                         f"deck: {deck_path}\nlog tail:\n{tail}")

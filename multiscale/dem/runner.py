@@ -91,6 +91,21 @@ def log_tail(path: Path, n: int = 25) -> str:
     return "\n".join(lines[-n:])
 
 
+def failure_report(log: Path, screen: Path, otherwise: str) -> tuple[str | None, str, str]:
+    """What a failed LIGGGHTS run says, for both engines: ``(error, what, tail)``. ``error`` is the first
+    ``ERROR`` line of the log, else of the screen (None if neither has one); ``what`` is that line, or
+    ``otherwise`` (e.g. the exit code), marked ``lost particles:`` for lost atoms; ``tail`` the end of
+    the log, or of the screen when the log is empty."""
+    text = log.read_text(errors="replace") if log.exists() else ""
+    bad = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
+    if not bad and screen.exists():
+        bad = [ln for ln in screen.read_text(errors="replace").splitlines() if "ERROR" in ln]
+    what = bad[0] if bad else otherwise
+    if "Lost atoms" in what:
+        what = "lost particles: " + what
+    return (bad[0] if bad else None), what, (log_tail(log) if text else log_tail(screen))
+
+
 @dataclass
 class RunResult:
     deck: Path
@@ -253,15 +268,8 @@ class LiggghtsRunner:
         if interrupt.stopping():
             raise interrupt.Interrupted(f"run interrupted: {deck_path} killed")
         dt = time.perf_counter() - t0
-        text = log.read_text(errors="replace") if log.exists() else ""
-        bad = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
-        if not bad:
-            bad = [ln for ln in screen.read_text(errors="replace").splitlines() if "ERROR" in ln]
-        if proc.returncode != 0 or bad:
-            what = bad[0] if bad else f"exit code {proc.returncode}"
-            if "Lost atoms" in what:
-                what = "lost particles: " + what
-            tail = log_tail(log) if text else log_tail(screen)
+        error, what, tail = failure_report(log, screen, f"exit code {proc.returncode}")
+        if proc.returncode != 0 or error:
             raise DEMError(f"LIGGGHTS failed: {what}\ndeck: {deck_path}\nlog tail:\n{tail}")
         return log, dt
 
