@@ -15,6 +15,7 @@ import pytest
 
 pytest.importorskip("dolfinx")
 from multiscale.output import read_csv
+from conftest import biaxial_loading
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,28 +44,7 @@ critical_friction = 0.9
 measure = "gamma_p"
 x = [0.0, 0.02, 0.1]
 dilatancy = [0.3, 0.15, 0.0]
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "ymin"
-component = "all"
-[[dirichlet]]
-boundary = "ymax"
-component = "x"
-[[dirichlet]]
-boundary = "ymax"
-component = "y"
-value = -0.03
-[[traction]]
-boundary = "xmin"
-pressure = 100e3
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[stepping]
-steps = 6
-[output]
+""" + biaxial_loading(-0.03, 6) + """[output]
 xdmf = true
 every = 3
 axis = "y"

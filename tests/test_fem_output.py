@@ -30,7 +30,7 @@ meshio = pytest.importorskip("meshio")
 from multiscale.output import read_csv
 from multiscale.runners import runner
 from multiscale.scenario import load
-from conftest import triaxial_box_loading
+from conftest import biaxial_loading, triaxial_box_loading
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = {"displacement", "stress", "strain", "plastic_shear_strain", "friction", "dilatancy"}
@@ -115,28 +115,7 @@ E = 40e6
 nu = 0.2
 friction = 1.1
 dilatancy = 0.3
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "ymin"
-component = "all"
-[[dirichlet]]
-boundary = "ymax"
-component = "x"
-[[dirichlet]]
-boundary = "ymax"
-component = "y"
-value = -0.03
-[[traction]]
-boundary = "xmin"
-pressure = 100e3
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[stepping]
-steps = 4
-[output]
+""" + biaxial_loading(-0.03, 4) + """[output]
 every = 2
 axis = "y"
 """
