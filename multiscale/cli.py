@@ -117,20 +117,30 @@ def cmd_demos(args) -> int:
 def cmd_lab_calibrate(args) -> int:
     from .lab.calibrate import calibrate_file
     from .outdir import check_out_file
+    from .lab.predict import check_void_ratio
+    check_void_ratio(args.void_ratio)
     check_out_file(args.out)
     settings = {} if args.limit is None else {"limit": args.limit}
+    if args.void_ratio is not None:
+        settings["void_ratio"] = args.void_ratio
+    if args.csl_slope is not None:
+        settings["csl_slope"] = args.csl_slope
     calibrate_file(Path(args.test), args.confining, Path(args.out), **settings)
     print(f"multiscale: calibration written to {args.out}")
     return 0
 
 
 def cmd_lab_predict(args) -> int:
-    from .lab.predict import predict_file
+    from .lab.laws import check_law
+    from .lab.predict import check_void_ratio, predict_file
     from .outdir import check_out_dir, claim, release
+    check_law(args.dilatancy_law, args.model)       # before any work: a clear error naming the laws
+    check_void_ratio(args.void_ratio)
     check_out_dir(args.out)
     created = claim(args.out, "lab-predict", args.test, resume=True, option="--out")  # refuses another kind
     try:
-        s = predict_file(Path(args.test), args.confining, Path(args.calibration), args.model, Path(args.out))
+        s = predict_file(Path(args.test), args.confining, Path(args.calibration), args.model, Path(args.out),
+                         law=args.dilatancy_law, void_ratio=args.void_ratio)
     except BaseException:
         release(args.out, created)
         raise
@@ -165,6 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, help="calibration JSON to write")
     c.add_argument("--limit", type=float, default=None,
                    help="use the test only up to this axial strain magnitude (e.g. 0.08 before necking)")
+    c.add_argument("--void-ratio", type=float, default=None,
+                   help="the test's initial void ratio e0 (needed for the state-dependent law li_dafalias)")
+    c.add_argument("--csl-slope", type=float, default=None,
+                   help="slope lam of the critical-state line e_c = e_c_ref - lam ln(p/p_ref) for li_dafalias "
+                        "(default 0: one test cannot measure it)")
     c.set_defaults(func=cmd_lab_calibrate)
 
     q = sub.add_parser("lab-predict", help="predict a test with calibrated constants")
@@ -172,6 +187,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--confining", type=float, required=True, help="confining stress magnitude [Pa]")
     q.add_argument("--calibration", required=True)
     q.add_argument("--model", choices=["matsuoka_nakai", "drucker_prager"], default="matsuoka_nakai")
+    q.add_argument("--dilatancy-law", default="paper",
+                   help="stress-dilatancy law: paper (eq. 2.14 / 2.9, default), linear (tan phi = tan phi_cv "
+                        "+ k tan psi), rowe (Rowe 1962), li_dafalias (state-dependent, needs --void-ratio); "
+                        "matsuoka_nakai only except paper")
+    q.add_argument("--void-ratio", type=float, default=None,
+                   help="the predicted test's initial void ratio e0 (li_dafalias only)")
     q.add_argument("--out", required=True)
     q.set_defaults(func=cmd_lab_predict)
     return p

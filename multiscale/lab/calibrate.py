@@ -36,6 +36,38 @@ from ..coupling.upscaling import psi_from_ratio
 from .data import LabTest, read_test
 
 DEFAULTS = dict(q_fraction=0.5, cv_fraction=2.0 / 3.0, limit=None, smooth=2, min_plastic=0.2)
+#: settings of the stress-dilatancy laws (not of E, nu, phi_cv): the test's initial void ratio (needed by
+#: the state-dependent law only) and the slope of the critical-state line e_c = e_c_ref - lam ln(p/p_ref)
+LAW_DEFAULTS = dict(void_ratio=None, csl_slope=0.0)
+
+
+def law_constants(test: LabTest, E: float, nu: float, window, smooth: int = 2, min_plastic: float = 0.2,
+                  void_ratio: float | None = None, csl_slope: float = 0.0, laws=None,
+                  limit: float | None = None) -> dict:
+    """Constants of every stress-dilatancy law of :mod:`multiscale.lab.laws` (or of ``laws``) from this
+    one test: ``{law: record}``; the state-dependent law gets ``None`` and a reason when the test's void
+    ratio is not given. ``limit``: only the points up to this axial strain are fitted (as for the
+    critical-state window)."""
+    from . import laws as sd
+    r, defined = dil.dilatancy_ratio(test, E, nu, smooth, min_plastic)
+    psi = psi_from_ratio(test.stress(), r)
+    phi = dil.mobilised_friction(test, "matsuoka_nakai")
+    e = None if void_ratio is None else sd.void_ratio(void_ratio, test.eps_v)
+    keep = np.ones(len(test), bool) if limit is None else test.axial <= float(limit) + 1e-12
+    phi, psi, r, defined, window, p = phi[keep], psi[keep], r[keep], defined[keep], window[keep], test.p[keep]
+    e = None if e is None else e[keep]
+    out = {}
+    for law in (laws or sd.LAWS):
+        if law == "li_dafalias" and e is None:
+            out[law] = None
+            out["li_dafalias_missing"] = ("needs the test's initial void ratio: void_ratio in [calibration] "
+                                          "or --void-ratio of lab-calibrate")
+            continue
+        rec = sd.fit(law, phi, psi, r, test.is_extension, window, defined, e=e, p=p, lam=csl_slope)
+        if law == "li_dafalias":
+            rec["void_ratio_calibration_test"] = float(void_ratio)
+        out[law] = rec
+    return out
 
 
 def elastic_constants(test: LabTest, q_fraction: float = 0.5):
@@ -99,12 +131,14 @@ def critical_friction(test: LabTest, model: str, E: float, nu: float, window,
 
 
 def calibrate(test: LabTest, q_fraction=0.5, cv_fraction=2.0 / 3.0, limit=None, smooth=2,
-              min_plastic=0.2) -> dict:
-    """E, nu, phi_cv (MN) and eta_cv (DP) from one test; returns the calibration record."""
+              min_plastic=0.2, void_ratio=None, csl_slope=0.0) -> dict:
+    """E, nu, phi_cv (MN) and eta_cv (DP) from one test, and the constants of every stress-dilatancy law
+    (key ``laws``, :func:`law_constants`); returns the calibration record."""
     E, nu, we = elastic_constants(test, q_fraction)
     wc = cv_window(test, cv_fraction, limit)
     phi_cv, dmn = critical_friction(test, "matsuoka_nakai", E, nu, wc, smooth, min_plastic)
     eta_cv, ddp = critical_friction(test, "drucker_prager", E, nu, wc, smooth, min_plastic)
+    laws = law_constants(test, E, nu, wc, smooth, min_plastic, void_ratio, csl_slope, limit=limit)
     ax = test.axial
     deg = math.degrees
     return {
@@ -114,7 +148,9 @@ def calibrate(test: LabTest, q_fraction=0.5, cv_fraction=2.0 / 3.0, limit=None, 
         "eta_cv_meridian": "compression" if not test.is_extension else "extension",
         "source": str(test.path), "path": test.path_kind, "confining": test.confining,
         "settings": {"q_fraction": q_fraction, "cv_fraction": cv_fraction, "limit": limit,
-                     "smooth": smooth, "min_plastic": min_plastic},
+                     "smooth": smooth, "min_plastic": min_plastic, "void_ratio": void_ratio,
+                     "csl_slope": csl_slope},
+        "laws": laws,
         "elastic_window": {"points": int(we.sum()), "axial_strain_max": float(ax[we].max()),
                            "q_max_Pa": float(test.q[we].max())},
         "critical_window": {"points": int(wc.sum()), "axial_strain": [float(ax[wc].min()),
@@ -137,14 +173,14 @@ def calibrate(test: LabTest, q_fraction=0.5, cv_fraction=2.0 / 3.0, limit=None, 
                 "phi_from_eta_cv_deg": deg(float(inv.phi_from_eta(
                     eta_cv, "extension" if test.is_extension else "compression")))},
         },
-        "units": "E in Pa; friction angles in degrees; eta dimensionless",
+        "units": "E in Pa; friction angles in degrees; eta, k, m, void ratios, lam dimensionless; p_ref in Pa",
     }
 
 
 def calibrate_file(test: str | Path, confining: float, out_json: str | Path | None = None,
                    **settings) -> dict:
     """Read ``test``, calibrate, write ``out_json`` (if given); returns the calibration record."""
-    opts = {**DEFAULTS, **settings}
+    opts = {**DEFAULTS, **LAW_DEFAULTS, **settings}
     rec = calibrate(read_test(test, confining), **opts)
     if out_json is not None:
         from ..output import write_summary

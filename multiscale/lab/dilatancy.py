@@ -161,3 +161,46 @@ def mobilised_friction(test: LabTest, model: str):
         return inv.eta(test.stress())
     s = (test.sr - 1.0) / (test.sr + 1.0)
     return np.arcsin(s)
+
+
+class LawTable(AxialTable):
+    """:class:`AxialTable` with the friction from a stress-dilatancy law of :mod:`multiscale.lab.laws`
+    (Matsuoka-Nakai only): the tabulated dilatancy angle psi and plastic dilatancy ratio r against
+    |eps_zz|, and for the state-dependent law the void ratio ``e0 + (1 + e0) tr(eps)`` and the mean
+    stress of the driven point itself (not the measured ones)."""
+
+    def __init__(self, table: DilatancyTable, law: str, constants: dict, extension: bool,
+                 void_ratio: float | None = None, confining: float | None = None):
+        from . import laws as sd
+        if table.model != "matsuoka_nakai":
+            raise ParameterError(f"dilatancy law {law!r} needs the matsuoka_nakai dilatancy table")
+        if law == "li_dafalias" and void_ratio is None:
+            raise ParameterError("dilatancy law 'li_dafalias' needs the predicted test's initial void ratio "
+                                 "(void_ratio of the [[tests]] entry, or --void-ratio of lab-predict)")
+        super().__init__(table, np.radians(constants["phi_cv_deg"]))
+        self.law, self.c, self.extension, self.e0 = law, dict(constants), bool(extension), void_ratio
+        self.p0 = float(confining) if confining is not None else float(self.c.get("p_ref_Pa", 1.0))
+        self._sd = sd
+
+    def _at(self, ax, e=None, p=None):
+        ax = np.atleast_1d(np.asarray(ax, float))
+        d = np.interp(ax, self.table.axial, self.table.dilatancy)
+        r = np.interp(ax, self.table.axial, self.table.ratio)
+        if self.law == "li_dafalias" and e is None:     # before any strain: the initial state
+            e = np.full(ax.shape, self.e0)
+        if self.law == "li_dafalias" and p is None:
+            p = np.full(ax.shape, np.nan)
+        return self._sd.friction(self.law, self.c, d, r, self.extension, e, p), d
+
+    def initial(self, n):
+        f, d = self._at(np.zeros(n), np.full(n, self.e0 if self.e0 is not None else np.nan),
+                        np.full(n, self.p0))
+        return np.atleast_1d(f).copy(), np.atleast_1d(d).copy()
+
+    def update(self, strain, stress, gamma_p, friction, dilatancy):
+        strain, stress = np.atleast_2d(np.asarray(strain, float)), np.atleast_2d(np.asarray(stress, float))
+        e = p = None
+        if self.law == "li_dafalias":
+            e = self._sd.void_ratio(self.e0, strain[:, :3].sum(1))
+            p = -stress[:, :3].sum(1) / 3.0
+        return self._at(np.abs(strain[:, 2]), e, p)

@@ -64,29 +64,62 @@ def rms(a):
     return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
 
 
+def law_record(calib: dict, law: str, source="the calibration") -> dict:
+    """The constants of stress-dilatancy ``law`` in a calibration record (``paper``: phi_cv_deg)."""
+    from .laws import CONSTANTS
+    if law == "paper":
+        return {"phi_cv_deg": float(calib["phi_cv_deg"])}
+    rec = (calib.get("laws") or {}).get(law) if isinstance(calib.get("laws"), dict) else None
+    if not isinstance(rec, dict):
+        why = (calib.get("laws") or {}).get(f"{law}_missing") if isinstance(calib.get("laws"), dict) else None
+        raise ParameterError(f"{source} has no constants of dilatancy law {law!r}" +
+                             (f": it {why}" if why else "; it was written before the laws were added: "
+                              "calibrate again with multiscale lab-calibrate"))
+    for k in CONSTANTS[law]:
+        if not isinstance(rec.get(k), (int, float)) or not math.isfinite(rec[k]):
+            raise ParameterError(f"{source}: constant {k!r} of dilatancy law {law!r} missing or not a number")
+    return dict(rec)
+
+
 def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float | None = None,
-            steps: int | None = None, homogeneous_limit: float | None = None, progress: str | None = None):
+            steps: int | None = None, homogeneous_limit: float | None = None, progress: str | None = None,
+            law: str = "paper", void_ratio: float | None = None):
     """Run the prediction; returns (history dict, comparison dict, summary dict).
 
+    ``law``: the stress-dilatancy law (:mod:`multiscale.lab.laws`; ``paper`` = eq. 2.14 for MN, eq. 2.9
+    for DP, the only one for DP); its constants come from ``calib["laws"]``. ``void_ratio``: the test's
+    initial void ratio (the state-dependent law ``li_dafalias`` only).
     ``critical_friction`` overrides the calibrated one (eta_cv, or phi_cv in **degrees** for MN).
     ``homogeneous_limit``: axial strain beyond which the specimen is known not to deform homogeneously;
     errors are reported over all points and, separately, over the points up to this limit.
     ``progress``: a label under which the load steps print progress lines (None: quiet).
     """
     from ..material_point import drive
+    from .laws import check_law
     if model not in MODELS:
         raise ParameterError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
+    check_law(law, model)
+    consts = law_record(calib, law) if law != "paper" else None
+    if consts is not None and critical_friction is not None:
+        consts["phi_cv_deg"] = float(critical_friction)
     E, nu = float(calib["E"]), float(calib["nu"])
     settings = calib.get("settings", {})
     smooth, min_plastic = int(settings.get("smooth", 2)), float(settings.get("min_plastic", 0.2))
     if model == "drucker_prager":
         cf = float(calib["eta_cv"] if critical_friction is None else critical_friction)
         cf_model = cf
+    elif consts is not None:
+        cf = consts["phi_cv_deg"]
+        cf_model = math.radians(cf)
     else:
         cf = float(calib["phi_cv_deg"] if critical_friction is None else critical_friction)
         cf_model = math.radians(cf)
     table = dil.extract(test, model, E, nu, cf_model, smooth, min_plastic)
-    law = dil.AxialTable(table, cf_model)
+    law_name = law
+    if consts is None:
+        law = dil.AxialTable(table, cf_model)
+    else:
+        law = dil.LawTable(table, law_name, consts, test.is_extension, void_ratio, test.confining)
     mat = make_model(model, E, nu)
     final = float(test.eps_zz[-1])
     nsteps = int(steps) if steps else max(50, int(math.ceil(abs(final) / STEP)))
@@ -98,7 +131,7 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
             pl = ProgressLine(nsteps, progress)
         h = drive(mat, law, test.path_kind, test.confining, final, nsteps, progress=pl)
     except ConvergenceError as e:
-        raise ConvergenceError(f"{test.path}: {model} prediction did not converge: {e}") from None
+        raise ConvergenceError(f"{test.path}: {model} ({law_name}) prediction did not converge: {e}") from None
     wall = time.perf_counter() - t0
     h = {k: np.asarray(v) for k, v in h.items()}
     sr_h, capped_h = principal_ratio(h["sig_xx"], h["sig_zz"])
@@ -116,11 +149,14 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
             "dilatancy_ratio_measured": table.ratio}
     comp.update({k: v for k, v in table.columns().items() if k in ("beta", "psi_deg")})
     fname = "eta" if model == "drucker_prager" else "phi_deg"
-    fr = law._at(ax)[0]
-    comp[f"friction_{fname}"] = fr if model == "drucker_prager" else np.degrees(fr)
+    if consts is None:
+        fr = law._at(ax)[0]
+        comp[f"friction_{fname}"] = fr if model == "drucker_prager" else np.degrees(fr)
+    else:   # the law's friction along the driven path (it depends on the predicted state)
+        comp[f"friction_{fname}"] = np.interp(ax, ax_h, h["phi_deg"])
     summary = {
         "test": str(test.path), "path": test.path_kind, "confining_Pa": test.confining,
-        "model": model, "E": E, "nu": nu,
+        "model": model, "dilatancy_law": law_name, "E": E, "nu": nu,
         ("eta_cv" if model == "drucker_prager" else "phi_cv_deg"): cf,
         "rms_stress_ratio_error": rms(d_sr),
         "rms_volumetric_strain_error": rms(d_ev),
@@ -133,6 +169,10 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
         "final_eps_v_predicted": float(ev_p[-1]),
         "steps": nsteps, "drive_wall_time_s": wall,
     }
+    if consts is not None:
+        summary["law_constants"] = consts
+        if void_ratio is not None:
+            summary["void_ratio"] = float(void_ratio)
     if homogeneous_limit is not None:
         w = ax <= float(homogeneous_limit) + 1e-12
         summary["homogeneous_limit"] = float(homogeneous_limit)
@@ -192,12 +232,12 @@ def write_prediction(out_dir: Path, h: dict, comp: dict, summary: dict, label: s
     out_dir.mkdir(parents=True, exist_ok=True)
     write_csv(out_dir / "history.csv", h, comments=HISTORY_HEADER + [
         "sr = sigma1'/sigma3' of the compressive principal stresses (capped at 100)",
-        f"prediction of {summary['test']} with {summary['model']}"])
+        f"prediction of {summary['test']} with {summary['model']}, dilatancy law {summary.get('dilatancy_law', 'paper')}"])
     write_csv(out_dir / "comparison.csv", comp, comments=[
         "at the measured points; strains tension positive (eps_v > 0 is dilation), m/m",
         "axial_strain = |eps_zz|; sr = sigma1'/sigma3'"])
     plot_prediction(out_dir / "prediction.png", [(label, comp, summary)],
-                    title=f"{Path(summary['test']).name}: {summary['model']}")
+                    title=f"{Path(summary['test']).name}: {summary['model']}, law {summary.get('dilatancy_law', 'paper')}")
     summary = dict(summary)
     summary["files"] = {"history": "history.csv", "comparison": "comparison.csv",
                         "plot": "prediction.png"}
@@ -205,15 +245,39 @@ def write_prediction(out_dir: Path, h: dict, comp: dict, summary: dict, label: s
     return summary
 
 
+def check_request(calib: dict, model: str, law: str, void_ratio, source="the calibration"):
+    """Every check of a prediction request that needs no test run (law known and fitting the model, its
+    constants present, the void ratio where the law needs one), so bad input fails before any work."""
+    from .laws import check_law
+    check_law(law, model)
+    if law != "paper":
+        law_record(calib, law, source)
+    if law == "li_dafalias":
+        if void_ratio is None:
+            raise ParameterError("dilatancy law 'li_dafalias' needs the predicted test's initial void ratio: "
+                                 "give --void-ratio E0 (e.g. 0.604 for the Ottawa F65 files)")
+    check_void_ratio(void_ratio)
+
+
+def check_void_ratio(void_ratio):
+    """None, or a void ratio in (0, 5); else a ParameterError."""
+    if void_ratio is not None and not (isinstance(void_ratio, (int, float)) and math.isfinite(void_ratio)
+                                       and 0 < void_ratio < 5):
+        raise ParameterError(f"void ratio must be a number in (0, 5), got {void_ratio!r}")
+
+
 def predict_file(test, confining, calibration_json, model, out_dir, *, critical_friction=None,
-                 steps=None, homogeneous_limit=None) -> dict:
+                 steps=None, homogeneous_limit=None, law="paper", void_ratio=None) -> dict:
     """CLI entry: predict ``test`` with the constants of ``calibration_json``; writes ``out_dir``
     (history.csv, comparison.csv, prediction.png, summary.json) and returns the summary."""
     t0 = time.perf_counter()
     calib = load_calibration(calibration_json)
+    check_request(calib, model, law, void_ratio, str(calibration_json))
     t = read_test(test, confining)
+    label = model if law == "paper" else f"{model} {law}"
     h, comp, s = predict(t, calib, model, critical_friction=critical_friction, steps=steps,
-                         homogeneous_limit=homogeneous_limit, progress=f"lab-predict {model}")
+                         homogeneous_limit=homogeneous_limit, progress=f"lab-predict {label}",
+                         law=law, void_ratio=void_ratio)
     s["calibration"] = str(calibration_json)
     s["wall_time_s"] = time.perf_counter() - t0
-    return write_prediction(Path(out_dir), h, comp, s, model)
+    return write_prediction(Path(out_dir), h, comp, s, label)

@@ -4,6 +4,8 @@
    :mod:`multiscale.lab.calibrate` for the procedure and windows).
 2. Predict every ``[[tests]]`` entry with Matsuoka-Nakai + stress-dilatancy (eq. 2.14), dilatancy from
    the test's own volumetric strain, the same three constants (E, nu, phi_cv) for all tests.
+   With ``dilatancy_laws`` in ``[prediction]`` also with the other stress-dilatancy laws of
+   :mod:`multiscale.lab.laws` (folders ``matsuoka_nakai_<law>``), each calibrated on the same one test.
 3. The same with Drucker-Prager + eq. 2.9 and the calibration test's eta_cv; then the triaxiality
    point: eta_cv (and phi_cv) fitted separately to every test by the same late-test procedure, and
    both models re-run with each test's own critical friction (the folders ``*_own_*``).
@@ -19,14 +21,18 @@ Scenario file::
     confining = 100e3                           # Pa
     q_fraction = 0.5        # optional: E, nu from points with q <= q_fraction q_max
     cv_fraction = 0.6667    # optional: critical state from the last (1 - cv_fraction) of the test
+    void_ratio = 0.604      # optional: initial void ratio (the state-dependent law li_dafalias only)
+    csl_slope = 0.0         # optional: lam of e_c = e_c_ref - lam ln(p/p_ref) (li_dafalias; default 0)
     [prediction]
     step = 5e-4             # optional: axial strain per load step
+    dilatancy_laws = ["paper", "linear", "rowe", "li_dafalias"]   # optional, default ["paper"]
     [[tests]]
     file = "data/ottawa_f65/TE_e604_s200.csv"
     confining = 200e3
     label = "TE 200 kPa"    # optional
     homogeneous_limit = 0.08  # optional: necking beyond; errors also reported up to it, and the
                               # test's own critical-state window ends there
+    void_ratio = 0.604        # optional (required by li_dafalias): the test's initial void ratio
 """
 from __future__ import annotations
 
@@ -41,6 +47,7 @@ from ..errors import ScenarioError
 from ..output import pyplot, write_summary
 from ..scenario import MAX_STEPS, Table
 from . import calibrate as cal
+from . import laws as sd
 from . import predict as pr
 from .data import LabDataError, read_test
 
@@ -58,11 +65,22 @@ def _read(root: Table):
         "smooth": c.integer("smooth", cal.DEFAULTS["smooth"], lo=1, hi=20),
         "min_plastic": c.number("min_plastic", cal.DEFAULTS["min_plastic"], lo=0.0, hi=1.0),
         "limit": c.number("limit", None, positive=True),
+        "void_ratio": c.number("void_ratio", None, positive=True, hi=5.0),
+        "csl_slope": c.number("csl_slope", 0.0, lo=-1.0, hi=1.0),
     }
     c.finish()
     p = root.table("prediction", {})
     # at least 1e-6: a test to 100 % axial strain is then MAX_STEPS (1e6) load steps
     step = p.number("step", pr.STEP, lo=1.0 / MAX_STEPS, hi=0.01)
+    laws = p.raw("dilatancy_laws", ["paper"], kind=list)
+    for law in laws:
+        if law not in sd.LAWS:
+            raise p.error("dilatancy_laws", f"unknown dilatancy law {law!r}; choose from {', '.join(sd.LAWS)}")
+    if not laws or len(set(laws)) != len(laws):
+        raise p.error("dilatancy_laws", f"must name at least one law, each once; got {laws}")
+    if "paper" not in laws:
+        raise p.error("dilatancy_laws", "must include 'paper' (eq. 2.14 and 2.9: the reference predictions "
+                                        "and the triaxiality point are built on it)")
     p.finish()
     raw = root.raw("tests", kind=list)
     if not raw:
@@ -75,14 +93,21 @@ def _read(root: Table):
         f = t.path_value("file", base)
         tests.append({"file": f, "confining": t.number("confining", positive=True),
                       "label": t.string("label", f.stem),
-                      "homogeneous_limit": t.number("homogeneous_limit", None, positive=True)})
+                      "homogeneous_limit": t.number("homogeneous_limit", None, positive=True),
+                      "void_ratio": t.number("void_ratio", None, positive=True, hi=5.0)})
         t.finish()
+        if "li_dafalias" in laws and tests[-1]["void_ratio"] is None:
+            raise t.error("void_ratio", "required by the dilatancy law li_dafalias (the test's initial void "
+                                        "ratio), missing")
+    if "li_dafalias" in laws and calib["void_ratio"] is None:
+        raise c.error("void_ratio", "required by the dilatancy law li_dafalias (the calibration test's "
+                                    "initial void ratio), missing")
     labels = [t["label"] for t in tests]
     if len(set(labels)) != len(labels):
         raise root.error("tests", f"labels must be distinct, got {labels}")
     root.raw("title", None)
     root.finish()
-    return calib, step, tests
+    return calib, step, tests, list(laws)
 
 
 def _folder(label: str) -> str:
@@ -94,7 +119,8 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
     scenario takes seconds. ``check_only``: read and validate the scenario and every test file, then
     return None (nothing calibrated, run or written)."""
     from ..progress import ProgressLine
-    calib_cfg, step, tests = _read(root)
+    calib_cfg, step, tests, laws = _read(root)
+    extra = [law for law in laws if law != "paper"]
     if check_only:
         try:
             read_test(calib_cfg["test"], calib_cfg["confining"])
@@ -106,7 +132,8 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    settings = {k: calib_cfg[k] for k in ("q_fraction", "cv_fraction", "smooth", "min_plastic", "limit")}
+    settings = {k: calib_cfg[k] for k in ("q_fraction", "cv_fraction", "smooth", "min_plastic", "limit",
+                                          "void_ratio", "csl_slope")}
     try:
         loaded = [(t, read_test(t["file"], t["confining"])) for t in tests]     # every file read first
         calib = cal.calibrate_file(calib_cfg["test"], calib_cfg["confining"], out / "calibration.json",
@@ -118,7 +145,13 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
 
     results = {}
     curves = {}
-    progress = ProgressLine(4 * len(loaded), "lab_prediction", min_interval=0.0, unit="prediction")
+    for law in extra:    # every law asked for must have its constants before any prediction runs
+        try:
+            pr.law_record(calib, law, f"{root.source}: the calibration")
+        except Exception as e:
+            raise ScenarioError(str(e)) from None
+    progress = ProgressLine((4 + len(extra)) * len(loaded), "lab_prediction", min_interval=0.0,
+                            unit="prediction")
     for cfg, test in loaded:
         lab = cfg["label"]
         hl = cfg["homogeneous_limit"]
@@ -137,6 +170,14 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
             runs[key] = s
             curves[(lab, key)] = comp
             progress.step(len(curves), f"{lab}: {key}, rms stress ratio error {s['rms_stress_ratio_error']:.3f}")
+        for law in extra:
+            key = f"{MN}_{law}"
+            h, comp, s = pr.predict(test, calib, MN, steps=steps, homogeneous_limit=hl, law=law,
+                                    void_ratio=cfg["void_ratio"])
+            s = pr.write_prediction(folder / key, h, comp, s, key)
+            runs[key] = s
+            curves[(lab, key)] = comp
+            progress.step(len(curves), f"{lab}: {key}, rms stress ratio error {s['rms_stress_ratio_error']:.3f}")
         meridian = "extension" if test.is_extension else "compression"
         results[lab] = {
             "file": str(cfg["file"]), "path": test.path_kind, "confining_Pa": test.confining,
@@ -151,6 +192,8 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
             "drucker_prager_calibration_eta_cv": _brief(runs[DP]),
             "drucker_prager_own_eta_cv": _brief(runs[DP + "_own_eta_cv"]),
             "matsuoka_nakai_own_phi_cv": _brief(runs[MN + "_own_phi_cv"]),
+            "dilatancy_laws": {"paper": _brief(runs[MN]),
+                               **{law: _brief(runs[f"{MN}_{law}"]) for law in extra}},
         }
 
     # the triaxiality point: DP friction fitted to compression vs extension
@@ -197,13 +240,14 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
 
     progress.close()
     png = out / "lab_prediction.png"
-    plot_combined(png, loaded, results, curves, calib)
+    plot_combined(png, loaded, results, curves, calib, extra)
     wall = time.perf_counter() - t0
     summary = {
         "kind": "lab_prediction",
         "calibration_test": str(calib_cfg["test"]),
         "E": E, "nu": nu, "phi_cv_deg": calib["phi_cv_deg"], "eta_cv": calib["eta_cv"],
         "calibration": calib,
+        "dilatancy_laws": laws,
         "tests": results,
         "triaxiality": triax,
         "figure": png.name,
@@ -214,6 +258,9 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
         summary[f"rms_stress_ratio_error_mn_{key}"] = results[lab]["matsuoka_nakai"]["rms_stress_ratio_error"]
         summary[f"rms_stress_ratio_error_dp_{key}"] = \
             results[lab]["drucker_prager_calibration_eta_cv"]["rms_stress_ratio_error"]
+        for law in extra:
+            summary[f"rms_stress_ratio_error_mn_{law}_{key}"] = \
+                results[lab]["dilatancy_laws"][law]["rms_stress_ratio_error"]
     write_summary(out / "summary.json", summary)
     return summary
 
@@ -221,18 +268,22 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
 def _brief(s: dict) -> dict:
     keys = ("rms_stress_ratio_error", "rms_volumetric_strain_error", "rms_stress_ratio_error_homogeneous",
             "rms_volumetric_strain_error_homogeneous", "max_abs_stress_ratio_error", "peak_sr_measured",
-            "peak_sr_predicted", "capped_points", "eta_cv", "phi_cv_deg", "steps")
+            "peak_sr_predicted", "capped_points", "eta_cv", "phi_cv_deg", "steps", "dilatancy_law",
+            "law_constants")
     return {k: s[k] for k in keys if k in s}
 
 
-def plot_combined(path: Path, loaded, results, curves, calib):
+def plot_combined(path: Path, loaded, results, curves, calib, extra=()):
     """Stress ratio (top row) and volumetric strain (bottom row) of every test: measured points,
-    MN prediction, DP with the calibration test's eta_cv and DP with the test's own eta_cv."""
+    MN prediction, DP with the calibration test's eta_cv and DP with the test's own eta_cv, and MN with
+    each further dilatancy law of ``extra``."""
     plt = pyplot()
     n = len(loaded)
     fig, ax = plt.subplots(2, n, figsize=(4.6 * n, 7.5), squeeze=False)
     styles = {MN: ("C0", "-", "MN, eq. 2.14"), DP: ("C3", "--", "DP, calibration eta_cv"),
               DP + "_own_eta_cv": ("C2", ":", "DP, own eta_cv")}
+    for i, law in enumerate(extra):
+        styles[f"{MN}_{law}"] = (f"C{4 + i}", "-.", f"MN, {law}")
     for j, (cfg, test) in enumerate(loaded):
         lab = cfg["label"]
         x = 100 * test.axial
@@ -240,8 +291,11 @@ def plot_combined(path: Path, loaded, results, curves, calib):
         ax[1, j].plot(x, 100 * test.eps_v, "ko", ms=2.5, label="measured")
         for key, (c, ls, name) in styles.items():
             comp = curves[(lab, key)]
-            r = results[lab]["matsuoka_nakai" if key == MN else
-                             ("drucker_prager_calibration_eta_cv" if key == DP else "drucker_prager_own_eta_cv")]
+            if key.startswith(MN + "_"):
+                r = results[lab]["dilatancy_laws"][key[len(MN) + 1:]]
+            else:
+                r = results[lab]["matsuoka_nakai" if key == MN else
+                                 ("drucker_prager_calibration_eta_cv" if key == DP else "drucker_prager_own_eta_cv")]
             ax[0, j].plot(x, np.minimum(comp["sr_predicted"], 8.0), color=c, ls=ls,
                           label=f"{name} (RMS {r['rms_stress_ratio_error']:.2f})")
             ax[1, j].plot(x, 100 * comp["eps_v_predicted"], color=c, ls=ls,
