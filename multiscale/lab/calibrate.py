@@ -49,6 +49,11 @@ def law_constants(test: LabTest, E: float, nu: float, window, smooth: int = 2, m
     ratio is not given. ``limit``: only the points up to this axial strain are fitted (as for the
     critical-state window)."""
     from . import laws as sd
+    if not (isinstance(csl_slope, (int, float)) and math.isfinite(csl_slope) and abs(csl_slope) < 1):
+        raise ParameterError(f"csl_slope (lam of the critical-state line) must be a number in (-1, 1), got "
+                             f"{csl_slope!r}; 0 unless known from other tests")
+    if void_ratio is not None and not (isinstance(void_ratio, (int, float)) and 0 < void_ratio < 5):
+        raise ParameterError(f"void ratio must be a number in (0, 5), got {void_ratio!r}")
     r, defined = dil.dilatancy_ratio(test, E, nu, smooth, min_plastic)
     psi = psi_from_ratio(test.stress(), r)
     phi = dil.mobilised_friction(test, "matsuoka_nakai")
