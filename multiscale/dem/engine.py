@@ -189,6 +189,7 @@ class Worker:
             self.close()
             raise DEMError(hello.get("error", "the LIGGGHTS library worker did not start"))
         self.pid = hello["pid"]
+        self.malloc_tuned = bool(hello.get("malloc_tuned"))
         self.rss_kb = self.hwm_kb = int(hello.get("rss_kb", 0))
 
     def alive(self) -> bool:
