@@ -15,12 +15,13 @@ from hanging or clobbering its own files:
   DEM triaxial, the multiscale triaxial, the shear band) are run by :func:`on_rank0`: rank 0 does the
   work alone (on ``MPI.COMM_SELF`` wherever an FE mesh is built) and writes every file, including the
   one LIGGGHTS working folder (PETSc, which initialises on the whole job, is imported on every rank
-  first where the kind builds an FE mesh); the other ranks wait without spinning (a non-blocking barrier polled
-  every :data:`POLL_S` s) and then return rank 0's summary. An expected error on rank 0 is raised on
+  first where the kind builds an FE mesh); the other ranks wait without spinning (polled every :data:`POLL_S` s) and then
+  return rank 0's summary. While they wait they serve rank 0: work it hands out with :func:`call_on`
+  (the DEM cells of the cell farm, so that a serial kind's cells run on every rank) is run there. An expected error on rank 0 is raised on
   every rank, so it is reported once and the job exits 2.
 
-The messages of this module travel on two duplicates of ``COMM_WORLD`` made by :func:`start` (one for
-the error agreement, one for :func:`on_rank0`), so they can never be matched by a collective call of
+The messages of this module travel on three duplicates of ``COMM_WORLD`` made by :func:`start` (one for
+the error agreement, one for :func:`on_rank0`, one for the work served to rank 0), so they can never be matched by a collective call of
 the computation nor by each other. :func:`start` is collective: the command line
 calls it on every rank before any work.
 """
@@ -36,6 +37,9 @@ AGREE_S = 10.0    # s a failing rank waits for the other ranks to fail too befor
 
 _control = None   # duplicate of COMM_WORLD for the error agreement (made by start())
 _serial = None    # another one for on_rank0, so that its messages never meet the error agreement's
+_farm = None      # a third one for the work that rank 0 hands to the waiting ranks (call_on / serve)
+_leading = False  # True on rank 0 while it runs a serial kind in on_rank0 (the other ranks serve)
+TAG_CALL, TAG_RESULT = 11, 12
 
 
 def _mpi():
@@ -58,10 +62,11 @@ def size() -> int:
 
 def start():
     """Collective, on every rank before any work: the private communicator of this module."""
-    global _control, _serial
+    global _control, _serial, _farm
     if _control is None and size() > 1:
         _control = _mpi().COMM_WORLD.Dup()
         _serial = _mpi().COMM_WORLD.Dup()
+        _farm = _mpi().COMM_WORLD.Dup()
 
 
 def _wait(req, timeout: float | None = None) -> bool:
@@ -116,6 +121,49 @@ def unexpected_error(code: int = 1):
     _abort(code)
 
 
+def helper_ranks() -> list[int]:
+    """The ranks that serve rank 0 while it runs a serial kind (:func:`on_rank0`): ``[1, ..., N-1]`` on
+    rank 0 inside :func:`on_rank0` under ``mpirun -n N``, else ``[]``. Work goes to them with
+    :func:`call_on` (the cell farm, :mod:`multiscale.coupling.farm`, does so for the DEM cells)."""
+    return list(range(1, size())) if _leading else []
+
+
+def call_on(dest: int, target: str, payload) -> None:
+    """Rank 0, inside :func:`on_rank0`: ask helper rank ``dest`` to run ``target(payload)``
+    (``"module:function"``, imported there; ``payload`` pickled) and to send back its result, which
+    :func:`result_of` collects. Does not wait."""
+    if dest not in helper_ranks():
+        raise ValueError(f"rank {dest} is not serving (helper ranks: {helper_ranks()})")
+    _farm.send(("call", target, payload), dest=dest, tag=TAG_CALL)
+
+
+def result_of(src: int):
+    """The result of the last :func:`call_on` to rank ``src`` (waits without spinning)."""
+    while not _farm.Iprobe(source=src, tag=TAG_RESULT):
+        time.sleep(POLL_S / 10)
+    return _farm.recv(source=src, tag=TAG_RESULT)
+
+
+def _serve():
+    """A rank other than 0 inside :func:`on_rank0`: run what rank 0 sends (:func:`call_on`) until it
+    says it is done. An exception here is a bug (expected failures travel in the results): the job
+    ends with its traceback (:func:`unexpected_error`)."""
+    import importlib
+    while True:
+        while not _farm.Iprobe(source=0, tag=TAG_CALL):
+            time.sleep(POLL_S / 10)     # a short wait: rank 0 waits for the answer of every cell update
+        msg = _farm.recv(source=0, tag=TAG_CALL)
+        if msg[0] == "done":
+            return
+        try:
+            mod, name = msg[1].split(":")
+            out = getattr(importlib.import_module(mod), name)(msg[2])
+        except BaseException:
+            unexpected_error()
+            raise
+        _farm.send(out, dest=0, tag=TAG_RESULT)
+
+
 def on_rank0(fn, *args, collective_imports=(), **kwargs):
     """``fn(*args, **kwargs)`` on rank 0 only; its result is returned on every rank.
 
@@ -133,7 +181,9 @@ def on_rank0(fn, *args, collective_imports=(), **kwargs):
     for m in collective_imports:
         importlib.import_module(m)
     ctl = _serial
+    global _leading
     if rank() == 0:
+        _leading = True
         try:
             outcome = ("ok", fn(*args, **kwargs))
         except (MultiscaleError, FileNotFoundError) as e:
@@ -141,6 +191,10 @@ def on_rank0(fn, *args, collective_imports=(), **kwargs):
         except Exception:
             unexpected_error()      # the other ranks wait in this function: end the job here
             raise
+        finally:
+            _leading = False
+        for r in range(1, size()):
+            _farm.send(("done",), dest=r, tag=TAG_CALL)
         try:
             pickle.dumps(outcome)
         except Exception:         # an unpicklable summary or exception: send what the others need
@@ -148,6 +202,7 @@ def on_rank0(fn, *args, collective_imports=(), **kwargs):
         _wait(ctl.Ibarrier())
         ctl.bcast(outcome, root=0)
     else:
+        _serve()
         _wait(ctl.Ibarrier())
         outcome = ctl.bcast(None, root=0)
     if outcome[0] == "error":

@@ -86,7 +86,8 @@ def _histories(out: Path) -> dict[str, Path]:
     return files
 
 
-TIMING = re.compile(r"(wall|_s$|seconds|cpu|imbalance)")   # measured times and the farm's ratios of them
+# measured times, the farm's ratios of them, and where the cells ran (dem_ranks_used)
+TIMING = re.compile(r"(wall|_s$|seconds|cpu|imbalance|ranks_used)")
 
 
 def _compare(a: dict, b: dict, exact: bool) -> float:
@@ -136,6 +137,13 @@ def test_demo_serial_and_two_ranks_agree(name, tmp_path):
     if kind in FE_KINDS:
         ranks = sorted(f.name for f in (tmp_path / "mpi").rglob("checkpoint_*ranks_rank*.npz"))
         assert ranks and all("2ranks" in r for r in ranks)
+    if name == "shear_band_dem":
+        # the band runs on rank 0, and the other rank serves its cells (multiscale.coupling.farm): the
+        # history above is the serial one although the band's 4 cells ran 2 and 2 on the two ranks
+        cells = read_csv(tmp_path / "mpi" / "cells.csv")
+        band = [r for r, g in zip(cells["dem_ranks_used"], cells["region"]) if g == 1]
+        assert band and max(band) == 2, cells
+        assert max(read_csv(tmp_path / "serial" / "cells.csv")["dem_ranks_used"]) == 1
     if REDUCE[name][1]:
         # LIGGGHTS ran once per cell: as many working folders (deck + log) as serially
         decks = lambda d: sorted(str(f.relative_to(d)) for f in d.rglob("*.log"))  # noqa: E731

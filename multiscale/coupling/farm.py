@@ -16,6 +16,12 @@ region is one collective call of :meth:`CellFarm.run` on every rank:
    cell's committed metadata (:func:`refresh`). The measured costs of all jobs are all-gathered, so
    every rank has the same :class:`FarmStats` (imbalance, makespan) for its records.
 
+A kind that runs on rank 0 alone under ``mpirun`` (the shear band, :func:`multiscale.parallel.on_rank0`)
+uses the other ranks as further slots: its farm (``comm=None``) sends the jobs of their slots to them
+(:func:`multiscale.parallel.call_on`, :func:`serve` there), runs its own, and collects their results
+and CPU time (counted by :func:`multiscale.clock.cpu_s` on rank 0). Only the main thread does so: farms
+run from concurrent threads (the section 5.2 modes) keep their jobs on rank 0.
+
 The history does not depend on where a cell ran: the same deck runs from the same committed restart in
 the same folder, and LIGGGHTS is deterministic for a given restart and deck. A DEM failure of any job
 (after its retry) is raised on every rank (the same message), so the job ends with one line.
@@ -36,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import parallel
+from ..clock import cpu_s, register_live_children
 from ..errors import DEMError, ParameterError
 
 
@@ -159,21 +167,85 @@ def _open(workdir: str):
     return DEMCell.load(workdir)
 
 
+def run_jobs(todo, workers: int, retries: int, rank: int) -> dict:
+    """Run ``todo`` = ``[(g, descriptor, cell or None)]`` (longest first) on ``workers`` threads of this
+    rank: ``{g: (ok, value or error message, cost_s, slot)}``, slot = ``rank * workers + thread``. A
+    cell given is run in place; otherwise it is loaded from its folder. A failed run is retried
+    ``retries`` times from its committed state; the last failure becomes the message."""
+    outcomes = {}
+    counter = itertools.count()
+    local = threading.local()
+
+    def one(item):
+        g, (wd, op, args, _, _, label), cell = item
+        if not hasattr(local, "thread"):
+            local.thread = next(counter)
+        slot = rank * workers + local.thread
+        ta = time.perf_counter()
+        try:
+            cell = cell if cell is not None else _open(wd)
+        except DEMError as e:
+            import socket
+            outcomes[g] = (False, f"cell {label or g} ({wd}) cannot be opened on rank {rank} "
+                                  f"({socket.gethostname()}): {e}\nEvery rank runs cells of every rank: the cell "
+                                  "folders (under --out) must be on a filesystem that all ranks see at the "
+                                  "same path.", time.perf_counter() - ta, slot)
+            return
+        for attempt in range(retries + 1):
+            try:
+                val = execute(cell, op, args)
+                outcomes[g] = (True, val, time.perf_counter() - ta, slot)
+                return
+            except DEMError as e:
+                if attempt == retries:
+                    msg = (f"cell {label or g} ({wd}) failed {attempt + 1} times; the run stops at its last "
+                           f"committed step. Last error:\n{e}")
+                    outcomes[g] = (False, msg, time.perf_counter() - ta, slot)
+
+    if workers > 1 and len(todo) > 1:
+        with ThreadPoolExecutor(max_workers=workers) as ex:
+            list(ex.map(one, todo))
+    else:
+        for item in todo:
+            one(item)
+    return outcomes
+
+
+#: CPU seconds [s] that helper ranks spent on this rank's cells (counted by multiscale.clock.cpu_s)
+_REMOTE_CPU = [0.0]
+register_live_children(lambda: _REMOTE_CPU[0])
+
+
+def serve(payload: dict) -> dict:
+    """On a helper rank (:func:`multiscale.parallel.call_on`): run rank 0's jobs ``payload["jobs"]`` with
+    its engine settings; returns ``{"outcomes": run_jobs(...), "cpu_s": CPU spent here}``."""
+    from ..dem import engine
+    engine.configure(payload["engine"], memory_budget_mb=payload["memory_budget_mb"])
+    c0 = cpu_s()
+    out = run_jobs([(g, d, None) for g, d in payload["jobs"]], payload["workers"], payload["retries"],
+                   payload["rank"])
+    return {"outcomes": out, "cpu_s": cpu_s() - c0}
+
+
 class CellFarm:
     """Runs the cell jobs of all ranks of ``comm`` (None: this process alone) on ``workers`` threads per
     rank; see the module docstring. ``retries``: reruns of a failed job from its committed state."""
 
-    def __init__(self, comm=None, workers: int = 1, retries: int = 1):
+    def __init__(self, comm=None, workers: int = 1, retries: int = 1, helpers=None):
         if workers < 1:
             raise ParameterError(f"workers must be >= 1, got {workers}")
         self.comm = comm if (comm is not None and comm.size > 1) else None
+        # a farm of rank 0 alone while the other ranks of the job wait for it (a serial kind under
+        # mpirun, multiscale.parallel.on_rank0): they serve as its further slots
+        self.helpers = list(parallel.helper_ranks() if helpers is None else helpers) if self.comm is None else []
         self.workers, self.retries = int(workers), int(retries)
         self.last = FarmStats(n_slots=self.n_slots)
         self.history = deque(maxlen=HISTORY)   # the last runs' stats (benchmarks)
 
     @property
     def size(self) -> int:
-        return self.comm.size if self.comm is not None else 1
+        """Ranks whose slots the farm uses."""
+        return self.comm.size if self.comm is not None else 1 + len(self.helpers)
 
     @property
     def rank(self) -> int:
@@ -192,62 +264,35 @@ class CellFarm:
         every = comm.allgather(mine) if comm is not None else [mine]
         glob = [(r, i, d) for r, lst in enumerate(every) for i, d in enumerate(lst)]
         est = fill_estimates([d[3] for _, _, d in glob], [d[4] for _, _, d in glob])
-        slots = lpt(est, self.n_slots)
-        planned = imbalance(slot_loads(est, slots, self.n_slots))
+        n_slots = self.n_slots
+        if self.helpers and threading.current_thread() is not threading.main_thread():
+            n_slots = self.workers      # (the helpers answer the main thread only: concurrent modes stay here)
+        slots = lpt(est, n_slots)
+        planned = imbalance(slot_loads(est, slots, n_slots))
         here = [g for g, s in enumerate(slots) if s // self.workers == self.rank]
         here.sort(key=lambda g: (-est[g], g))    # longest first on this rank's threads
 
         t0 = time.perf_counter()
-        outcomes = {}                             # global index -> (ok, value, cost_s, thread)
-        counter = itertools.count()
-        local = threading.local()
-
-        def one(g):
-            if not hasattr(local, "thread"):
-                local.thread = next(counter)
-            owner, i, (wd, op, args, _, _, label) = glob[g]
-            ta = time.perf_counter()
-            try:
-                cell = cells[i] if (cells is not None and owner == self.rank) else _open(wd)
-            except DEMError as e:
-                import socket
-                outcomes[g] = (False, f"cell {label or i} ({wd}) cannot be opened on rank {self.rank} "
-                                      f"({socket.gethostname()}): {e}\nEvery rank runs cells of every rank: the cell "
-                                      "folders (under --out) must be on a filesystem that all ranks see at the "
-                                      "same path.", time.perf_counter() - ta, local.thread)
-                return
-            for attempt in range(self.retries + 1):
-                try:
-                    val = execute(cell, op, args)
-                    outcomes[g] = (True, val, time.perf_counter() - ta, local.thread)
-                    return
-                except DEMError as e:
-                    if attempt == self.retries:
-                        msg = (f"cell {label or i} ({wd}) failed {attempt + 1} times; the run stops at its last "
-                               f"committed step. Last error:\n{e}")
-                        outcomes[g] = (False, msg, time.perf_counter() - ta, local.thread)
-
-        if self.workers > 1 and len(here) > 1:
-            with ThreadPoolExecutor(max_workers=self.workers) as ex:
-                list(ex.map(one, here))
+        if self.helpers and threading.current_thread() is threading.main_thread():
+            outcomes = self._run_with_helpers(glob, slots, est, cells)
         else:
-            for g in here:
-                one(g)
+            outcomes = run_jobs([(g, glob[g][2], cells[glob[g][1]] if cells is not None and glob[g][0] == self.rank
+                                  else None) for g in here], self.workers, self.retries, self.rank)
         wall = time.perf_counter() - t0
 
         # results to their owners, costs to everybody
-        ran = [(g, outcomes[g][2], self.rank * self.workers + outcomes[g][3]) for g in here]
+        ran = [(g, o[2], o[3]) for g, o in outcomes.items()]
         if comm is not None:
             box = [[] for _ in range(self.size)]
-            for g in here:
-                box[glob[g][0]].append((glob[g][1], outcomes[g][:2]))
+            for g, o in outcomes.items():
+                box[glob[g][0]].append((glob[g][1], o[:2]))
             got = comm.alltoall(box)
             back = {i: o for lst in got for i, o in lst}
             ran_all = [x for lst in comm.allgather(ran) for x in lst]
             wall = max(comm.allgather(wall))
             errors = [m for lst in comm.allgather([o[1] for o in outcomes.values() if not o[0]]) for m in lst]
         else:
-            back = {glob[g][1]: outcomes[g][:2] for g in here}
+            back = {glob[g][1]: o[:2] for g, o in outcomes.items()}
             ran_all = ran
             errors = [o[1] for o in outcomes.values() if not o[0]]
 
@@ -255,9 +300,9 @@ class CellFarm:
         slot_ran = np.zeros(len(glob), int)
         for g, c, s in ran_all:
             cost[g], slot_ran[g] = c, s
-        loads = slot_loads(cost, slot_ran, self.n_slots)
+        loads = slot_loads(cost, slot_ran, n_slots)
         self.last = FarmStats(
-            n_slots=self.n_slots, makespan_s=float(loads.max()) if loads.size else 0.0, imbalance=imbalance(loads),
+            n_slots=n_slots, makespan_s=float(loads.max()) if loads.size else 0.0, imbalance=imbalance(loads),
             planned_imbalance=planned, wall_s=float(wall),
             jobs=[{"owner": r, "index": i, "rank": int(slot_ran[g] // self.workers), "slot": int(slot_ran[g]),
                    "estimate_s": float(est[g]), "cost_s": float(cost[g]), "op": d[1]}
@@ -271,6 +316,28 @@ class CellFarm:
                 if r == self.rank and slot_ran[g] // self.workers != self.rank:
                     refresh(cells[i])
         return [back[i][1] for i in range(len(jobs))]
+
+    def _run_with_helpers(self, glob, slots, est, cells) -> dict:
+        """Rank 0 of a serial kind: the jobs of slots beyond its own go to the helper ranks
+        (:func:`serve` there), the rest run here; ``{g: outcome}`` as :func:`run_jobs`."""
+        from ..dem import engine
+        w = self.workers
+        parts = {k: sorted((g for g, s in enumerate(slots) if s // w == k), key=lambda g: (-est[g], g))
+                 for k in range(self.size)}
+        for k, r in enumerate(self.helpers, start=1):
+            if parts[k]:
+                parallel.call_on(r, "multiscale.coupling.farm:serve", {
+                    "jobs": [(g, glob[g][2]) for g in parts[k]], "workers": w, "retries": self.retries,
+                    "rank": k, "engine": engine.settings.engine,
+                    "memory_budget_mb": engine.settings.memory_budget_mb})
+        outcomes = run_jobs([(g, glob[g][2], cells[glob[g][1]] if cells is not None else None) for g in parts[0]],
+                            w, self.retries, 0)
+        for k, r in enumerate(self.helpers, start=1):
+            if parts[k]:
+                got = parallel.result_of(r)
+                outcomes.update(got["outcomes"])
+                _REMOTE_CPU[0] += got["cpu_s"]
+        return outcomes
 
     def last_cost(self, owner: int | None = None) -> dict:
         """``{index: measured cost_s}`` of the last run's jobs owned by ``owner`` (default: this rank)."""

@@ -196,7 +196,7 @@ def _element_csv(out, runs, elements_of):
 def _cells_csv(out, runs, laws_of, elements_of):
     a = {k: [] for k in ("mesh_cells", "step", "axial_strain", "region", "cells", "probed", "advanced",
                          "dem_wall_s", "dem_cpu_s", "cells_advance_s", "cells_advance_probe_s", "unmeasured",
-                         "inadmissible_kept", "dem_imbalance", "dem_makespan_s")}
+                         "inadmissible_kept", "dem_imbalance", "dem_makespan_s", "dem_ranks_used")}
     b = {k: [] for k in ("mesh_cells", "step", "axial_strain", "region", "cell", "element", "mesh_element",
                          "friction", "dilatancy", "cost_s")}
     for n, res in runs.items():
@@ -221,6 +221,7 @@ def _cells_csv(out, runs, laws_of, elements_of):
                 a["inadmissible_kept"].append(s.get("inadmissible_kept", 0))
                 a["dem_imbalance"].append(s.get("imbalance", 1.0))
                 a["dem_makespan_s"].append(s.get("makespan_s", 0.0))
+                a["dem_ranks_used"].append(s.get("ranks_used", 1))
                 costs = s.get("cell_costs", [])
                 for i, (f, d) in enumerate(s["params"]):
                     b["mesh_cells"].append(mc)
@@ -241,7 +242,7 @@ def _cells_csv(out, runs, laws_of, elements_of):
         "plastic dilatancy was not measurable (nearly elastic, or unloading the cell: the last value kept); "
         "inadmissible_kept: points whose cell gave dilatancy > friction, kept at their previous parameters; "
         "dem_imbalance: the cell farm's largest worker slot load / mean slot load, dem_makespan_s: largest "
-        "slot load [s] (multiscale.coupling.farm)"])
+        "slot load [s], dem_ranks_used: MPI ranks that ran cells (multiscale.coupling.farm)"])
     write_csv(out / "cell_parameters.csv", b, [
         "friction eta and dilatancy beta (Drucker-Prager) each DEM cell gave its points after the step; "
         "element = index of the element among the region's elements, mesh_element its mesh cell index "

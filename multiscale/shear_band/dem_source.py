@@ -371,7 +371,7 @@ class TimedRegionLaw(DEMRegionLaw):
                            "advance_probe_s": log.advance_probe_s, "params": self._cells_params(f, d),
                            "unmeasured": sum(1 for p in log.probes if not p.get("measured", True)),
                            "imbalance": log.imbalance, "makespan_s": log.makespan_s,
-                           "cell_costs": [float(c) for c in self.inner.cost],
+                           "ranks_used": log.ranks_used, "cell_costs": [float(c) for c in self.inner.cost],
                            "inadmissible_kept": kept})
         return f, d
 
