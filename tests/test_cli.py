@@ -344,3 +344,37 @@ def test_check_validates_every_demo_without_running(tmp_path):
     assert tree(tmp_path) == []          # no results/ folder, no cell, no mesh file
     bad = scenario(tmp_path, MP.replace("E = 100e6", "E = -1"))
     refused(run_cli("check", bad, cwd=tmp_path, check=False), "[material] E: must be > 0")
+
+
+TWO_DEM_REGIONS = """kind = "fem"
+[mesh]
+type = "box"
+upper = [1.0, 1.0, 2.0]
+cells = [1, 1, 2]
+[regions.low]
+box = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]
+[regions.high]
+box = [[0.0, 0.0, 1.0], [1.0, 1.0, 2.0]]
+[material.low]
+model = "drucker_prager"
+E = 40e6
+nu = 0.2
+[material.low.dem]
+engine = "process"
+[material.high]
+model = "drucker_prager"
+E = 40e6
+nu = 0.2
+[material.high.dem]
+"""
+
+
+def test_dem_regions_must_agree_on_the_engine(tmp_path):
+    """The DEM engine is one per run: two regions that name different engines (one by default) are
+    refused when the tables are read, before any cell is prepared (nothing is written)."""
+    from conftest import triaxial_box_loading
+    f = scenario(tmp_path, TWO_DEM_REGIONS + triaxial_box_loading(-0.004, 2, xdmf=False), "two.toml")
+    out = tmp_path / "o"
+    refused(run_cli("run", f, "--out", out, check=False), "[material.high] dem: engine is 'library' here",
+            "but 'process' in region 'low'", "set the same engine in every [material.REGION.dem] table")
+    assert not out.exists() or tree(out) == []

@@ -130,7 +130,7 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
             raise regs.error(next(iter(specs)), f"{missing} cells lie in no region; add a region covering them")
         regs.finish()
     single = mat.has("model")
-    regions, names = [], {}
+    regions, names, dem_laws = [], {}, []
     for name, cells in specs.items():
         if single:
             t = mat
@@ -145,7 +145,14 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
             if crit is not None and mname == "matsuoka_nakai":
                 crit = float(np.radians(crit))
             law = DEMRegionLaw(name, mname, model, t.table("dem"), base, crit)
-            law.bind(len(cells), out if out is not None else Path("results"), mesh.comm)
+            engines = {lw.engine: lw.name for lw, _ in dem_laws}
+            if engines and law.engine not in engines:
+                # the engine is run-level (multiscale.dem.engine): one for every region
+                other = next(iter(engines.items()))
+                raise t.error("dem", f"engine is {law.engine!r} here but {other[0]!r} in region {other[1]!r} "
+                                     f"(a key not given means \"library\"); the engine is one per run: set the same "
+                                     f"engine in every [material.REGION.dem] table")
+            dem_laws.append((law, len(cells)))
             t.finish()
         else:
             mname, model, law = build_material(t, base, t.where("friction"))
@@ -153,6 +160,9 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
         names[name] = mname
     if not single:
         mat.finish()
+    # the cells are prepared or loaded only now, once every table has been read and checked
+    for law, n in dem_laws:
+        law.bind(n, out if out is not None else Path("results"), mesh.comm)
     return regions, names
 
 
