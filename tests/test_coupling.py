@@ -53,6 +53,7 @@ def test_principal_frame_keeps_coaxial_axes_and_diagonalises():
 @pytest.mark.parametrize("mode", ["independent", "stress_dilatancy"])
 def test_both_modes_run_and_parameters_are_what_the_cell_reports(coupling_cell, tmp_path, mode):
     cell = coupling_cell.clone(tmp_path / "cell")
+    s0 = cell.meta["state"]
     h, law = coupled(cell, tmp_path / "out", mode)
     assert len(h["step"]) == STEPS + 1 and np.all(np.isfinite(h["stress_ratio"]))
     probed = [(k, r) for k, recs in enumerate(law.records, start=1) for r in recs]
@@ -65,8 +66,17 @@ def test_both_modes_run_and_parameters_are_what_the_cell_reports(coupling_cell, 
         else:
             assert h["mu"][k] == pytest.approx(1.0 + r["beta"], rel=1e-12)
         assert h["beta"][k] == pytest.approx(r["beta"], rel=1e-12)
-    # the cell was advanced by exactly the continuum's converged strain increments
-    assert cell.meta["state"] >= STEPS
+    # the cell was advanced once per load step (the initial probe commits nothing), by the continuum's
+    # converged strain increments: the log strains of its box lengths against eps_zz and the lateral
+    # (eps_v - eps_zz)/2 of the history. Measured 1.30-1.37e-9 per step (6.7e-7 of the 2e-3 increment;
+    # x and y equal to 3e-15), so 1e-8
+    assert cell.meta["state"] == s0 + STEPS
+    states = cell.committed_states()[s0:]
+    assert [s["op"] for s in states[1:]] == ["advance"] * STEPS
+    L = np.array([np.subtract(s["hi"], s["lo"]) for s in states])
+    de_cell = np.diff(np.log(L), axis=0)
+    de_fe = np.diff(np.stack([(h["eps_v"] - h["eps_zz"]) / 2] * 2 + [h["eps_zz"]], -1), axis=0)
+    assert np.allclose(de_cell, de_fe, rtol=0, atol=1e-8)
 
 
 def test_plastic_dilatancy_split_closed_form():

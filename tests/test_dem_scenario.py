@@ -1,4 +1,5 @@
 """Scenario kind dem_triaxial: a tiny DNS through multiscale.runners (history columns, plots, summary)."""
+import json
 import shutil
 
 import numpy as np
@@ -10,6 +11,7 @@ from multiscale.runners import runner
 from multiscale.scenario import Table
 
 pytestmark = pytest.mark.dem
+PNG_MIN = 15_000   # bytes: the two plots measured 27.6 and 32.9 kB; empty labelled axes (default size, dpi) 8.5 kB
 
 COLUMNS = ["step", "eps_xx", "eps_yy", "eps_zz", "sig_xx", "sig_yy", "sig_zz", "p", "q", "eps_v", "eps_s",
            "stress_ratio", "mu", "beta"]
@@ -37,8 +39,11 @@ def test_dem_triaxial_scenario(tmp_path):
     sig = np.stack([h["sig_xx"], h["sig_yy"], h["sig_zz"]], -1)
     assert h["p"] == pytest.approx(-sig.mean(-1), rel=1e-12)   # p = -tr(sigma)/3, written with repr
     assert s["quasi_static"] and s["n_particles"] == 150
-    for f in ("stress_ratio.png", "volumetric_strain.png", "summary.json"):
-        assert (tmp_path / f).stat().st_size > 1000 or f == "summary.json"
+    # the summary file holds what the runner returned; the plots are not empty (PNG_MIN)
+    d = json.loads((tmp_path / "summary.json").read_text())
+    assert set(d) == set(s) and d["n_particles"] == 150 and d["quasi_static"] is True
+    for f in ("stress_ratio.png", "volumetric_strain.png"):
+        assert (tmp_path / f).stat().st_size > PNG_MIN
 
 
 def test_engine_key_checked_before_work(tmp_path):

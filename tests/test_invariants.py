@@ -30,14 +30,31 @@ def test_triaxial_compression_invariants():
     assert inv.I3(s)[0] == pytest.approx(-100e3 * 100e3 * 300e3, rel=1e-12)
 
 
-def test_lode_angle_of_b():
-    # tan theta = sqrt(3) b / (2 - b); extension (b = 1) is pi/3
+def _lode_from_j3(S):
+    """Independent reference: cos(3 theta) = -(3 sqrt(3)/2) J3 / J2^(3/2) of the deviator of the 3x3
+    tension-positive stress S (theta = 0 on the compression meridian, where J3 < 0; pi/3 in extension)."""
+    s = S - np.trace(S) / 3 * np.eye(3)
+    J2, J3 = 0.5 * np.sum(s * s), np.linalg.det(s)
+    return np.arccos(np.clip(-1.5 * np.sqrt(3) * J3 / J2 ** 1.5, -1.0, 1.0)) / 3
+
+
+def test_lode_angle_of_b(rng):
+    # tan theta = sqrt(3) b / (2 - b) (lode_angle's formula), checked against the J3 definition of the
+    # Lode angle. arccos loses half the digits at cos(3 theta) = +-1: measured 8.6e-9 rad at b = 1 and
+    # 0 at b = 0, <= 3.4e-16 at b = 0.25, 0.5, 0.75, <= 5e-15 over 2000 random symmetric stresses
     for b in (0.0, 0.25, 0.5, 0.75, 1.0):
         s2 = 1 + b * (3 - 1)
-        s = diag(-1.0, -s2, -3.0)
+        S = np.diag([-1.0, -s2, -3.0])
+        s = to_mandel(S)[None]
         assert inv.b_value(s)[0] == pytest.approx(b, abs=1e-14)
-        assert np.tan(inv.lode_angle(s)[0]) == pytest.approx(np.sqrt(3) * b / (2 - b), rel=1e-12) if b < 1 else True
+        assert inv.lode_angle(s)[0] == pytest.approx(_lode_from_j3(S), abs=3e-8 if b in (0.0, 1.0) else 1e-14)
     assert inv.lode_angle(diag(-1.0, -3.0, -3.0))[0] == pytest.approx(np.pi / 3, rel=1e-14)
+    assert inv.lode_angle(diag(-1.0, -2.0, -3.0))[0] == pytest.approx(np.pi / 6, rel=1e-14)   # b = 1/2, J3 = 0
+    # any symmetric stress, any order of its principal axes
+    A = rng.normal(size=(200, 3, 3))
+    A = A + A.transpose(0, 2, 1)
+    got = inv.lode_angle(to_mandel(A))
+    assert np.allclose(got, [_lode_from_j3(a) for a in A], rtol=0, atol=1e-13)
 
 
 def test_dp_meridian_conversions():

@@ -6,7 +6,7 @@ import pytest
 from multiscale import parameters as par
 from multiscale.constitutive.drucker_prager import DruckerPrager
 from multiscale.constitutive.matsuoka_nakai import MatsuokaNakai
-from multiscale.material_point import drive
+from multiscale.material_point import MaterialPoint, drive, path_control
 
 E, NU, P0 = 300e6, 0.25, 860e3
 
@@ -66,11 +66,62 @@ def test_plane_strain_dp_limit_state():
     assert np.abs(h["eps_yy"]).max() < 1e-15
 
 
-def test_mixed_control_newton_converges_quadratically_in_two_or_three_iterations():
+class _Recording:
+    """The model, recording every (strain increment, stress) the Newton evaluates."""
+
+    def __init__(self, model):
+        self.model, self.calls = model, []
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+    def integrate(self, sig, deps, fr, di, tangent=False):
+        up = self.model.integrate(sig, deps, fr, di, tangent=tangent)
+        self.calls.append((deps.copy(), up.stress.copy()))
+        return up
+
+
+def test_mixed_control_newton_converges_quadratically():
+    """The order of convergence measured from the residual sequence of every plastic step.
+
+    Each step starts from a zero strain increment (not the previous one, which converges in one
+    correction and leaves no sequence to measure), so every plastic step has 5-6 iterates. The residual
+    (the mixed conditions, strain rows times E, over P0) is recomputed here from the iterates; the order
+    ``log(r_k+1/r_k)/log(r_k/r_k-1)`` of the last three residuals above 1e-12 (the round-off floor
+    measured 5e-16 to 7e-15) is the asymptotic one: measured 1.87-1.95 over 20 and 10 steps (1.996 at
+    100); pre-asymptotic orders (1.3-3.0) come before it. With the tangent scaled by 1 + 1e-4 the
+    measured orders drop to 1.40-1.55 (the test fails), so the band is [1.75, 2.25]."""
+    steps, axial, b = 20, -0.05, 0.5
+    rec = _Recording(MatsuokaNakai(E, NU))
+    mp = MaterialPoint(rec, "true_triaxial", P0, axial, steps, b=b)
+    law = par.Constant(np.radians(35), np.radians(10))
+    fr, di = law.initial(1)
+    orders = []
+    for k in range(1, steps + 1):
+        rec.calls.clear()
+        mp.deps_guess[:] = 0.0
+        mp.step(k, fr, di)
+        ctl = path_control("true_triaxial", P0, axial * k / steps, b)
+        w = np.where(ctl.S_eps.any(axis=1), E, 1.0)
+        r = np.array([np.max(np.abs((ctl.S_eps @ (mp.eps[0] + d[0]) + ctl.S_sig @ s[0] - ctl.r) * w)) / P0
+                      for d, s in rec.calls])
+        assert r[-1] < 1e-12                                    # converged to the driver's tolerance
+        big = np.log(r[r > 1e-12])
+        if big.size >= 3:
+            orders.append((big[-1] - big[-2]) / (big[-2] - big[-3]))
+        mp.commit()
+        fr, di = law.update(mp.eps, mp.sig, mp.gamma_p, fr, di)
+    assert len(orders) >= steps // 2                            # the plastic steps: 19 of 20 measured
+    assert np.all((np.array(orders) > 1.75) & (np.array(orders) < 2.25)), orders
+
+
+def test_previous_increment_predictor_needs_few_iterations():
+    """Regression check (iteration counts the driver produced on 2026-12-18, not a reference): with the
+    previous step's increment as predictor, 98 of 100 steps took 2 evaluations and the two at first yield
+    3 and 4."""
     h = drive(MatsuokaNakai(E, NU), par.Constant(np.radians(35), np.radians(10)), "true_triaxial",
               P0, -0.05, 100, b=0.5)
-    # iteration count includes the evaluation of the predictor; quadratic convergence to 1e-12
-    assert h["newton_iterations"][1:].max() <= 6
+    assert h["newton_iterations"][1:].max() <= 4
 
 
 def _dp_evolving_closed_form(eta_of, beta_of, gam):
