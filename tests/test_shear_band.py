@@ -6,12 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+pytest.importorskip("dolfinx")
+
 from mpi4py import MPI
 
-from multiscale.constitutive.drucker_prager import DruckerPrager
 from multiscale.errors import ScenarioError
 from multiscale.output import read_csv
-from multiscale.localization import continuum_tangent, min_det
 from multiscale.runners import runner
 from multiscale.scenario import load
 from multiscale.shear_band.mesh import BAND, BandGeometry, band_arrays, band_mesh
@@ -101,25 +102,51 @@ def test_lvdt_strains_rough_band_case_differ_between_blocks(band_runs):
     assert 0.0 < c["lvdt_lower"][-1] < 0.7 * c["lvdt_upper"][-1]
 
 
-def test_localization_detection_matches_min_det(band_runs):
-    """det_probe of the last step equals min_det of the continuum tangent recomputed from the converged
-    stress at the probe point with the parameters in force during that step (the tables at the previous
-    step's axial strain); and the detected onset is the first step with det <= 0 (or None)."""
-    res = band_runs[1]
+def _rudnicki_rice(S, eta, beta, E, nu):
+    """Closed form (Rudnicki & Rice 1975, verification.md) for the cohesionless DP of this package at the
+    3x3 tension-positive stress S, with the band containing the intermediate principal axis: the
+    critical hardening H_cr [Pa] and the band normal's angle theta0 [rad] from the most compressive axis.
+    With H = 0 the minimum over such bands of det A/det A_el is 1 - (A + H_cr)/A = -H_cr/A,
+    A = 3G + K eta beta (rank-one update of the elastic acoustic tensor, its maximum at theta0)."""
+    G, K = E / (2 * (1 + nu)), E / (3 * (1 - 2 * nu))
+    w = np.linalg.eigvalsh(S)
+    s = w - w.mean()
+    N = s[1] / np.sqrt(0.5 * np.sum(s * s))
+    mu, b = eta / np.sqrt(3), beta / np.sqrt(3)
+    h_cr = G * ((1 + nu) / (9 * (1 - nu)) * (b - mu) ** 2 - (1 + nu) / 2 * (N + (b + mu) / 3) ** 2)
+    alpha = ((2 / 3) * (1 + nu) * (b + mu) - N * (1 - 2 * nu)) / np.sqrt(4 - 3 * N ** 2)
+    assert abs(alpha) < 1     # an interior critical angle, where the formula holds
+    H_cr = 3 * h_cr
+    return H_cr, -H_cr / (3 * G + K * eta * beta), np.pi / 4 + np.arcsin(alpha) / 2
+
+
+@pytest.mark.parametrize("r", [1, 2])
+def test_localization_detection_matches_rudnicki_rice(band_runs, r):
+    """det_probe of the last step and the critical band angle against the Rudnicki-Rice closed form at the
+    converged probe-point stress, with the parameters in force during that step (the tables at the
+    previous step's axial strain). The out-of-plane stress is the intermediate one, so the plane-strain
+    search (normals in x-y) is the closed form's. Measured: det 0.0564658 (20 elements) and 0.0488032 (80)
+    agree to 9e-16 and 6e-15 relative (1e-12 allowed); the band inclination (the normal at theta0 from
+    the most compressive in-plane axis, rotated by that axis' tilt of 2.58 and 1.75 deg) to 1e-4 deg
+    (the search's 1e-6 rad: 1e-3 deg allowed). The detected onset is the first step with det <= 0."""
+    from multiscale.constitutive.tensors import from_mandel
+    res = band_runs[r]
     c = res.columns
-    pb = res.problem
-    q = pb.qmap
-    xyz = q.coordinates()
-    k = int(np.argmin(np.linalg.norm(xyz - np.asarray(res.info["probe_point"]), axis=1)))
-    law = _laws([0.0])[1]
-    f, d = law.at(np.array([c["axial_strain"][-2]]))
-    model = DruckerPrager(4e7, 0.2)
-    C = continuum_tangent(model, q.committed["stress"][k:k + 1], f, d, plastic=[bool(c["plastic_probe"][-1])])
-    dm, _ = min_det(C, model.elastic, dim=2)
-    assert abs(dm[0] - c["det_probe"][-1]) < 1e-9
+    q = res.problem.qmap
+    k = int(np.argmin(np.linalg.norm(q.coordinates() - np.asarray(res.info["probe_point"]), axis=1)))
+    eta, beta = (float(v[0]) for v in _laws([0.0])[1].at(np.array([c["axial_strain"][-2]])))
+    S = from_mandel(q.committed["stress"][k:k + 1])[0]
+    w, V = np.linalg.eigh(S)
+    assert w[0] < S[2, 2] < w[2] and abs(S[0, 2]) + abs(S[1, 2]) == 0.0   # z principal and intermediate
+    assert c["plastic_probe"][-1]
+    H_cr, det_ref, theta0 = _rudnicki_rice(S, eta, beta, 4e7, 0.2)
+    assert c["det_probe"][-1] == pytest.approx(det_ref, rel=1e-12)
     assert 0.0 < c["det_probe"][-1] < 0.1       # measured 0.056 at 3.5 %, heading for 0
-    # the critical band orientation is close to the prescribed 63 deg (or its conjugate): measured 60.7 deg (20) and 60.0 deg (80) at 3.5 %
-    assert 52.0 < abs(res.info["critical_band_angle_deg_last_step"]) < 66.0
+    # band inclination from the horizontal of the two conjugate normals at +-theta0 from the compressive axis
+    a = np.degrees(np.arctan2(V[1, 0], V[0, 0]))
+    incl = [((a + sgn * np.degrees(theta0)) - 90.0 + 90.0) % 180.0 - 90.0 for sgn in (1, -1)]
+    got = res.info["critical_band_angle_deg_last_step"]
+    assert min(abs(got - i) for i in incl) < 1e-3, (got, incl)
     hit = np.nonzero(c["det_probe"] <= 0)[0]
     exp = None if hit.size == 0 else float(c["axial_strain"][hit[0]])
     assert res.info["localization_onset_axial_strain"] == exp
