@@ -120,22 +120,33 @@ def test_cell_consolidated_to_the_specimen_stress(tiny):
 
 def test_continuum_elasticity_is_the_cells(tiny, tmp_path):
     """E = nu = "cell" (the default): the DEM run's E, nu are those of an all-strain-controlled -1e-5 probe
-    along y of the consolidated cell. Re-probing a clone of that cell runs the same deck from the same
-    restart (the DEM runs are deterministic: bit-identical histories), so 1e-9; K, G, E, nu obey the
-    isotropic relations to round-off; and the cells are far softer than the tables version's 40 MPa."""
+    along y of the consolidated cell, checked here from the raw stress increments of that probe, re-run
+    on a clone (deterministic: the same deck from the same restart), with formulas other than the
+    code's K, G route: uniaxial strain gives M = d sig_yy/d eps and lam = d sig_lat/d eps, so
+    nu = lam/(M + lam) and E = M (1 + nu)(1 - 2 nu)/(1 - nu). Round-off only: 1e-9.
+    The probe is in the linear range: the three uniaxial probes add up to the isotropic one (measured
+    within 2.5 % on every diagonal component, 150 grains; 5 % allowed), while at 1e-4 (plastic: M 46 %
+    lower) the same sum is off by 9.4 % (measured on this cell). The cells are far softer than the
+    tables version's 40 MPa."""
     from multiscale.dem.cell import DEMCell
-    from multiscale.shear_band.dem_source import cell_elasticity
     s = json.loads((tiny / "summary.json").read_text())
     el = s["elasticity"]
     assert el["source"] == "cell" and el["probe"] == -1e-5
     assert s["tables_elasticity"] == {"E": E, "nu": NU}
-    K, G = el["K"], el["G"]
-    assert el["E"] == pytest.approx(9 * K * G / (3 * K + G), rel=1e-12)
-    assert el["nu"] == pytest.approx((3 * K - 2 * G) / (2 * (3 * K + G)), rel=1e-12)
-    assert el["M"] == pytest.approx(K + 4 * G / 3, rel=1e-12)
+    base = DEMCell.load(tiny / "cells" / "base")
+    ds = {}
+    for name, de in (("y", [0.0, -1e-5, 0.0]), ("x", [-1e-5, 0.0, 0.0]), ("z", [0.0, 0.0, -1e-5]),
+                     ("iso", [-1e-5] * 3)):
+        rec = base.clone(tmp_path / name).probe(de, (False, False, False))
+        ds[name] = np.diag(np.asarray(rec["dsigma"], float))
+        if name == "y":
+            d = float(rec["deps"][1])
+    M, lam = ds["y"][1] / d, 0.5 * (ds["y"][0] + ds["y"][2]) / d
+    nu = lam / (M + lam)
+    assert el["nu"] == pytest.approx(nu, rel=1e-9)
+    assert el["E"] == pytest.approx(M * (1 + nu) * (1 - 2 * nu) / (1 - nu), rel=1e-9)
+    assert np.allclose(ds["x"] + ds["y"] + ds["z"], ds["iso"], rtol=0.05, atol=0)
     assert 0.5e6 < el["E"] < 0.5 * E and 0.0 <= el["nu"] < 0.5
-    again = cell_elasticity(DEMCell.load(tiny / "cells" / "base").clone(tmp_path / "c"), 1e-5)
-    assert again["E"] == pytest.approx(el["E"], rel=1e-9) and again["nu"] == pytest.approx(el["nu"], rel=1e-9)
 
 
 def test_elastic_first_step_matches_the_closed_form(tiny):
