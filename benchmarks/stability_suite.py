@@ -28,7 +28,6 @@ import csv
 import json
 import math
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -329,14 +328,13 @@ def _probe_vmax(cell, deps, sc, vfac):
 
 
 def _chatter_outcome(fn):
-    from multiscale.errors import DEMError
+    from multiscale.errors import ServoError
     try:
         rec, vmax = fn()
         return "converged", float(max(rec["servo_chatter"])), float(max(rec["servo_error"])), vmax
-    except DEMError as e:
-        m = re.search(r"chatter index ([0-9.eE+-]+)", str(e))
-        if m:
-            return "detected: chatter", float(m.group(1)), float("nan"), float(re.search(r"now ([0-9.eE+-]+) m/s", str(e)).group(1))
+    except ServoError as e:
+        if e.kind == "chatter":
+            return "detected: chatter", e.chatter_index, float("nan"), e.vel_max
         raise
 
 

@@ -24,6 +24,31 @@ class DEMError(MultiscaleError, RuntimeError):
     """A LIGGGHTS run that failed: carries the deck path and the tail of its log."""
 
 
+class ServoError(DEMError):
+    """A stress-controlled wall of a DEM cell that did not hold its target, with the numbers as fields.
+
+    ``kind`` is ``"chatter"`` (a limit cycle: ``chatter_index`` > ``chatter_limit``, with the relative
+    stress error ``amplitude`` RMS and the wall ``drift`` in units of vel_max) or ``"not_converged"``
+    (``wall_stress`` and ``target`` [Pa, compression positive], relative ``error``); ``axis`` is
+    ``"x"``, ``"y"`` or ``"z"``; ``kp`` [-] and ``vel_max`` [m/s] are the servo's gain and speed limit.
+    Fields not given are None. Pickles with its fields (MPI ranks and worker processes pass errors on).
+    """
+
+    FIELDS = ("kind", "axis", "chatter_index", "chatter_limit", "amplitude", "drift", "wall_stress", "target",
+              "error", "kp", "vel_max")
+
+    def __init__(self, message: str = "", **fields):
+        super().__init__(message)
+        unknown = set(fields) - set(self.FIELDS)
+        if unknown:
+            raise TypeError(f"ServoError: unknown fields {sorted(unknown)}; known: {self.FIELDS}")
+        for k in self.FIELDS:
+            setattr(self, k, fields.get(k))
+
+    def __reduce__(self):
+        return (type(self), (str(self),), self.__dict__)
+
+
 class ContactModelError(DEMError):
     """A DEM cell folder prepared with another contact model string than its parameters run now (found
     before any LIGGGHTS run; a restart cannot change the contact-history model)."""

@@ -15,7 +15,7 @@ from multiscale.constitutive import invariants as inv
 from multiscale.constitutive.drucker_prager import DruckerPrager
 from multiscale.constitutive.matsuoka_nakai import MatsuokaNakai
 from multiscale.dem.measures import SERVO_CHATTER_LIMIT, servo_chatter
-from multiscale.errors import ConvergenceError, DEMError, ScenarioError
+from multiscale.errors import ConvergenceError, DEMError, ScenarioError, ServoError
 
 HAVE_LIGGGHTS = shutil.which("liggghts") is not None
 needs_liggghts = pytest.mark.skipif(not HAVE_LIGGGHTS, reason="liggghts binary not installed")
@@ -86,6 +86,19 @@ def test_chatter_index_low_at_defaults(cell, tmp_path):
     assert 0.0 < idx < 0.05, idx
 
 
+def test_servo_error_carries_its_numbers_through_pickle():
+    """ServoError keeps its fields across pickling (MPI ranks and the cell pool pass errors on), is a
+    DEMError, and refuses a field it does not know."""
+    import pickle
+    e = ServoError("servo on axis y chatters", kind="chatter", axis="y", chatter_index=3.64, kp=100.0,
+                   vel_max=0.25)
+    f = pickle.loads(pickle.dumps(e))
+    assert isinstance(f, DEMError) and str(f) == str(e)
+    assert (f.kind, f.axis, f.chatter_index, f.kp, f.vel_max, f.target) == ("chatter", "y", 3.64, 100.0, 0.25, None)
+    with pytest.raises(TypeError, match="chatter_idx"):
+        ServoError("x", chatter_idx=1.0)
+
+
 @pytest.mark.dem
 @needs_liggghts
 def test_chatter_detected_when_forced(cell, tmp_path):
@@ -93,9 +106,13 @@ def test_chatter_detected_when_forced(cell, tmp_path):
     before = c.digest()
     c.params.kp = 100.0          # 10x the default gain: period-2 limit cycle (index 3.6 in the sweep)
     c.params.relax_chunks = 1    # the chatter is there from the first rows; no need to relax long
-    with pytest.raises(DEMError, match=r"chatters: chatter index .*lower kp \(now 100\) or vel_max") as e:
+    with pytest.raises(ServoError, match=r"chatters: chatter index .*lower kp \(now 100\) or vel_max") as e:
         c.probe([0, 0, -1e-3], (True, True, False))
-    idx = float(str(e.value).split("chatter index ")[1].split()[0])
+    # the numbers are fields of the error (the stability suite reads them), the same as the message's
+    assert e.value.kind == "chatter" and e.value.axis in ("x", "y") and e.value.kp == 100.0
+    assert f"chatter index {e.value.chatter_index:.3g} " in str(e.value)
+    assert f"(now {e.value.vel_max:.3g} m/s)" in str(e.value)
+    idx = e.value.chatter_index
     # the cycle amplitude is ~k vel_max dt / F ~ 3.6 % here, so the index kp * amplitude ~ 3.6 (measured
     # 3.64); any saturated cycle has index >= 1; assert > 2 (4x the limit), well clear of both
     assert idx > 4 * SERVO_CHATTER_LIMIT

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ContactModelError, DEMError
+from ..errors import ContactModelError, DEMError, ServoError
 from ..output import write_csv, HISTORY_HEADER
 from . import deck, measures as M
 from .boundary import BOUNDARIES, Boundary, boundary_of  # noqa: F401  (BOUNDARIES: part of the API)
@@ -474,14 +474,20 @@ class DEMCell:
                                      ser["time"], s["vmax"], p.kp)
                 rec.setdefault("servo_chatter", [0.0, 0.0, 0.0])[i] = ch["index"]
                 if ch["chatter"]:
-                    raise DEMError(f"servo on axis {ax} chatters: chatter index {ch['index']:.3g} > "
-                                   f"{M.SERVO_CHATTER_LIMIT:g} (relative stress error {ch['amplitude']:.2%} RMS, "
-                                   f"wall drift {ch['drift']:.2f} vel_max); lower kp (now {p.kp:g}) or vel_max "
-                                   f"(now {s['vmax']:.3g} m/s)\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
+                    raise ServoError(f"servo on axis {ax} chatters: chatter index {ch['index']:.3g} > "
+                                     f"{M.SERVO_CHATTER_LIMIT:g} (relative stress error {ch['amplitude']:.2%} RMS, "
+                                     f"wall drift {ch['drift']:.2f} vel_max); lower kp (now {p.kp:g}) or vel_max "
+                                     f"(now {s['vmax']:.3g} m/s)\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}",
+                                     kind="chatter", axis=ax, chatter_index=float(ch["index"]),
+                                     chatter_limit=float(M.SERVO_CHATTER_LIMIT), amplitude=float(ch["amplitude"]),
+                                     drift=float(ch["drift"]), kp=float(p.kp), vel_max=float(s["vmax"]))
                 if err > max(5 * p.stress_tol, 0.02):
-                    raise DEMError(f"servo on axis {'xyz'[i]} did not converge: wall stress "
-                                   f"{-rec['wall_stress'][i]:.6g} Pa vs target {s['servo'][i]:.6g} Pa "
-                                   f"(error {err:.2%})\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
+                    raise ServoError(f"servo on axis {'xyz'[i]} did not converge: wall stress "
+                                     f"{-rec['wall_stress'][i]:.6g} Pa vs target {s['servo'][i]:.6g} Pa "
+                                     f"(error {err:.2%})\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}",
+                                     kind="not_converged", axis=ax, wall_stress=float(-rec["wall_stress"][i]),
+                                     target=float(s["servo"][i]), error=float(err), kp=float(p.kp),
+                                     vel_max=float(s["vmax"]))
         return rec
 
     def _increment_run(self, op: str, deps, stress_controlled, rate=None):

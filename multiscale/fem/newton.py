@@ -45,10 +45,6 @@ class NewtonResult:
     reason: str = ""
 
 
-class StepFailure(Exception):
-    pass
-
-
 def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions(),
                 log: Callable[[str], None] | None = None) -> NewtonResult:
     """Solve the current load step from the committed state. Returns the residual history; failure is
