@@ -51,7 +51,7 @@ def element_dns(base_cell: Path, folder: Path, deps: float, steps: int, K: float
     from multiscale.dem import measures as M
     from multiscale.dem.cell import DEMCell
     from multiscale.output import read_csv, write_csv
-    from multiscale.shear_band.dem_source import children_cpu_s
+    from multiscale.clock import children_cpu_s
     folder = Path(folder)
     meta_path = folder / "element_dns.json"
     if meta_path.exists():

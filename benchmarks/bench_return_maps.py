@@ -6,7 +6,7 @@ The batch is what an FE Newton iteration hands the return map: points already on
 previous plastic step), each given a load-step strain increment of 1e-4 in a random direction, so that
 about half are plastic and half unload elastically. A second, all-plastic batch (monotonic shear
 continuation) is also timed. Figures are printed; nothing is asserted. Throughput is given per CPU second of this process
-(time.process_time) as well as wall time, so that a loaded machine inflates it less.
+(multiscale.clock.self_cpu_s) as well as wall time, so that a loaded machine inflates it less.
 
 Each batch is timed ``--repeat`` times and the best CPU and the best wall time are reported (the first
 call pays for page faults and caches; on a shared machine the best is the least perturbed figure). The
@@ -23,6 +23,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from multiscale.clock import self_cpu_s  # noqa: E402
 from multiscale.constitutive.drucker_prager import DruckerPrager  # noqa: E402
 from multiscale.constitutive.matsuoka_nakai import MatsuokaNakai  # noqa: E402
 
@@ -45,10 +46,10 @@ def bench(name, model, fr, di, n, repeat, rng):
     for label, de in incs.items():
         ts, cs, r = [], [], None
         for _ in range(repeat):
-            t, c = time.perf_counter(), time.process_time()
+            t, c = time.perf_counter(), self_cpu_s()
             r = model.integrate(on_cone, de, fr, di, tangent=True)
             ts.append(time.perf_counter() - t)
-            cs.append(time.process_time() - c)
+            cs.append(self_cpu_s() - c)
         t, c = min(ts), min(cs)
         line = (f"{name:16s} {label:28s} plastic {r.plastic.mean():5.1%}  wall {t * 1e3:7.1f} ms  "
                 f"cpu {c * 1e3:7.1f} ms  {n / c:9.3g} points/s (cpu) "

@@ -43,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from multiscale.dem.cell import DEMCell  # noqa: E402
-from multiscale.shear_band.dem_source import children_cpu_s  # noqa: E402
+from multiscale.clock import children_cpu_s  # noqa: E402
 
 PERTURBATIONS = (0.0, 1e-9, 1e-6, 1e-3)
 DIRECTION = np.array([1.0, -1.0, 0.5])

@@ -97,7 +97,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import band_fit  # noqa: E402  (the element DNS and the fitted DP hardening baseline)
 from study_speed_accuracy import pareto  # noqa: E402  (the triaxial element's chart: same front rule)
 
-from multiscale.shear_band.dem_source import children_cpu_s, self_cpu_s  # noqa: E402
+from multiscale.clock import children_cpu_s, self_cpu_s  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "demos" / "shear_band_dem.toml"

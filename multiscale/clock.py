@@ -6,8 +6,8 @@ current segment and carries the totals of the earlier segments, read from the ph
 
 * ``wall_s``: wall-clock seconds [s], summed over segments;
 * ``cpu_s``: CPU seconds [s] of this Python process and of its finished child processes (LIGGGHTS),
-  user + system, summed over segments (``os.times``: process-wide, so phases that run concurrently in
-  threads each see the others' CPU time too);
+  user + system, summed over segments (``time.process_time`` and ``os.times``: process-wide, so phases
+  that run concurrently in threads each see the others' CPU time too);
 * ``segments``: the number of segments that worked on the phase (1 for an uninterrupted run).
 
 What is counted: the totals are committed with the phase's committed steps, so work done after the last
@@ -43,11 +43,18 @@ def children_cpu_s() -> float:
     return t.children_user + t.children_system + sum(f() for f in _LIVE_CHILDREN)
 
 
+def self_cpu_s() -> float:
+    """User + system CPU seconds [s] of this process alone (all its threads; no children).
+
+    ``time.process_time`` (nanosecond clock) rather than ``os.times`` (clock ticks, 10 ms on Linux), so
+    that benchmarks of millisecond kernels can use it too."""
+    return time.process_time()
+
+
 def cpu_s() -> float:
     """User + system CPU seconds [s] of this process and of its children (waited for, or still running
     and registered with :func:`register_live_children`)."""
-    t = os.times()
-    return t.user + t.system + children_cpu_s()
+    return self_cpu_s() + children_cpu_s()
 
 
 def process_cpu_s(pid: int) -> float:

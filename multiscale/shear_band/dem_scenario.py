@@ -32,7 +32,8 @@ from mpi4py import MPI
 
 from ..constitutive.drucker_prager import DruckerPrager
 from ..output import write_csv, write_summary
-from .dem_source import REGION_NAMES, base_cell, children_cpu_s, continuum_elasticity, make_laws, self_cpu_s
+from ..clock import cpu_s
+from .dem_source import REGION_NAMES, base_cell, continuum_elasticity, make_laws
 from .mesh import band_mesh
 from .run import run_case
 
@@ -43,7 +44,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
     from ..fem import compat
     out = Path(out)
     t0 = time.perf_counter() if t0 is None else t0
-    cpu0 = self_cpu_s() + children_cpu_s()
+    cpu0 = cpu_s()
     E_tab, nu_tab, crit = material          # the [material] elasticity: the [tables] reference run's
     comm = MPI.COMM_SELF   # serial kind: under mpirun rank 0 runs it alone (multiscale.runners.SERIAL)
     base, base_info = base_cell(src, out / "cells" / "base", load.sigma_axial, load.sigma_lateral)
@@ -137,7 +138,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
     summary["dem_wall_time_s"] = dem_wall
     summary["dem_cpu_time_s"] = dem_cpu
     summary["wall_time_s"] = time.perf_counter() - t0
-    summary["cpu_time_s"] = self_cpu_s() + children_cpu_s() - cpu0
+    summary["cpu_time_s"] = cpu_s() - cpu0
     write_summary(out / "summary.json", summary)
     return summary
 

@@ -60,13 +60,13 @@ strains; friction/dilatancy are the Drucker-Prager ``eta`` and ``beta``.
 """
 from __future__ import annotations
 
-import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..clock import children_cpu_s
 from ..coupling.law import AXES
 from ..coupling.mapping import MODES as MAPPINGS
 from ..coupling.region_law import DEMRegionLaw
@@ -74,18 +74,6 @@ from ..errors import DEMError, ScenarioError
 from ..scenario import Table
 
 REGION_NAMES = {1: "band", 0: "outside"}
-
-
-def children_cpu_s() -> float:
-    """User + system CPU time [s] of this process's LIGGGHTS work: its terminated children (process
-    engine) and its live library workers (:func:`multiscale.clock.children_cpu_s`)."""
-    from ..clock import children_cpu_s as cpu
-    return cpu()
-
-
-def self_cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 
 
 @dataclass
