@@ -69,7 +69,8 @@ def band_runs():
 def test_coarse_and_fine_load_curves_agree(band_runs):
     """The nested refinement keeps the band's physical width, so the global curves agree: measured
     max relative difference 0.38 % of -I2/I1 over 0-3.5 %; the assertion allows 2 %, well below the
-    ~21 % the mesh-dependent imperfection variant shows (demos/shear_band_imperfection.toml)."""
+    ~21 % the mesh-dependent imperfection variant shows (demos/shear_band_imperfection.toml). The
+    coarse/fine agreement is a mesh-convergence check; the peak band (0.44, 0.48) is a regression check."""
     a, b = band_runs[1].columns, band_runs[2].columns
     assert np.allclose(a["axial_strain"], b["axial_strain"])
     rel = np.max(np.abs(a["stress_ratio"] - b["stress_ratio"]) / a["stress_ratio"])
@@ -221,7 +222,8 @@ def demo(tmp_path_factory):
 def test_shipped_demo_one_command(demo):
     """Every figure as PNG + CSV, XDMF, and the summary keys (measured: peak 0.4623 at 3.1 %; onset with
     H = 0 at 3.58 % on the path, the first controlled step after the switch at 3.60 %; with the tables' H at
-    3.1 %; coarse/fine 6.5 % along the band slip, largest inside the snap-back)."""
+    3.1 %; coarse/fine 6.5 % along the band slip, largest inside the snap-back). The peak and onset bounds
+    are a regression check: values this code produced, not an independent reference."""
     out, s, _ = demo
     for f in ("stress_ratio", "lvdt_lateral_strains", "acoustic_determinant", "deviatoric_strain_deformed"):
         assert (out / f"{f}.png").stat().st_size > 1000 and (out / f"{f}.csv").exists()
@@ -239,7 +241,8 @@ def test_band_slip_control_reaches_7_percent_through_a_snap_back(demo):
     """Past 3.6 % the band-slip control follows the equilibrium path to the prescribed 7 %: the top first
     moves back (measured: to 2.98 % / 2.96 % axial strain, 20 / 80 elements) while the band slip grows and
     -I2/I1 drops 0.46 -> 0.41 (the snap-back displacement control cannot follow), then the band slides
-    with the tables' decaying dilatancy to -I2/I1 = 0.249 at 7 % (20 and 80 within 0.3 %; asserted 1 %)."""
+    with the tables' decaying dilatancy to -I2/I1 = 0.249 at 7 % (20 and 80 within 0.3 %; asserted 1 %).
+    The numbers (2.98 %, 0.41, 0.249) are a regression check: values this code produced."""
     _, s, hist = demo
     for n, c in hist.items():
         info = s["runs"][n]

@@ -78,6 +78,8 @@ def cell(tmp_path_factory):
 @pytest.mark.dem
 @needs_liggghts
 def test_chatter_index_low_at_defaults(cell, tmp_path):
+    """Regression check (the index this code measured at the default gains, not a reference): a quiet
+    servo stays far below the chatter limit."""
     rec = cell.clone(tmp_path / "c").probe([0, 0, -1e-3], (True, True, False))
     idx = max(rec["servo_chatter"][:2])
     assert rec["servo_chatter"][2] == 0.0          # z is strain controlled: no index
