@@ -6,12 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+pytest.importorskip("dolfinx")
+
 from mpi4py import MPI
 
-from multiscale.constitutive.drucker_prager import DruckerPrager
 from multiscale.errors import ScenarioError
 from multiscale.output import read_csv
-from multiscale.localization import continuum_tangent, min_det
 from multiscale.runners import runner
 from multiscale.scenario import load
 from multiscale.shear_band.mesh import BAND, BandGeometry, band_arrays, band_mesh
@@ -68,7 +69,8 @@ def band_runs():
 def test_coarse_and_fine_load_curves_agree(band_runs):
     """The nested refinement keeps the band's physical width, so the global curves agree: measured
     max relative difference 0.38 % of -I2/I1 over 0-3.5 %; the assertion allows 2 %, well below the
-    ~21 % the mesh-dependent imperfection variant shows (demos/shear_band_imperfection.toml)."""
+    ~21 % the mesh-dependent imperfection variant shows (demos/shear_band_imperfection.toml). The
+    coarse/fine agreement is a mesh-convergence check; the peak band (0.44, 0.48) is a regression check."""
     a, b = band_runs[1].columns, band_runs[2].columns
     assert np.allclose(a["axial_strain"], b["axial_strain"])
     rel = np.max(np.abs(a["stress_ratio"] - b["stress_ratio"]) / a["stress_ratio"])
@@ -101,25 +103,51 @@ def test_lvdt_strains_rough_band_case_differ_between_blocks(band_runs):
     assert 0.0 < c["lvdt_lower"][-1] < 0.7 * c["lvdt_upper"][-1]
 
 
-def test_localization_detection_matches_min_det(band_runs):
-    """det_probe of the last step equals min_det of the continuum tangent recomputed from the converged
-    stress at the probe point with the parameters in force during that step (the tables at the previous
-    step's axial strain); and the detected onset is the first step with det <= 0 (or None)."""
-    res = band_runs[1]
+def _rudnicki_rice(S, eta, beta, E, nu):
+    """Closed form (Rudnicki & Rice 1975, verification.md) for the cohesionless DP of this package at the
+    3x3 tension-positive stress S, with the band containing the intermediate principal axis: the
+    critical hardening H_cr [Pa] and the band normal's angle theta0 [rad] from the most compressive axis.
+    With H = 0 the minimum over such bands of det A/det A_el is 1 - (A + H_cr)/A = -H_cr/A,
+    A = 3G + K eta beta (rank-one update of the elastic acoustic tensor, its maximum at theta0)."""
+    G, K = E / (2 * (1 + nu)), E / (3 * (1 - 2 * nu))
+    w = np.linalg.eigvalsh(S)
+    s = w - w.mean()
+    N = s[1] / np.sqrt(0.5 * np.sum(s * s))
+    mu, b = eta / np.sqrt(3), beta / np.sqrt(3)
+    h_cr = G * ((1 + nu) / (9 * (1 - nu)) * (b - mu) ** 2 - (1 + nu) / 2 * (N + (b + mu) / 3) ** 2)
+    alpha = ((2 / 3) * (1 + nu) * (b + mu) - N * (1 - 2 * nu)) / np.sqrt(4 - 3 * N ** 2)
+    assert abs(alpha) < 1     # an interior critical angle, where the formula holds
+    H_cr = 3 * h_cr
+    return H_cr, -H_cr / (3 * G + K * eta * beta), np.pi / 4 + np.arcsin(alpha) / 2
+
+
+@pytest.mark.parametrize("r", [1, 2])
+def test_localization_detection_matches_rudnicki_rice(band_runs, r):
+    """det_probe of the last step and the critical band angle against the Rudnicki-Rice closed form at the
+    converged probe-point stress, with the parameters in force during that step (the tables at the
+    previous step's axial strain). The out-of-plane stress is the intermediate one, so the plane-strain
+    search (normals in x-y) is the closed form's. Measured: det 0.0564658 (20 elements) and 0.0488032 (80)
+    agree to 9e-16 and 6e-15 relative (1e-12 allowed); the band inclination (the normal at theta0 from
+    the most compressive in-plane axis, rotated by that axis' tilt of 2.58 and 1.75 deg) to 1e-4 deg
+    (the search's 1e-6 rad: 1e-3 deg allowed). The detected onset is the first step with det <= 0."""
+    from multiscale.constitutive.tensors import from_mandel
+    res = band_runs[r]
     c = res.columns
-    pb = res.problem
-    q = pb.qmap
-    xyz = q.coordinates()
-    k = int(np.argmin(np.linalg.norm(xyz - np.asarray(res.info["probe_point"]), axis=1)))
-    law = _laws([0.0])[1]
-    f, d = law.at(np.array([c["axial_strain"][-2]]))
-    model = DruckerPrager(4e7, 0.2)
-    C = continuum_tangent(model, q.committed["stress"][k:k + 1], f, d, plastic=[bool(c["plastic_probe"][-1])])
-    dm, _ = min_det(C, model.elastic, dim=2)
-    assert abs(dm[0] - c["det_probe"][-1]) < 1e-9
+    q = res.problem.qmap
+    k = int(np.argmin(np.linalg.norm(q.coordinates() - np.asarray(res.info["probe_point"]), axis=1)))
+    eta, beta = (float(v[0]) for v in _laws([0.0])[1].at(np.array([c["axial_strain"][-2]])))
+    S = from_mandel(q.committed["stress"][k:k + 1])[0]
+    w, V = np.linalg.eigh(S)
+    assert w[0] < S[2, 2] < w[2] and abs(S[0, 2]) + abs(S[1, 2]) == 0.0   # z principal and intermediate
+    assert c["plastic_probe"][-1]
+    H_cr, det_ref, theta0 = _rudnicki_rice(S, eta, beta, 4e7, 0.2)
+    assert c["det_probe"][-1] == pytest.approx(det_ref, rel=1e-12)
     assert 0.0 < c["det_probe"][-1] < 0.1       # measured 0.056 at 3.5 %, heading for 0
-    # the critical band orientation is close to the prescribed 63 deg (or its conjugate): measured 60.7 deg (20) and 60.0 deg (80) at 3.5 %
-    assert 52.0 < abs(res.info["critical_band_angle_deg_last_step"]) < 66.0
+    # band inclination from the horizontal of the two conjugate normals at +-theta0 from the compressive axis
+    a = np.degrees(np.arctan2(V[1, 0], V[0, 0]))
+    incl = [((a + sgn * np.degrees(theta0)) - 90.0 + 90.0) % 180.0 - 90.0 for sgn in (1, -1)]
+    got = res.info["critical_band_angle_deg_last_step"]
+    assert min(abs(got - i) for i in incl) < 1e-3, (got, incl)
     hit = np.nonzero(c["det_probe"] <= 0)[0]
     exp = None if hit.size == 0 else float(c["axial_strain"][hit[0]])
     assert res.info["localization_onset_axial_strain"] == exp
@@ -194,7 +222,8 @@ def demo(tmp_path_factory):
 def test_shipped_demo_one_command(demo):
     """Every figure as PNG + CSV, XDMF, and the summary keys (measured: peak 0.4623 at 3.1 %; onset with
     H = 0 at 3.58 % on the path, the first controlled step after the switch at 3.60 %; with the tables' H at
-    3.1 %; coarse/fine 6.5 % along the band slip, largest inside the snap-back)."""
+    3.1 %; coarse/fine 6.5 % along the band slip, largest inside the snap-back). The peak and onset bounds
+    are a regression check: values this code produced, not an independent reference."""
     out, s, _ = demo
     for f in ("stress_ratio", "lvdt_lateral_strains", "acoustic_determinant", "deviatoric_strain_deformed"):
         assert (out / f"{f}.png").stat().st_size > 1000 and (out / f"{f}.csv").exists()
@@ -212,7 +241,8 @@ def test_band_slip_control_reaches_7_percent_through_a_snap_back(demo):
     """Past 3.6 % the band-slip control follows the equilibrium path to the prescribed 7 %: the top first
     moves back (measured: to 2.98 % / 2.96 % axial strain, 20 / 80 elements) while the band slip grows and
     -I2/I1 drops 0.46 -> 0.41 (the snap-back displacement control cannot follow), then the band slides
-    with the tables' decaying dilatancy to -I2/I1 = 0.249 at 7 % (20 and 80 within 0.3 %; asserted 1 %)."""
+    with the tables' decaying dilatancy to -I2/I1 = 0.249 at 7 % (20 and 80 within 0.3 %; asserted 1 %).
+    The numbers (2.98 %, 0.41, 0.249) are a regression check: values this code produced."""
     _, s, hist = demo
     for n, c in hist.items():
         info = s["runs"][n]
