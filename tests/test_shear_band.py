@@ -26,7 +26,10 @@ def _laws(clock, crit=1.15, inside=None, outside=None):
     inside = inside or read_table(DATA / "dilatancy_inside.csv")
     outside = outside or read_table(DATA / "dilatancy_outside.csv")
     ck = (lambda: clock[0])
-    return {1: DilatancyTable(*inside, crit, clock=ck), 0: DilatancyTable(*outside, crit, clock=ck)}
+    # the triaxial psi -> beta map: the values asserted on these runs were measured with it (the shipped
+    # demo uses the plane-strain map, test_shipped_demo_one_command)
+    return {1: DilatancyTable(*inside, crit, clock=ck, dilatancy_map="triaxial"),
+            0: DilatancyTable(*outside, crit, clock=ck, dilatancy_map="triaxial")}
 
 
 def test_band_mesh_geometry_and_nested_refinement():

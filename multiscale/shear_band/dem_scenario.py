@@ -37,7 +37,8 @@ from .mesh import band_mesh
 from .run import run_case
 
 
-def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=True, png=True, t0=None) -> dict:
+def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=True, png=True, t0=None,
+            tables_map: str | None = None) -> dict:
     """Run the DEM-backed band specimen on every refinement; returns (and writes) the summary."""
     from . import scenario as S
     from ..fem import compat
@@ -121,6 +122,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
                                           for n, r in runs.items()}
     summary["localization_onset_axial_strain_H0"] = first.info["localization_onset_axial_strain"]
     if ref_runs:
+        summary["tables_dilatancy_map"] = tables_map   # psi -> beta of the [tables] reference (tables.py)
         summary["tables_reference"] = {n: {"peak_stress_ratio": r.info["peak_stress_ratio"],
                                            "peak_axial_strain": r.info["peak_axial_strain"],
                                            "final_axial_strain": r.info["final_axial_strain"]}

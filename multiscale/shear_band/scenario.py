@@ -7,7 +7,8 @@
                  (coarse band mesh), band_row, refinements = [1, 2]   (mode band)
     [imperfection] meshes = [[nx, ny], ...], box = [[x0, y0], [x1, y1]], weak_factor (psi multiplier)
     [material]   E [Pa], nu, critical_friction (eta_cv)
-    [tables]     inside, outside (CSV: axial_strain, dilatancy_deg), measure = "global_axial" | "gamma_p"
+    [tables]     inside, outside (CSV: axial_strain, dilatancy_deg), measure = "global_axial" | "gamma_p",
+                 dilatancy_map = "plane_strain" (default) | "triaxial" | "paper" (psi -> beta, tables.py)
     [dem]        instead of the tables (mode band): the band's material from DEM cells, one per band element,
                  one shared cell outside (multiscale.shear_band.dem_source); [tables] given beside [dem] is
                  run on the same meshes as the reference curve of the comparison plot
@@ -31,7 +32,7 @@ from ..output import write_csv, write_summary
 from ..scenario import Table
 from .mesh import BandGeometry, band_mesh, rectangle_mesh
 from .run import CONTROLS, Loading, compare_curves, run_case
-from .tables import MEASURES, DilatancyTable, read_table
+from .tables import DILATANCY_MAPS, MEASURES, DilatancyTable, read_table
 
 
 def _read(root: Table):
@@ -64,10 +65,12 @@ def _read(root: Table):
     tb = root.table("tables", None if has_dem else ...)
     inside = outside = None
     measure = "global_axial"
+    dmap = "plane_strain"
     if tb is not None:
         inside = read_table(tb.path_value("inside", base))
         outside = read_table(tb.path_value("outside", base))
         measure = tb.string("measure", "global_axial", choices=MEASURES)
+        dmap = tb.string("dilatancy_map", "plane_strain", choices=DILATANCY_MAPS)
         tb.finish()
     ld = root.table("loading")
     sa = ld.number("sigma_axial", -210e3)
@@ -107,7 +110,7 @@ def _read(root: Table):
         xdmf, png = oo.boolean("xdmf", True), oo.boolean("png", True)
         oo.finish()
     root.finish()
-    return mode, geom, refs, (E, nu, crit), inside, outside, measure, load, imp, xdmf, png, dem
+    return mode, geom, refs, (E, nu, crit), inside, outside, (measure, dmap), load, imp, xdmf, png, dem
 
 
 HISTORY_COMMENTS = [
@@ -120,9 +123,11 @@ HISTORY_COMMENTS = [
 
 
 def _laws(inside, outside, crit, measure, clock, factor_in=1.0):
+    """``measure``: (abscissa, dilatancy map) of the tables."""
     ck = (lambda: clock[0])
-    return {1: DilatancyTable(inside[0], factor_in * inside[1], crit, measure, ck),
-            0: DilatancyTable(outside[0], outside[1], crit, measure, ck)}
+    m, dmap = measure
+    return {1: DilatancyTable(inside[0], factor_in * inside[1], crit, m, ck, dilatancy_map=dmap),
+            0: DilatancyTable(outside[0], outside[1], crit, m, ck, dilatancy_map=dmap)}
 
 
 def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> dict | None:
@@ -145,7 +150,8 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
         if inside is not None:
             def tables(clock):
                 return _laws(inside, outside, crit, measure, clock)
-        return run_dem(out, geom, refs, (E, nu, crit), dem, load, tables, xdmf=xdmf, png=png, t0=t0)
+        return run_dem(out, geom, refs, (E, nu, crit), dem, load, tables, xdmf=xdmf, png=png, t0=t0,
+                       tables_map=measure[1] if inside is not None else None)
     runs = {}
     if mode == "band":
         for r in refs:
@@ -169,7 +175,7 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
     for n, res in runs.items():
         write_csv(out / f"history_{n}.csv", res.columns, HISTORY_COMMENTS)
     summary = {"kind": "shear_band", "mode": mode, "runs": {n: r.info for n, r in runs.items()},
-               "illustrative_tables": True, "table_measure": measure}
+               "illustrative_tables": True, "table_measure": measure[0], "dilatancy_map": measure[1]}
     # common-range comparison of the global load curves
     ref = runs[names[0]].columns
     diffs = {}

@@ -1,9 +1,19 @@
 """Dilatancy tables of the shear-band specimen and the per-point laws they drive.
 
 A table is a CSV with columns ``axial_strain`` (compression positive, [-]) and ``dilatancy_deg`` (dilatancy
-angle psi [deg]); the Drucker-Prager dilatancy is the compression-meridian match
-``beta = 6 sin psi / (3 - sin psi)`` and the friction follows from stress-dilatancy, eq. 2.9:
-``eta = eta_cv + beta``.
+angle psi [deg]); the friction follows from stress-dilatancy, eq. 2.9: ``eta = eta_cv + beta``.
+
+The Drucker-Prager dilatancy beta (= d eps_v^p / d eps_s^p, dilation positive) of an angle psi depends on
+the deformation the match is made for (``dilatancy_map``, :func:`beta_from_psi`):
+
+* ``"plane_strain"`` (the default of the shear-band kind): ``beta = sqrt(3) sin psi / sqrt(1 + sin^2 psi/3)``,
+  the beta whose flow has zero out-of-plane plastic strain and ``sin psi = -(d eps_1^p + d eps_3^p) /
+  (d eps_1^p - d eps_3^p)`` in the plane. Derivation: DP flow ``d eps^p = dgamma (sqrt(3/2) n + beta/3 1)``
+  with ``n`` the unit stress deviator; ``d eps_2^p = 0`` gives ``n_2 = -sqrt(2/27) beta``, then
+  ``n_1 - n_3 = sqrt(2 - 3 n_2^2)`` and ``sin psi = beta / sqrt(3 - beta^2/3)``, inverted;
+* ``"triaxial"``: the compression-meridian match ``beta = 6 sin psi / (3 - sin psi)`` (what this module
+  used before; in plane strain it realises a larger angle, 17.98 deg for a table's 14 deg);
+* ``"paper"``: ``beta = 2 sin psi`` (Andrade & Tu 2009, section 5.3; 16.44 deg for 14 deg).
 
 Abscissa (``measure``):
 
@@ -27,6 +37,28 @@ from ..parameters import stress_dilatancy_friction
 
 DATA = Path(__file__).resolve().parents[2] / "demos" / "data" / "shear_band"
 MEASURES = ("global_axial", "gamma_p")
+DILATANCY_MAPS = ("plane_strain", "triaxial", "paper")
+
+
+def beta_from_psi(psi, dilatancy_map: str):
+    """Drucker-Prager dilatancy beta [-] of dilatancy angles ``psi`` [rad] under ``dilatancy_map``
+    (one of :data:`DILATANCY_MAPS`, see the module doc)."""
+    s = np.sin(np.asarray(psi, float))
+    if dilatancy_map == "plane_strain":
+        return np.sqrt(3.0) * s / np.sqrt(1.0 + s * s / 3.0)
+    if dilatancy_map == "triaxial":
+        return inv.eta_from_phi(np.asarray(psi, float))
+    if dilatancy_map == "paper":
+        return 2.0 * s
+    raise ValueError(f"dilatancy_map must be one of {DILATANCY_MAPS}, got {dilatancy_map!r}")
+
+
+def plane_strain_psi(beta):
+    """Dilatancy angle [rad] that a Drucker-Prager flow with dilatancy ``beta`` realises in plane strain
+    (zero out-of-plane plastic strain): ``sin psi = beta / sqrt(3 - beta^2/3)``, the inverse of the
+    ``"plane_strain"`` map; |beta| < 3/sqrt(2) (sin psi = +-1 at the bound)."""
+    b = np.asarray(beta, float)
+    return np.arcsin(np.clip(b / np.sqrt(3.0 - b * b / 3.0), -1.0, 1.0))
 
 
 def read_table(path) -> tuple[np.ndarray, np.ndarray]:
@@ -51,11 +83,16 @@ def read_table(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 class DilatancyTable:
-    """Per-point law (``initial``/``update``) from a psi(measure) table with eq. 2.9 friction."""
+    """Per-point law (``initial``/``update``) from a psi(measure) table with eq. 2.9 friction; beta from
+    psi by ``dilatancy_map`` (:func:`beta_from_psi`)."""
 
-    def __init__(self, x, psi_deg, critical_friction=1.15, measure="global_axial", clock=None):
+    def __init__(self, x, psi_deg, critical_friction=1.15, measure="global_axial", clock=None,
+                 dilatancy_map="plane_strain"):
         if measure not in MEASURES:
             raise ValueError(f"measure must be one of {MEASURES}, got {measure!r}")
+        if dilatancy_map not in DILATANCY_MAPS:
+            raise ValueError(f"dilatancy_map must be one of {DILATANCY_MAPS}, got {dilatancy_map!r}")
+        self.dilatancy_map = dilatancy_map
         self.x = np.asarray(x, float)
         self.psi = np.asarray(psi_deg, float)
         self.critical = float(critical_friction)
@@ -64,7 +101,7 @@ class DilatancyTable:
 
     def beta(self, s):
         psi = np.radians(np.interp(s, self.x, self.psi))
-        return inv.eta_from_phi(psi)
+        return beta_from_psi(psi, self.dilatancy_map)
 
     def at(self, s):
         b = self.beta(s)
