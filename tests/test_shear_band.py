@@ -22,14 +22,14 @@ ROOT = Path(__file__).resolve().parents[1]
 G = BandGeometry()
 
 
-def _laws(clock, crit=1.15, inside=None, outside=None):
+def _laws(clock, crit=1.15, inside=None, outside=None, dilatancy_map="triaxial"):
     inside = inside or read_table(DATA / "dilatancy_inside.csv")
     outside = outside or read_table(DATA / "dilatancy_outside.csv")
     ck = (lambda: clock[0])
-    # the triaxial psi -> beta map: the values asserted on these runs were measured with it (the shipped
-    # demo uses the plane-strain map, test_shipped_demo_one_command)
-    return {1: DilatancyTable(*inside, crit, clock=ck, dilatancy_map="triaxial"),
-            0: DilatancyTable(*outside, crit, clock=ck, dilatancy_map="triaxial")}
+    # default: the triaxial psi -> beta map, with which the values asserted on these runs were measured
+    # (regression values); the shipped demo uses the plane-strain map (test_shipped_demo_one_command)
+    return {1: DilatancyTable(*inside, crit, clock=ck, dilatancy_map=dilatancy_map),
+            0: DilatancyTable(*outside, crit, clock=ck, dilatancy_map=dilatancy_map)}
 
 
 def test_band_mesh_geometry_and_nested_refinement():
@@ -195,38 +195,45 @@ def demo(tmp_path_factory):
 
 
 def test_shipped_demo_one_command(demo):
-    """Every figure as PNG + CSV, XDMF, and the summary keys (measured: peak 0.4623 at 3.1 %; onset with
-    H = 0 at 3.58 % on the path, the first controlled step after the switch at 3.60 %; with the tables' H at
-    3.1 %; coarse/fine 6.5 % along the band slip, largest inside the snap-back)."""
+    """Every figure as PNG + CSV, XDMF, and the summary keys. Regression values of the plane-strain psi ->
+    beta map (issue 16; measured: peak 0.4343 at 3.1 %; onset with H = 0 at 3.425 %, the last
+    displacement-controlled step before the switch; with the tables' H at 3.1 %; coarse/fine 8.5 % along the
+    band slip, largest inside the snap-back. With the triaxial map they were 0.4623, 3.58 %, 3.1 %, 6.5 %)."""
     out, s, _ = demo
     for f in ("stress_ratio", "lvdt_lateral_strains", "acoustic_determinant", "deviatoric_strain_deformed"):
         assert (out / f"{f}.png").stat().st_size > 1000 and (out / f"{f}.csv").exists()
     assert (out / "deviatoric_strain_80_elements.xdmf").exists()
-    assert abs(s["peak_stress_ratio"] - 0.4623) < 0.002
-    assert 0.035 < s["localization_onset_axial_strain"] <= 0.036
+    assert s["dilatancy_map"] == "plane_strain"
+    assert abs(s["peak_stress_ratio"] - 0.4343) < 0.002
+    assert 0.034 <= s["localization_onset_axial_strain"] <= 0.0345
     assert abs(s["localization_onset_axial_strain_table_H"] - 0.031) < 0.0015
-    # the 20/80 curves along the band slip: 6.5 % at most (inside the snap-back, where the finer band drops
+    # the 20/80 curves along the band slip: 8.5 % at most (6.5 % with the triaxial map) (inside the snap-back, where the finer band drops
     # faster), the bound 10 % is well below the ~21 % of the mesh-dependent imperfection variant
     assert s["comparisons"]["80_elements"]["compared_along"] == "band_slip"
     assert s["coarse_fine_max_relative_difference"] < 0.10
 
 
 def test_band_slip_control_reaches_7_percent_through_a_snap_back(demo):
-    """Past 3.6 % the band-slip control follows the equilibrium path to the prescribed 7 %: the top first
-    moves back (measured: to 2.98 % / 2.96 % axial strain, 20 / 80 elements) while the band slip grows and
-    -I2/I1 drops 0.46 -> 0.41 (the snap-back displacement control cannot follow), then the band slides
-    with the tables' decaying dilatancy to -I2/I1 = 0.249 at 7 % (20 and 80 within 0.3 %; asserted 1 %)."""
+    """Past the switch (plane-strain map: 3.425 % / 3.4 %, 20 / 80 elements; 3.6 % with the triaxial map) the
+    band-slip control follows the equilibrium path to the prescribed 7 %: the top first moves back
+    (measured: to 2.85 % / 2.83 % axial strain) while the band slip grows and -I2/I1 drops 0.43 -> 0.33 /
+    0.36 (the snap-back displacement control cannot follow), then the band slides with the tables'
+    decaying dilatancy to -I2/I1 = 0.2485 at 7 % (20 and 80 within 0.2 %; asserted 1 %). Regression
+    values of the shipped demo."""
     _, s, hist = demo
     for n, c in hist.items():
         info = s["runs"][n]
-        assert info["stopped"] is None and info["switched_to_band_slip"]["axial_strain"] == pytest.approx(0.036)
+        switch = {"20_elements": 0.03425, "80_elements": 0.034}[n]
+        assert info["stopped"] is None and info["switched_to_band_slip"]["axial_strain"] == pytest.approx(switch)
         # the last step ends within the follower's end tolerance (1e-3 of a step) of t = 1
         assert abs(info["final_axial_strain"] - 0.07) <= 0.07 * 1e-3 / 70 * (1 + 1e-9)
         ctl = c["control"] == 1
         assert np.all(np.diff(c["band_slip"]) > 0)
         assert c["axial_strain"][ctl].min() < 0.031 and c["stress_ratio"][ctl][:30].min() < 0.42
-        # the H = 0 determinant at the band point is <= 0 from the first controlled steps on (not before)
-        assert np.all(c["det_probe"][~ctl] > 0) and np.all(c["det_probe"][ctl][5:] < 0)
+        # the H = 0 determinant at the band point is <= 0 from the first controlled steps on, not before
+        # the switch (the displacement-controlled step at the switch, 20 elements: -0.0005, at zero)
+        assert np.all(c["det_probe"][~ctl][:-1] > 0) and c["det_probe"][~ctl][-1] > -2e-3
+        assert np.all(c["det_probe"][ctl][5:] < 0)
     r20, r80 = hist["20_elements"]["stress_ratio"][-1], hist["80_elements"]["stress_ratio"][-1]
     assert 0.24 < r20 < 0.26 and abs(r80 - r20) < 0.01 * r20
 
@@ -264,19 +271,20 @@ def test_displacement_control_stops_at_a_snap_back():
 
 def test_strain_increment_limit_resolves_the_snap_back(demo):
     """[loading] max_strain_increment = 0.008 on the coarse tables specimen to 4 %: the steps of the snap-back
-    that strain a band point by more are redone smaller (measured to 7 %: 37 redone, 239 steps instead of
-    105), and the curve along the band slip stays that of the unbounded run (measured 1.6 % at most to 7 %,
-    the bounded run's tables see their global-axial abscissa in finer steps; asserted 3 %)."""
+    that strain a band point by more are redone smaller (triaxial map, measured to 7 %: 37 redone, 239 steps
+    instead of 105), and the curve along the band slip stays that of the unbounded run (measured 1.6 % at
+    most to 7 % with the triaxial map; with the demo's plane-strain map to 4 %: 12 redone, 1.4 %; the
+    bounded run's tables see their global-axial abscissa in finer steps; asserted 3 %)."""
     from multiscale.shear_band.run import compare_curves
     _, _, hist = demo
     mesh, tags = band_mesh(MPI.COMM_WORLD, G, 1)
     clock = [0.0]
-    res = run_case(mesh, tags, G.width, G.height, _laws(clock),
+    res = run_case(mesh, tags, G.width, G.height, _laws(clock, dilatancy_map="plane_strain"),   # the demo's map
                    Loading(axial_strain=0.04, steps=40, control="band_slip", max_strain_increment=0.008),
                    lvdt_heights=G.lvdt_heights(), clock_ref=clock)
     info = res.info
     assert info["stopped"] is None and info["increment_cutbacks"] > 0
-    assert info["switched_to_band_slip"]["axial_strain"] == pytest.approx(0.036)
+    assert info["switched_to_band_slip"]["axial_strain"] == pytest.approx(0.03425)   # the demo's 20 elements
     d = compare_curves(hist["20_elements"], res.columns)
     assert d["compared_along"] == "band_slip" and d["max_relative_difference"] < 0.03, d
 
