@@ -14,7 +14,15 @@ state at every point. For every cell:
    (:meth:`multiscale.dem.cell.DEMCell.advance_and_probe`): the advance's restart is the committed
    state, the probe continues in memory and is discarded;
 3. *upscale*: friction and dilatancy from the probe (:mod:`multiscale.coupling.upscaling`), given to all
-   points of the cell for the next step.
+   points of the cell for the next step. The plastic dilatancy is the probe's increment minus an elastic
+   part (:mod:`multiscale.coupling.dilatancy_estimate`): by default with moduli that follow the probe's
+   pressure (``moduli = "hertz"``: ``K, G ~ p^(1/3)`` from those of the consolidated cell) and used only
+   when its range over the moduli's uncertainty (``modulus_uncertainty``) is within ``beta_tolerance``
+   (``acceptance = "bound"``); ``acceptance = "fraction"`` is the former fixed gate on the plastic
+   fraction (``min_plastic_fraction``), ``moduli = "fixed"`` the consolidated cell's K, G throughout.
+   ``dilatancy = "paper"`` takes the total beta in independent mode and the plastic one in
+   stress-dilatancy mode, as the paper does (section 4); a probe whose beta is not accepted leaves the
+   cell's last accepted value.
 
 Cells whose points all *unloaded* elastically in the step (no plastic shear and a stress ratio -I2/I1
 that did not rise) are still advanced, so that their history follows the points, but are not probed:
@@ -47,9 +55,10 @@ import numpy as np
 from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel, to_mandel
 from ..errors import ParameterError
-from ..dem.measures import plastic_increments
 from .farm import CellFarm, Job, as_path
-from .upscaling import measurable, parameters_from_probe, plastic_alignment
+from .dilatancy_estimate import (SCALINGS, accept, alignment, compliance_from_probes, estimate, mean_pressure,
+                                 path_moduli, unloading_probe)
+from .upscaling import measurable, parameters_from_probe
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -99,11 +108,62 @@ class CellLawConfig:
     critical_friction: float | None = None  # stress_dilatancy: eta_cv (DP) or phi_cv [rad] (MN)
     stress_axes: tuple = ("x", "y")         # axes held at the committed stress during a probe
     probe_scale: float = 1.0                # probe increment = probe_scale * last converged increment
-    dilatancy: str = "plastic"              # "plastic" (elastic part removed with K, G) or "total"
-    elastic: tuple | None = None            # (K, G) [Pa] for the elastic correction
+    dilatancy: str = "plastic"              # "plastic" (elastic part removed), "total", or "paper" (total in
+                                            # independent mode, plastic in stress_dilatancy mode)
+    elastic: tuple | None = None            # (K, G) [Pa] for the elastic correction (the consolidated cell's)
     workers: int = 1                        # cells run concurrently per MPI rank (threads driving subprocesses)
     retries: int = 1
-    min_plastic_fraction: float = 0.1       # plastic dilatancy is measured only when d eps_s^p >= this * d eps_s
+    min_plastic_fraction: float = 0.1       # acceptance "fraction": beta used when d eps_s^p >= this * d eps_s
+    moduli: str = "unloading"               # "unloading": the compliance of three unloading probes of the
+                                            # cell's new state, every step; "hertz": K, G x (p/p0)^(1/3)
+                                            # at the probe's pressure; "fixed": K, G throughout
+    unloading_probe: float = 1e-5           # size of those probes (log strain)
+    elastic_pressure: float | None = None   # p0 [Pa, compression positive] of `elastic`; None: the pressure
+                                            # at the start of the cell's first probe (its consolidated state)
+    acceptance: str = "bound"               # "bound": beta used when its half range over the modulus
+                                            # uncertainty <= beta_tolerance; "fraction": min_plastic_fraction
+    modulus_uncertainty: float = 0.25       # relative uncertainty of K and G (each, either way)
+    beta_tolerance: float = 0.05            # largest accepted half range of beta
+
+    def __post_init__(self):
+        if self.dilatancy not in DILATANCY_ESTIMATES:
+            raise ParameterError(f"dilatancy must be one of {DILATANCY_ESTIMATES}, got {self.dilatancy!r}")
+        if self.moduli not in SCALINGS:
+            raise ParameterError(f"moduli must be one of {SCALINGS}, got {self.moduli!r}")
+        if self.acceptance not in ACCEPTANCES:
+            raise ParameterError(f"acceptance must be one of {ACCEPTANCES}, got {self.acceptance!r}")
+        if not (self.modulus_uncertainty >= 0 and self.beta_tolerance > 0):
+            raise ParameterError("modulus_uncertainty must be >= 0 and beta_tolerance > 0, got "
+                                 f"{self.modulus_uncertainty}, {self.beta_tolerance}")
+
+    def plastic(self) -> bool:
+        """True when the dilatancy is the probe's plastic part (else the total)."""
+        return self.dilatancy == "plastic" or (self.dilatancy == "paper" and self.mode == "stress_dilatancy")
+
+
+DILATANCY_ESTIMATES = ("plastic", "total", "paper")
+
+
+def farm_runs_per_update(cfg: CellLawConfig) -> int:
+    """How many collective farm runs one :meth:`DEMCellLaw.update` makes: the step's runs, plus three
+    rounds of unloading probes when the moduli are measured (a rank without cells of a shared farm must
+    call ``farm.run([])`` as often)."""
+    return 4 if (cfg.plastic() and cfg.moduli == "unloading") else 1
+ACCEPTANCES = ("bound", "fraction")
+
+
+def estimator_options(t) -> dict:
+    """The dilatancy estimator's keys of a scenario table (:class:`multiscale.scenario.Table`), as
+    :class:`CellLawConfig` keyword arguments: dilatancy, moduli, unloading_probe, elastic_pressure,
+    acceptance, modulus_uncertainty, beta_tolerance, min_plastic_fraction."""
+    return {"dilatancy": t.string("dilatancy", "plastic", choices=DILATANCY_ESTIMATES),
+            "moduli": t.string("moduli", "unloading", choices=SCALINGS),
+            "unloading_probe": t.number("unloading_probe", 1e-5, positive=True, hi=1e-3),
+            "elastic_pressure": t.number("elastic_pressure", None, positive=True),
+            "acceptance": t.string("acceptance", "bound", choices=ACCEPTANCES),
+            "modulus_uncertainty": t.number("modulus_uncertainty", 0.25, lo=0.0, hi=10.0),
+            "beta_tolerance": t.number("beta_tolerance", 0.05, positive=True),
+            "min_plastic_fraction": t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0)}
 
 
 @dataclass
@@ -158,8 +218,9 @@ class DEMCellLaw:
                 raise ParameterError("the adaptive grouping must start with the law's groups")
         self.grouping = grouping
         self._new_cell = new_cell
-        if cfg.dilatancy == "plastic" and cfg.elastic is None:
-            raise ParameterError("dilatancy = 'plastic' needs the elastic moduli (K, G) of the continuum")
+        if cfg.plastic() and cfg.elastic is None:
+            raise ParameterError(f"dilatancy = {cfg.dilatancy!r} in mode {cfg.mode!r} needs the elastic moduli "
+                                 "(K, G) of the continuum")
         self.cfg, self.cells, self.groups, self.n = cfg, list(cells), [np.asarray(g) for g in groups], n_points
         covered = np.concatenate(self.groups) if self.groups else np.zeros(0, int)
         if np.unique(covered).size != covered.size:
@@ -168,6 +229,7 @@ class DEMCellLaw:
         self.prev_gamma = np.zeros(n_points)
         self.prev_ratio = np.zeros(n_points)
         self.beta = np.zeros(len(cells))     # last measurable plastic dilatancy of each cell (0 at start)
+        self.p0 = cfg.elastic_pressure       # pressure of the moduli cfg.elastic (None: the first probe's)
         self._initial = initial
         self.log = CellLog(n_cells=len(self.cells))
         self.records: list[list[dict]] = []
@@ -217,6 +279,7 @@ class DEMCellLaw:
                 # is committed, so a retry repeats both
                 jobs.append(self._job(i, "advance_probe", (vals, self.cfg.probe_scale * vals, self._control(None))))
         out = self._map(jobs)
+        compliance = self._unloading_compliance(jobs, out) if self._measures_moduli() else [None] * len(jobs)
         times = np.zeros((len(self.cells), 2))
         res = []
         for i, (j, o) in enumerate(zip(jobs, out)):
@@ -226,6 +289,10 @@ class DEMCellLaw:
                 res.append(None)
             else:
                 times[i, 1] = c
+                if compliance[i] is not None:
+                    o[1]["elastic_compliance"] = compliance[i]
+                elif self._measures_moduli():
+                    o[1]["compliance_missing"] = True
                 res.append(self._upscale(i, o[1]))
         recs = []
         for i, r in enumerate(res):
@@ -236,6 +303,7 @@ class DEMCellLaw:
             recs.append({"cell": i, "beta": rec["beta_used"], "friction": f, "dilatancy": d,
                          "stress": rec["stress"], "beta_total": float(rec["beta"]),
                          "plastic_fraction": float(rec.get("plastic_fraction", np.nan)),
+                         "beta_half_range": float(rec.get("beta_half_range", np.nan)),
                          "measured": bool(rec.get("measured", True)),
                          "stress_ratio": float(inv.stress_ratio(to_mandel(np.asarray(rec["stress"]))[None])[0])})
         self.log = CellLog(n_advanced=len(self.cells), n_probed=len(recs), n_cells=len(self.cells), n_new=n_new,
@@ -287,6 +355,36 @@ class DEMCellLaw:
         return {"imbalance": st.imbalance, "makespan_s": st.makespan_s, "farm_wall_s": st.wall_s,
                 "slots": st.n_slots, "ranks_used": len(st.ranks_used())}
 
+    def _measures_moduli(self) -> bool:
+        return self.cfg.plastic() and self.cfg.moduli == "unloading"
+
+    def _unloading_compliance(self, jobs, out):
+        """Per probed cell, the compliance (3, 3) of its new committed state from three uncommitted
+        all-strain-controlled unloading probes, one per axis (dilatancy_estimate.compliance_from_probes);
+        None for cells not probed. The farm's statistics and cost estimates stay those of the main runs."""
+        last, cost = self.farm.last, self.cost.copy()
+        probed = [j.op == "advance_probe" for j in jobs]
+        recs = [[None] * 3 for _ in jobs]
+        for k in range(3):
+            kj = []
+            for i, (j, o) in enumerate(zip(jobs, out)):
+                st = (o[0] if j.op == "advance_probe" else o)["stress"]
+                kj.append(self._job(i, "probe", (unloading_probe(st, self.cfg.unloading_probe, k),
+                                                 (False, False, False))))
+            for i, r in enumerate(self._map(kj)):
+                recs[i][k] = r
+        self.farm.last, self.cost = last, cost
+        res = []
+        for i, ok in enumerate(probed):
+            if not ok:
+                res.append(None)
+                continue
+            try:
+                res.append(compliance_from_probes([r["deps"] for r in recs[i]], [r["dsigma"] for r in recs[i]]))
+            except (ValueError, np.linalg.LinAlgError):
+                res.append(None)   # a degenerate measurement: the cell's beta is not accepted this step
+        return res
+
     def _control(self, stress_axes):
         axes = self.cfg.stress_axes if stress_axes is None else stress_axes
         ctl = [False, False, False]
@@ -296,16 +394,37 @@ class DEMCellLaw:
 
     def _upscale(self, i, rec):
         """(friction, dilatancy, record) from a probe record; updates the cell's measurable beta."""
-        if self.cfg.dilatancy == "plastic":
-            K, G = self.cfg.elastic
-            evp, esp, es = plastic_increments(rec["deps"], rec["dsigma"], K, G)
-            rec["plastic_fraction"] = esp / es if es > 0 else 0.0
-            rec["plastic_alignment"] = plastic_alignment(rec["deps"], rec["dsigma"], rec["stress"], K, G)
-            rec["measured"] = measurable(esp, es, self.cfg.min_plastic_fraction, rec["plastic_alignment"])
+        cfg = self.cfg
+        if cfg.plastic():
+            stress0 = np.asarray(rec["stress"], float) - np.asarray(rec["dsigma"], float)
+            if self.p0 is None:
+                # the moduli are the consolidated cell's: its pressure is that of the first probe's start
+                self.p0 = mean_pressure(stress0)
+            S = rec.get("elastic_compliance")
+            if rec.get("compliance_missing"):
+                # its unloading probes gave no compliance (degenerate): the probe's beta is not used
+                rec["measured"] = False
+            scaling = "hertz" if cfg.moduli == "hertz" else "fixed"
+            K, G = path_moduli(*cfg.elastic, self.p0, stress0, rec["stress"], scaling)
+            if S is not None:
+                K = G = None
+            est = estimate(rec["deps"], rec["dsigma"], K, G, cfg.modulus_uncertainty, compliance=S)
+            es = est.esp / est.plastic_fraction if est.plastic_fraction > 0 else 0.0
+            rec["plastic_fraction"] = est.plastic_fraction
+            rec["beta_half_range"] = est.half_width
+            rec["plastic_alignment"] = alignment(rec["deps"], rec["dsigma"], rec["stress"], K, G, S)
+            if rec.get("measured") is False:
+                pass
+            elif cfg.acceptance == "bound":
+                rec["measured"] = accept(est, cfg.beta_tolerance, rec["plastic_alignment"])
+            else:
+                rec["measured"] = bool(est.esp > 0) and measurable(est.esp, es, cfg.min_plastic_fraction,
+                                                                   rec["plastic_alignment"])
             if rec["measured"]:
-                self.beta[i] = evp / esp
-            # else: a nearly elastic probe (its plastic dilatancy is noise) or one that unloads the cell
-            # (plastic strain against the stress deviator): the last value is kept
+                self.beta[i] = est.evp / est.esp
+            # else: a probe whose plastic dilatancy is not known well enough (nearly elastic: a difference
+            # of nearly equal numbers) or one that unloads the cell (plastic strain against the stress
+            # deviator): the last value is kept
         else:
             self.beta[i] = rec["beta"]
         beta = self.beta[i]
@@ -322,6 +441,8 @@ class DEMCellLaw:
         extra = {}
         if self.grouping is not None:
             extra = {f"grouping_{k}": v for k, v in self.grouping.state().items()}
+        if self.p0 is not None:
+            extra["p0"] = np.array(self.p0)
         np.savez(folder / "law.npz", prev_strain=self.prev_strain, prev_gamma=self.prev_gamma, beta=self.beta,
                  prev_ratio=self.prev_ratio, **extra)
         for i, c in enumerate(self.cells):
@@ -337,6 +458,8 @@ class DEMCellLaw:
         d = np.load(folder / "law.npz")
         self.prev_strain, self.prev_gamma, self.beta = d["prev_strain"], d["prev_gamma"], d["beta"]
         self.prev_ratio = d["prev_ratio"]
+        if "p0" in d.files:
+            self.p0 = float(d["p0"])
         info = json.loads((folder / "law.json").read_text())
         if self.grouping is not None:
             from .adaptive import AdaptiveGrouping

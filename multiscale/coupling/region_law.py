@@ -72,7 +72,7 @@ from ..errors import ScenarioError
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
 from .farm import CellFarm, cost_rows
-from .law import AXES, CellLawConfig, DEMCellLaw
+from .law import AXES, CellLawConfig, DEMCellLaw, estimator_options, farm_runs_per_update
 from .mapping import MODES as MAPPINGS
 from .mapping import groups as make_groups
 
@@ -116,7 +116,7 @@ class DEMRegionLaw:
         self.cfg = CellLawConfig(model=model_name, mode=self.mode, critical_friction=critical_friction,
                                  stress_axes=tuple(axes), probe_scale=t.number("probe_scale", 1.0, positive=True),
                                  elastic=(el.K, el.G), workers=t.integer("workers", 1, lo=1),
-                                 min_plastic_fraction=t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0))
+                                 **estimator_options(t))
         from ..dem import engine as dem_engine
         self.engine = dem_engine.read_table(t)   # run-level (multiscale.dem.engine): the last region read sets it
         dem_engine.configure(self.engine)
@@ -236,7 +236,8 @@ class DEMRegionLaw:
             cuts = np.cumsum(self.counts)[:-1]
             res = list(zip(np.split(np.asarray(f), cuts), np.split(np.asarray(d), cuts)))
         else:
-            self.farm.run([])   # rank 0's cells of the region also run here (the farm's collective call)
+            for _ in range(farm_runs_per_update(self.cfg)):
+                self.farm.run([])   # rank 0's cells of the region also run here (the farm's collective call)
             res = None
         return comm.scatter(res, root=0)
 
@@ -312,7 +313,8 @@ class DEMRegionLaw:
             self._shared_params = (np.asarray(f), np.asarray(d))
             res = (float(f[0]), float(d[0]))
         else:
-            self.farm.run([])   # the shared cell may run on any rank (the farm's collective call)
+            for _ in range(farm_runs_per_update(self.cfg)):
+                self.farm.run([])   # the shared cell may run on any rank (the farm's collective call)
             res = None
         f, d = comm.bcast(res, root=0)
         return np.full(len(strain), f), np.full(len(strain), d)

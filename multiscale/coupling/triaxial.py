@@ -19,8 +19,11 @@ TOML layout (SI units, compression magnitudes for ``confining`` and ``axial_stra
     [coupling]
     modes = ["independent", "stress_dilatancy"]
     probe_scale = 1.0           # probe increment = probe_scale x the converged increment
-    dilatancy = "plastic"       # or "total"
-    min_plastic_fraction = 0.1  # plastic dilatancy is measured only where d eps_s^p >= this * d eps_s
+    dilatancy = "plastic"       # or "total", or "paper" (total in independent, plastic in stress_dilatancy)
+    moduli = "hertz"            # elastic part with K, G x (p/p0)^(1/3) at the probe's pressure; or "fixed"
+    acceptance = "bound"        # beta used when its half range over modulus_uncertainty <= beta_tolerance;
+    modulus_uncertainty = 0.25  #   "fraction": when d eps_s^p >= min_plastic_fraction * d eps_s
+    beta_tolerance = 0.05       #   (multiscale.coupling.dilatancy_estimate)
     workers = 2                 # the modes run concurrently
 
 The continuum's elastic constants come from an elastic probe of the prepared cell (an all-strain-controlled
@@ -57,7 +60,7 @@ from ..errors import ScenarioError
 from ..material_point import MaterialPoint, dp_equivalent, state_columns
 from ..output import HISTORY_HEADER, pyplot, read_csv, write_csv, write_summary
 from ..scenario import Table
-from .law import CellLawConfig, DEMCellLaw
+from .law import CellLawConfig, DEMCellLaw, estimator_options
 from .run import run_steps
 
 MODELS = {"drucker_prager": DruckerPrager, "matsuoka_nakai": MatsuokaNakai}
@@ -177,9 +180,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
         if m not in ("independent", "stress_dilatancy"):
             raise cp.error("modes", f"unknown mode {m!r}")
     cfg_kw = {"probe_scale": cp.number("probe_scale", 1.0, positive=True),
-              "dilatancy": cp.string("dilatancy", "plastic", choices=("plastic", "total")),
-              "min_plastic_fraction": cp.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0),
-              "stress_axes": tuple(cp.raw("stress_axes", ["x", "y"], list))}
+              "stress_axes": tuple(cp.raw("stress_axes", ["x", "y"], list)), **estimator_options(cp)}
     for a in cfg_kw["stress_axes"]:
         if a not in ("x", "y", "z"):
             raise cp.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
@@ -255,6 +256,9 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     summary = {"kind": "dem_multiscale_triaxial", "model": model_name, "element": element,
                "n_particles": params.n_particles, "confining": confining, "steps": steps,
                "elastic": {"K": K, "G": G, "E": el.E, "nu": el.nu},
+               "dilatancy_estimator": {k: cfg_kw[k] for k in ("dilatancy", "moduli", "elastic_pressure", "acceptance",
+                                                              "modulus_uncertainty", "beta_tolerance",
+                                                              "min_plastic_fraction")},
                "critical_friction": crit if model_name == "drucker_prager" else np.degrees(crit),
                "time_accounting": TIME_ACCOUNTING,
                "prepare_wall_time_s": prep["wall_s"], "prepare_cpu_time_s": prep["cpu_s"],

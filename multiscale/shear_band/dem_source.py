@@ -23,7 +23,9 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       workers = 2               # cells run concurrently per MPI rank (threads of the cell farm,
                                 # multiscale.coupling.farm; default 1)
       engine = "library"        # or "process": how the decks run (multiscale.dem.engine)
-      min_plastic_fraction = 0.1
+      min_plastic_fraction = 0.1   # with acceptance = "fraction"; the dilatancy estimator's keys
+                                   # dilatancy, moduli, acceptance, modulus_uncertainty, beta_tolerance,
+                                   # elastic_pressure: multiscale.coupling.law (defaults: hertz, bound)
       E = "cell"                # continuum elasticity of the DEM run: "cell" (default, elastic probe of the
       nu = "cell"               # consolidated cell, cell_elasticity) or numbers [Pa], [-]
       elastic_probe = 1e-5      # axial log strain of that probe
@@ -106,6 +108,7 @@ class DEMSource:
     workers: int = 1
     engine: str = "library"     # multiscale.dem.engine: "library" or "process"
     min_plastic_fraction: float = 0.1
+    estimator: dict = field(default_factory=dict)   # dilatancy estimator keys (coupling.law.estimator_options)
     tolerance: float = 0.05         # adaptive mappings only (multiscale.coupling.adaptive)
     E: float | None = None          # None: from the consolidated cell (cell_elasticity)
     nu: float | None = None
@@ -145,7 +148,9 @@ class DEMSource:
         s.workers = t.integer("workers", 1, lo=1)
         from ..dem import engine as dem_engine
         s.engine = dem_engine.read_table(t)   # "library" (default) or "process": multiscale.dem.engine
-        s.min_plastic_fraction = t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0)
+        from ..coupling.law import estimator_options
+        s.estimator = estimator_options(t)     # dilatancy, moduli, acceptance, ... (coupling.dilatancy_estimate)
+        s.min_plastic_fraction = s.estimator["min_plastic_fraction"]
         if t.has("tolerance") and "adaptive" not in (s.inside, s.outside):
             raise t.error("tolerance", f'only used with an "adaptive" mapping (inside = {s.inside!r}, '
                                        f'outside = {s.outside!r})')
@@ -179,6 +184,7 @@ class DEMSource:
                 "prepared": str(Path(base_cell).resolve()), "seed": self.seed,
                 "initial_probe": list(self.initial_probe), "stress_axes": list(self.stress_axes),
                 "probe_scale": self.probe_scale, "workers": self.workers, "engine": self.engine,
+                **{k: v for k, v in self.estimator.items() if v is not None},
                 "min_plastic_fraction": self.min_plastic_fraction}
         if data["mapping"] == "adaptive":
             data["tolerance"] = self.tolerance
