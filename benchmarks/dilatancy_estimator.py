@@ -12,11 +12,14 @@ Measured quantities (printed, and ``--out`` CSV + PNG):
 1. the issue's cases: beta with moduli off by a factor, for a mostly elastic probe and one that crosses
    yield far enough (fixed moduli, as the estimator of the consolidated cell);
 2. error of beta against the probe size (the plastic fraction grows with it) and the modulus error, for
-   three estimators: ``fixed`` (K0, G0, the consolidated cell's, with the ``min_plastic_fraction = 0.1``
-   gate), ``hertz`` (moduli scaled to the probe's pressure, same gate), ``robust`` (hertz moduli, accepted
-   only when the half width of beta over the modulus uncertainty is within the tolerance;
-   :mod:`multiscale.coupling.dilatancy_estimate`); a rejected probe counts as "kept the last value" and
-   is charted as not accepted;
+   four estimators: ``fixed`` (K0, G0, the consolidated cell's, with the ``min_plastic_fraction = 0.1``
+   gate: the former default), ``hertz`` (moduli scaled to the probe's pressure, same gate),
+   ``robust_hertz`` (hertz moduli, accepted only when the half range of beta over the modulus uncertainty
+   is within the tolerance) and ``robust_unloading`` (the compliance of three unloading probes of the
+   state, as ``moduli = "unloading"`` measures it on a DEM cell, same acceptance; the default;
+   :mod:`multiscale.coupling.dilatancy_estimate`); the modulus error scales the nominal moduli (for
+   ``robust_unloading``: the measured stiffness); a rejected probe keeps the cell's last value and is
+   charted as not accepted;
 3. the spread (std) of beta under measurement noise on the stresses (``--noise`` x p, Gaussian, 200 draws).
 
 Run: .venv/bin/python benchmarks/dilatancy_estimator.py --out docs/figures
@@ -81,7 +84,18 @@ def fixed_beta(rec, factor=1.0):
     return evp / esp, esp / es
 
 
-ESTIMATORS = ("fixed", "hertz", "robust")
+ESTIMATORS = ("fixed", "hertz", "robust_hertz", "robust_unloading")
+
+
+def unloading_compliance(stress_diag, exponent=1.0 / 3.0):
+    """Compliance (3, 3) of the stand-in at a state from three elastic unloading probes (its elasticity
+    K0, G0 (p/p0)^exponent: an unloading probe of a DP point is elastic)."""
+    from multiscale.coupling.dilatancy_estimate import compliance_from_probes, unloading_probe
+    f = (-np.mean(stress_diag) / P0) ** exponent
+    el = Elasticity.from_bulk_shear(K0 * f, G0 * f)
+    C = (el.K - 2 * el.G / 3) * np.ones((3, 3)) + 2 * el.G * np.eye(3)
+    probes = [unloading_probe(np.diag(stress_diag), 1e-5, k) for k in range(3)]
+    return compliance_from_probes(probes, [np.diag(C @ d) for d in probes])
 
 
 def estimate_beta(rec, kind, err, stress0, delta, tolerance, rng=None, noise=0.0):
@@ -91,13 +105,18 @@ def estimate_beta(rec, kind, err, stress0, delta, tolerance, rng=None, noise=0.0
     if noise > 0:
         ds = ds + np.diag(rng.normal(0.0, noise * P0, 3))
     Kn, Gn = K0 * (1 + err), G0 * (1 + err)
+    if kind == "robust_unloading":
+        # measured at the probe's end state (the cell's new committed state); err: its measurement error
+        S = unloading_compliance(np.diag(st)) / (1 + err)
+        e = estimate(deps, ds, None, None, delta, compliance=S)
+        return e.beta, accept(e, tolerance)
     if kind == "fixed":
         K, G = Kn, Gn
     else:
         K, G = path_moduli(Kn, Gn, P0, np.diag(stress0), np.diag(stress0) + ds, "hertz")
     evp, esp, es = plastic_increments(deps, ds, K, G)
     b = evp / esp if esp > 0 else np.nan
-    if kind == "robust":
+    if kind == "robust_hertz":
         ok = accept(estimate(deps, ds, K, G, delta), tolerance)
     else:
         ok = measurable(esp, es, 0.1)
@@ -107,8 +126,8 @@ def estimate_beta(rec, kind, err, stress0, delta, tolerance, rng=None, noise=0.0
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=None, help="folder for dilatancy_estimator.csv/.png")
-    ap.add_argument("--noise", type=float, default=2e-4, help="std of the stress noise / p0")
-    ap.add_argument("--delta", type=float, default=0.25, help="modulus uncertainty of the robust estimator")
+    ap.add_argument("--noise", type=float, default=1e-3, help="std of the stress noise / p0")
+    ap.add_argument("--delta", type=float, default=0.1, help="modulus uncertainty of the robust estimator")
     ap.add_argument("--tolerance", type=float, default=0.05, help="beta half-range tolerance")
     ap.add_argument("--draws", type=int, default=200)
     a = ap.parse_args(argv)
@@ -117,7 +136,7 @@ def main(argv=None):
     print("\n1. the issue's cases: linear elasticity, moduli x factor (fixed, as today), start at 0.9 x yield q")
     print("   probe |de_z|  plastic_fraction  beta(x0.5)  beta(x0.8)  beta(x1)  beta(x1.2)  beta(x2)  gate_0.1(x1.2)"
           "  robust half range(x1.2)")
-    for de in (5e-4, 6e-4, 7e-4, 1e-3, 2e-3, 5e-3, 2e-2):
+    for de in (1.4e-3, 1.5e-3, 1.8e-3, 2e-3, 3e-3, 5e-3, 2e-2):
         rec = dp_probe(start_state(0.9), -de, exponent=0.0)
         row = []
         for f in (0.5, 0.8, 1.0, 1.2, 2.0):
@@ -130,7 +149,7 @@ def main(argv=None):
               + f"  {str(measurable(esp, es, 0.1)):>14}  {e.half_width:10.3f}")
 
     print("\n2. Hertzian stand-in (K, G ~ p^(1/3)), probes from 0.9 x yield q; error of beta (truth 0.2)")
-    sizes = np.geomspace(3e-4, 3e-2, 9)
+    sizes = np.geomspace(1.2e-3, 3e-2, 10)
     errs = (-0.3, -0.2, 0.0, 0.2, 0.3)
     s0 = start_state(0.9)
     recs = [dp_probe(s0, -d) for d in sizes]
@@ -185,16 +204,18 @@ def _write(a, cols, sizes, errs):
         f"fixed/hertz: accepted when plastic fraction >= 0.1; noise: {a.noise} x p0 per diagonal stress increment"])
     plt = pyplot()
     fig, axs = plt.subplots(1, 3, figsize=(15, 4.4))
-    sty = {"fixed": "--", "hertz": ":", "robust": "-"}
-    for kind in ESTIMATORS:
+    sty = {"fixed": "--", "hertz": ":", "robust_hertz": "-.", "robust_unloading": "-"}
+    for kind in ("fixed", "robust_unloading"):
         for err, c in zip(errs, ("C0", "C1", "k", "C2", "C3")):
+            if err not in (-0.2, 0.0, 0.2):
+                continue
             b = cols[f"{kind}_err{err:+.1f}_beta"] - BETA
             ok = cols[f"{kind}_err{err:+.1f}_accepted"] > 0
             y = np.where(ok, np.abs(b), np.nan)
-            axs[0].loglog(sizes, np.maximum(y, 1e-6), sty[kind], color=c,
-                          label=f"{kind}, moduli {err:+.0%}" if kind != "hertz" or err == 0 else None)
+            axs[0].loglog(sizes, np.maximum(y, 1e-4), sty[kind], color=c, marker="o" if kind != "fixed" else None,
+                          label=f"{kind}, stiffness {err:+.0%}")
     axs[0].axhline(a.tolerance, color="grey", lw=0.8)
-    axs[0].set_title("|beta - 0.2| of accepted probes (noise-free)")
+    axs[0].set_title("|beta - 0.2| where accepted (noise-free; 1e-4 = exact)", fontsize=10)
     axs[0].set_xlabel("probe size |d eps_zz|")
     axs[0].legend(fontsize=6, ncol=2)
     for kind in ESTIMATORS:

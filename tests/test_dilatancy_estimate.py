@@ -160,12 +160,12 @@ def _rec(size):
 
 
 def test_law_uses_the_estimator_and_the_paper_option():
-    """DEMCellLaw on stand-in probe records: the robust default keeps the last beta for the ambiguous probe
-    and takes the clear one; 'paper' is the total beta in independent mode and the plastic one in
+    """DEMCellLaw on stand-in probe records: acceptance = "bound" keeps the last beta for the ambiguous probe
+    and takes the clear one (the former gate, the default, takes both); 'paper' is the total beta in independent mode and the plastic one in
     stress-dilatancy mode; 'fraction' is the former gate."""
     amb, clear = _rec(1.5e-3), _rec(2e-2)
     cfg_kw = dict(moduli="fixed", elastic_pressure=1e5)
-    law = _law("independent", "plastic", **cfg_kw)
+    law = _law("independent", "plastic", acceptance="bound", **cfg_kw)
     law.beta[0] = 0.05
     rec = dict(amb)
     law._upscale(0, rec)

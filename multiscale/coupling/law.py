@@ -15,11 +15,17 @@ state at every point. For every cell:
    state, the probe continues in memory and is discarded;
 3. *upscale*: friction and dilatancy from the probe (:mod:`multiscale.coupling.upscaling`), given to all
    points of the cell for the next step. The plastic dilatancy is the probe's increment minus an elastic
-   part (:mod:`multiscale.coupling.dilatancy_estimate`): by default with moduli that follow the probe's
-   pressure (``moduli = "hertz"``: ``K, G ~ p^(1/3)`` from those of the consolidated cell) and used only
-   when its range over the moduli's uncertainty (``modulus_uncertainty``) is within ``beta_tolerance``
-   (``acceptance = "bound"``); ``acceptance = "fraction"`` is the former fixed gate on the plastic
-   fraction (``min_plastic_fraction``), ``moduli = "fixed"`` the consolidated cell's K, G throughout.
+   part (:mod:`multiscale.coupling.dilatancy_estimate`). By default (``moduli = "fixed"``) with the
+   consolidated cell's K, G, which are also the continuum's: the continuum's elastic plus plastic strain
+   then reproduces the probe's, whatever the cell's true moduli; the beta is used when the plastic shear
+   is at least ``min_plastic_fraction`` of the shear (``acceptance = "fraction"``). Options (issue 16):
+   ``moduli = "unloading"`` measures the compliance of the cell's new state by three uncommitted
+   all-strain-controlled unloading probes, one per axis (``unloading_probe`` = 1e-5; a sheared cell's
+   moduli are far from the consolidated cell's), ``"hertz"`` scales K, G by ``(p/p0)^(1/3)``;
+   ``acceptance = "bound"`` uses a beta only when its half range over the stiffness uncertainty
+   ``modulus_uncertainty`` is within ``beta_tolerance``. On the section 5.2 demo both options made the
+   volumetric strain worse (docs/coupling.md, measured), hence the defaults. Every probe records the
+   half range (``cell_beta_half_range``) and whether its beta was used (``cell_beta_accepted``).
    ``dilatancy = "paper"`` takes the total beta in independent mode and the plastic one in
    stress-dilatancy mode, as the paper does (section 4); a probe whose beta is not accepted leaves the
    cell's last accepted value.
@@ -114,15 +120,17 @@ class CellLawConfig:
     workers: int = 1                        # cells run concurrently per MPI rank (threads driving subprocesses)
     retries: int = 1
     min_plastic_fraction: float = 0.1       # acceptance "fraction": beta used when d eps_s^p >= this * d eps_s
-    moduli: str = "unloading"               # "unloading": the compliance of three unloading probes of the
+    moduli: str = "fixed"                   # "fixed": K, G throughout (the continuum's: a consistent split);
+                                            # "unloading": the compliance of three unloading probes of the
                                             # cell's new state, every step; "hertz": K, G x (p/p0)^(1/3)
-                                            # at the probe's pressure; "fixed": K, G throughout
     unloading_probe: float = 1e-5           # size of those probes (log strain)
     elastic_pressure: float | None = None   # p0 [Pa, compression positive] of `elastic`; None: the pressure
                                             # at the start of the cell's first probe (its consolidated state)
-    acceptance: str = "bound"               # "bound": beta used when its half range over the modulus
-                                            # uncertainty <= beta_tolerance; "fraction": min_plastic_fraction
-    modulus_uncertainty: float = 0.25       # relative uncertainty of K and G (each, either way)
+    acceptance: str = "fraction"            # "fraction": beta used when d eps_s^p >= min_plastic_fraction d eps_s;
+                                            # "bound": when its half range over the modulus uncertainty
+                                            # <= beta_tolerance (recorded either way: cell_beta_half_range)
+    modulus_uncertainty: float = 0.1        # relative uncertainty of the elastic stiffness (bulk and shear,
+                                            # each, either way; docs/coupling.md: measured)
     beta_tolerance: float = 0.05            # largest accepted half range of beta
 
     def __post_init__(self):
@@ -157,11 +165,11 @@ def estimator_options(t) -> dict:
     :class:`CellLawConfig` keyword arguments: dilatancy, moduli, unloading_probe, elastic_pressure,
     acceptance, modulus_uncertainty, beta_tolerance, min_plastic_fraction."""
     return {"dilatancy": t.string("dilatancy", "plastic", choices=DILATANCY_ESTIMATES),
-            "moduli": t.string("moduli", "unloading", choices=SCALINGS),
+            "moduli": t.string("moduli", "fixed", choices=SCALINGS),
             "unloading_probe": t.number("unloading_probe", 1e-5, positive=True, hi=1e-3),
             "elastic_pressure": t.number("elastic_pressure", None, positive=True),
-            "acceptance": t.string("acceptance", "bound", choices=ACCEPTANCES),
-            "modulus_uncertainty": t.number("modulus_uncertainty", 0.25, lo=0.0, hi=10.0),
+            "acceptance": t.string("acceptance", "fraction", choices=ACCEPTANCES),
+            "modulus_uncertainty": t.number("modulus_uncertainty", 0.1, lo=0.0, hi=10.0),
             "beta_tolerance": t.number("beta_tolerance", 0.05, positive=True),
             "min_plastic_fraction": t.number("min_plastic_fraction", 0.1, lo=0.0, hi=1.0)}
 
@@ -186,10 +194,12 @@ class CellLog:
 
     def columns(self) -> dict:
         """Mean probe diagnostics of the step (history columns; nan when nothing was probed)."""
-        out = {}
-        for k in ("beta_total", "plastic_fraction", "stress_ratio"):
+        out = {}   # beta_half_range: half range of the plastic beta over modulus_uncertainty (inf: unbounded)
+        for k in ("beta_total", "plastic_fraction", "beta_half_range", "stress_ratio"):
             v = [p[k] for p in self.probes]
             out[f"cell_{k}"] = float(np.mean(v)) if v else float("nan")
+        acc = [float(p["measured"]) for p in self.probes]
+        out["cell_beta_accepted"] = float(np.mean(acc)) if acc else float("nan")
         out.update(dem_cells=float(self.n_cells), dem_cells_new=float(self.n_new),
                    dem_cells_advanced_only=float(self.n_advanced - self.n_probed),
                    dem_imbalance=float(self.imbalance), dem_makespan_s=float(self.makespan_s),

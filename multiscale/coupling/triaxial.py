@@ -20,10 +20,12 @@ TOML layout (SI units, compression magnitudes for ``confining`` and ``axial_stra
     modes = ["independent", "stress_dilatancy"]
     probe_scale = 1.0           # probe increment = probe_scale x the converged increment
     dilatancy = "plastic"       # or "total", or "paper" (total in independent, plastic in stress_dilatancy)
-    moduli = "hertz"            # elastic part with K, G x (p/p0)^(1/3) at the probe's pressure; or "fixed"
-    acceptance = "bound"        # beta used when its half range over modulus_uncertainty <= beta_tolerance;
-    modulus_uncertainty = 0.25  #   "fraction": when d eps_s^p >= min_plastic_fraction * d eps_s
-    beta_tolerance = 0.05       #   (multiscale.coupling.dilatancy_estimate)
+    moduli = "fixed"            # elastic part with the K, G below (the continuum's); "unloading": measured by
+                                #   3 unloading probes per step; "hertz": K, G x (p/p0)^(1/3)
+    acceptance = "fraction"     # beta used when d eps_s^p >= min_plastic_fraction * d eps_s; "bound": when its
+    min_plastic_fraction = 0.1  #   half range over modulus_uncertainty <= beta_tolerance
+    modulus_uncertainty = 0.1   #   (multiscale.coupling.dilatancy_estimate, law.py; docs/coupling.md)
+    beta_tolerance = 0.05
     workers = 2                 # the modes run concurrently
 
 The continuum's elastic constants come from an elastic probe of the prepared cell (an all-strain-controlled
