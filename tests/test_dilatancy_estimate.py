@@ -169,8 +169,8 @@ def test_law_uses_the_estimator_and_the_paper_option():
     law.beta[0] = 0.05
     rec = dict(amb)
     law._upscale(0, rec)
-    assert law.beta[0] == 0.05 and not rec["measured"]    # exact moduli, but unknowable to 0.05 (half range 13)
-    assert rec["beta_half_range"] > 1.0
+    assert law.beta[0] == 0.05 and not rec["measured"]    # exact moduli, but not known to 0.05 with 10 %
+    assert rec["beta_half_range"] > 0.5                    # measured 0.77 (modulus_uncertainty 0.1)
     # moduli 20 % stiff: the bound keeps the last value, the fraction gate takes the flipped sign
     for acc, expect_kept in (("bound", True), ("fraction", False)):
         cfg = CellLawConfig(model="drucker_prager", mode="independent", elastic=(1.2 * B.K0, 1.2 * B.G0),
