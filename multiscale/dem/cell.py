@@ -443,11 +443,12 @@ class DEMCell:
         n_move = max(int(math.ceil(emax / rate / dt)), 1) if emax > 0 else 0
         rates = [0.0 if sc[i] or n_move == 0 else deps[i] / (n_move * dt) for i in range(3)]
         vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
-        plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, rate=rates, vel_max=vmax, kp=p.kp)
+        kp = M.servo_gain(p.kp, p.inertial_target)    # the gain follows the rate (measures.servo_gain)
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, rate=rates, vel_max=vmax, kp=kp)
         every = max(min(p.thermo_every, n_move // 10 if n_move >= 10 else 1), 1)
         chunk = max(min(p.chunk, int(math.floor(p.relax_fraction * max(n_move, 200)))), 100)
         return {"deps": deps, "sc": sc, "L0": L0, "ws": ws, "servo": servo, "rate": rate, "n_move": n_move,
-                "rates": rates, "vmax": vmax, "plan": plan, "every": every, "chunk": chunk}
+                "rates": rates, "vmax": vmax, "kp": kp, "plan": plan, "every": every, "chunk": chunk}
 
     def _increment_blocks(self, s: dict, tag: str = "R", skip_if_converged: bool = False) -> list[str]:
         """Deck blocks of an increment planned by :meth:`_increment_setup`: motion, then relaxation
@@ -471,12 +472,13 @@ class DEMCell:
                 rec.setdefault("servo_error", [0.0, 0.0, 0.0])[i] = err
                 ax, ser = "xyz"[i], rec["series"]
                 ch = M.servo_chatter(-ser[f"wall_{ax}{ax}"] / s["servo"][i] - 1.0, th[f"{ax}hi"] - th[f"{ax}lo"],
-                                     ser["time"], s["vmax"], p.kp)
+                                     ser["time"], s["vmax"], s["kp"])
                 rec.setdefault("servo_chatter", [0.0, 0.0, 0.0])[i] = ch["index"]
                 if ch["chatter"]:
                     raise DEMError(f"servo on axis {ax} chatters: chatter index {ch['index']:.3g} > "
                                    f"{M.SERVO_CHATTER_LIMIT:g} (relative stress error {ch['amplitude']:.2%} RMS, "
-                                   f"wall drift {ch['drift']:.2f} vel_max); lower kp (now {p.kp:g}) or vel_max "
+                                   f"wall drift {ch['drift']:.2f} vel_max); lower kp (now {p.kp:g}, run with {s['kp']:.4g} "
+                                   f"at I = {p.inertial_target:g}) or vel_max "
                                    f"(now {s['vmax']:.3g} m/s)\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}")
                 if err > max(5 * p.stress_tol, 0.02):
                     raise DEMError(f"servo on axis {'xyz'[i]} did not converge: wall stress "
@@ -577,7 +579,7 @@ class DEMCell:
         params_block, probe_block = deck.fused_probe(
             deps=np.asarray(deps_probe, float).reshape(3), stress_controlled=sc, rate=rate or None,
             inertial_target=p.inertial_target, d_mean=p.d_mean, density=p.density, dt=self.meta["dt"],
-            skin=self.meta["skin"], kp=p.kp, thermo_every=p.thermo_every, chunk=p.chunk,
+            skin=self.meta["skin"], kp=M.servo_gain(p.kp, p.inertial_target), thermo_every=p.thermo_every, chunk=p.chunk,
             relax_fraction=p.relax_fraction,
             relax_chunks=p.relax_chunks, stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol, tag="P",
             skip_if_converged=p.probe_skip_relax, periodic=self.periodic)
@@ -643,7 +645,8 @@ class DEMCell:
         every = max(n // n_records, 1)
         L0 = hi - lo
         vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
-        plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, -rate], vel_max=vmax, kp=p.kp)
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, -rate], vel_max=vmax,
+                             kp=M.servo_gain(p.kp, p.inertial_target))
         start, stop = self.boundary.moves(plan)
         dump = [deck.write_grains_cmd("grains.txt")] if self.meta.get("grains") else []
         res, rundir = self._run("triaxial", plan, deck.read_restart_cmd(str(self.restart_path.resolve())),

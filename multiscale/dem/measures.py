@@ -160,6 +160,33 @@ def solid_fraction(radii, L) -> float:
     return float((4.0 / 3.0) * np.pi * np.sum(np.asarray(radii) ** 3) / np.prod(L))
 
 
+#: Inertial number at which the stress servo's gain ``DEMParams.kp`` is tuned (the default
+#: ``inertial_target``); see :func:`servo_gain`.
+SERVO_I_REF = 2.5e-4
+
+
+def servo_gain(kp: float, inertial_number: float) -> float:
+    """The gain the stress servo runs with for motions at ``inertial_number`` (dimensionless): ``kp``
+    itself up to :data:`SERVO_I_REF`, ``kp * SERVO_I_REF / I`` above it.
+
+    Why: the servo (:func:`multiscale.dem.deck.servo_controllers`) moves its wall at ``v = vel_max
+    clamp(kp e, -1, 1)`` with ``e`` the relative force error, and ``vel_max = 10 rate L`` grows with the
+    strain rate, i.e. with I. In the linear range the wall moves ``kp vel_max dt e`` per step, which changes
+    the error by ``G e`` with the per-step loop gain ``G = k_wall kp vel_max dt / F`` (``k_wall`` the
+    packing's stiffness against the wall, ``F`` the target force); the discrete loop locks into the
+    period-2 limit cycle of :func:`servo_chatter` once ``G`` passes a threshold of order 1. At a fixed
+    ``kp``, ``G`` is proportional to I: the gain tuned at 2.5e-4 chattered at 5e-4 on the 1000-grain cell of
+    ``benchmarks/study_speed_accuracy.py`` (docs/performance.md). Scaling ``kp`` by ``SERVO_I_REF / I``
+    keeps ``kp vel_max``, hence ``G``, at its tuned value, while ``vel_max`` keeps its margin of 10x the
+    rate over the lateral velocity a probe needs (the command stays unsaturated). The price is the
+    proportional controller's lag while the cell moves: the error that commands a lateral velocity
+    ``v ~ rate L`` is ``v / (kp vel_max)``, which grows like I (measured: docs/performance.md, section 1).
+    Below the reference the gain is left as tuned (no change of any shipped deck)."""
+    if inertial_number <= SERVO_I_REF:
+        return kp
+    return kp * SERVO_I_REF / inertial_number
+
+
 #: :func:`servo_chatter` index above which a stress-controlled axis is taken to chatter (with drift < 0.5).
 #: A plate in the limit cycle moves at +-vel_max, which needs a saturated command, so a chattering axis has
 #: an index >= 1; a plate following a probe needs at most the lateral rate of a dilating cell, ~1.25 x the
