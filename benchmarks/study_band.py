@@ -131,6 +131,21 @@ VARIANTS = {
                         {"dem.inside": "gauss", "loading.axial_strain": DEMO_AXIAL_STRAIN * (1 + PERTURBATION)}),
     # the demo's mapping rerun the same way: how far one cell-per-element realisation moves
     "element_perturbed": ("mapping repeatability", {"loading.axial_strain": DEMO_AXIAL_STRAIN * (1 + PERTURBATION)}),
+    # the cost knob DEM users turn first: the inertial number of the cells' motions (CELL_PARAMS below; the
+    # reference stays at 2.5e-4), and the engine that runs the decks, on the shipped element mapping
+    "element_I5e-4": ("inertial number", {}),
+    "element_I1e-3": ("inertial number", {}),
+    "element_process": ("engine", {"dem.engine": "process"}),
+    "element_I1e-3_process": ("engine", {"dem.engine": "process"}),
+}
+#: run-time parameters of the variant's cells, set with ``update_params`` on a clone of the shared consolidated
+#: base cell (as ``study_speed_accuracy`` does on its clones): the same packing and consolidated state as the
+#: reference, only the load steps' motions change (a [dem.cell] key would be ignored by a clone of a prepared
+#: cell, which keeps the parameters it was prepared with)
+CELL_PARAMS = {
+    "element_I5e-4": {"inertial_target": 5e-4},
+    "element_I1e-3": {"inertial_target": 1e-3},
+    "element_I1e-3_process": {"inertial_target": 1e-3},
 }
 #: variants that are not run by default (their cost is that of several others together)
 OPTIONAL = ("gauss_steps_140",)
@@ -208,6 +223,19 @@ def run_variant(name: str, out: Path, log) -> dict | None:
                 and (base / "cell.json").exists():
             prepared = base
             break
+    if name in CELL_PARAMS:
+        if prepared is None:
+            log(f"[study_band] {name}: no finished run with its cell parameters to clone the base cell from "
+                "(the reference runs first; rerun after it has finished)")
+            return None
+        from multiscale.dem.cell import DEMCell
+        mine = d / "prepared"
+        if not (mine / "cell.json").exists():
+            if mine.exists():      # an interrupted clone
+                import shutil
+                shutil.rmtree(mine)
+            DEMCell.load(prepared).clone(mine).update_params(**CELL_PARAMS[name])
+        prepared = mine
     overrides = {k: (element_dns(out, log)["_meta"]["critical_friction"] if v == ETA_CV else v)
                  for k, v in VARIANTS[name][1].items()}
     sc = variant_scenario(name, prepared, overrides)
@@ -227,7 +255,7 @@ def run_variant(name: str, out: Path, log) -> dict | None:
         log(f"[study_band] {name} FAILED (rc {r.returncode}); see {d / 'log.txt'}:\n{r.stderr[-1500:]}")
         return None
     rec = {"name": name, "family": VARIANTS[name][0], "n_particles": n, "wall_s": wall, "cpu_s": cpu,
-           "overrides": overrides, "prepared_from": str(prepared) if prepared else None,
+           "overrides": overrides, "cell_params": CELL_PARAMS.get(name, {}), "prepared_from": str(prepared) if prepared else None,
            **run_costs(run_dir)}
     res.write_text(json.dumps(rec, indent=1))
     # the phenomenological baseline comes with every run: the [tables] curve of the same mesh
