@@ -215,12 +215,13 @@ def run_variant(name: str, out: Path, log) -> dict | None:
     if res.exists():
         return json.loads(res.read_text())
     n = n_particles(name)
-    # the prepared cell of these cell parameters: the first finished run with them prepared it
+    # the prepared cell of these cell parameters: the first run with them that prepared and consolidated it
+    # (finished, or past its consolidation: consolidation.csv is written once the base cell is final)
     prepared = None
     for other in VARIANTS:
         base = out / "runs" / other / "run" / "cells" / "base"
-        if other != name and (out / "runs" / other / "result.json").exists() and cell_key(other) == cell_key(name) \
-                and (base / "cell.json").exists():
+        done = (out / "runs" / other / "result.json").exists() or (out / "runs" / other / "run" / "consolidation.csv").exists()
+        if other != name and done and cell_key(other) == cell_key(name) and (base / "cell.json").exists():
             prepared = base
             break
     if name in CELL_PARAMS:

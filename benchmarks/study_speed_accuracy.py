@@ -75,6 +75,7 @@ VARIANTS = {
     "inertial_5e-4": ("inertial number", {"inertial": 5e-4}),
     "inertial_1e-3": ("inertial number", {"inertial": 1e-3}),
     "engine_process": ("engine", {"engine": "process"}),
+    "inertial_5e-4_process": ("engine", {"inertial": 5e-4, "engine": "process"}),
     "inertial_1e-3_process": ("engine", {"inertial": 1e-3, "engine": "process"}),
     "default_200kPa": ("out of sample", {"confining": 2e5}),
     "dp_hardening_200kPa": ("out of sample", {"model": "dp_hardening", "confining": 2e5}),
