@@ -12,6 +12,11 @@ reference, 140 steps per Gauss point, is the variant ``gauss_steps_140``):
 * load-step size (35, 140 steps), probe strain increment (``probe_scale`` 0.5, 2), cell size (200 grains,
   its own packing prepared with the same seed), cell boundary (the periodic cell of ``docs/dem.md``, its own
   packing), all with the element mapping;
+* the inertial number of the cells' motions (``element_I5e-4``, ``element_I1e-3``: the strain rate, the cost
+  knob DEM users turn first; set with ``update_params(inertial_target=...)`` on a clone of the shared
+  consolidated base cell, so packing and consolidated state are the reference's) and the engine that runs
+  the decks (``element_process``, ``element_I1e-3_process``: one ``liggghts`` process per deck), all with the
+  element mapping;
 * coupling mode: ``stress_dilatancy`` (the demo, element mapping, with ``dem.mode = "stress_dilatancy"``:
   friction ``eta = eta_cv + beta`` from each probe's plastic dilatancy, eq. 2.9) with ``[material]
   critical_friction`` = the DP eta_cv of the element DNS below: the mean of q/p - beta (plastic) over its
@@ -71,6 +76,7 @@ reference's; the whole run's CPU (FE, Python, preparation and the [tables] refer
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only element,adaptive_0.1
     .venv/bin/python benchmarks/study_band.py --out results/study_band_seed2 --seed 2 --only adaptive_0.1
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only dp_hardening,stress_dilatancy
+    .venv/bin/python benchmarks/study_band.py --out results/study_band --only element,element_I5e-4,element_I1e-3,element_process
 
 Writes ``study_band.csv``, ``study_band.png`` (error against DEM cost, Pareto front marked, the issue's
 target box; the fitted baseline a square), ``study_band.md`` (the table for docs/performance.md) and
