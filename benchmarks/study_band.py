@@ -368,16 +368,18 @@ def errors(ref: dict, other: dict) -> dict:
 
 
 # -- outputs ------------------------------------------------------------------------------------------
-def report(out: Path, recs: list[dict]):
+def report(out: Path, recs: list[dict], against: str = REFERENCE):
+    """The chart and tables of ``recs``, compared with ``against`` (the reference, or another finished
+    variant: then the files are ``study_band_vs_<against>.*`` and the title says so)."""
     from multiscale.output import pyplot, write_csv
     keys = ["name", "family", "n_particles", "steps", "cells_end", "band_cells_end", "dem_probes", "wall_s",
             "cpu_s", "dem_cpu_s", "prepare_cpu_s", "cost", "error", "error_axial", "error_to_peak", "error_axial_to_peak",
             "slip_compared", "peak_stress_ratio", "peak_axial_strain"]
     cols = {k: [r.get(k, float("nan")) for r in recs] for k in keys}
     cols = {k: (np.array(v, float) if all(isinstance(x, (int, float)) for x in v) else v) for k, v in cols.items()}
-    write_csv(out / "study_band.csv", cols,
-              ["speed against accuracy of the DEM shear band (demos/shear_band_dem.toml); SI; reference: one cell "
-               "per band Gauss point", f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores; "
+    write_csv(out / f"{stem}.csv", cols,
+              ["speed against accuracy of the DEM shear band (demos/shear_band_dem.toml); SI; reference: "
+               + ("one cell per band Gauss point" if against == REFERENCE else f"the variant {against}"), f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores; "
                "times indicative", "error = max |SR - SR_ref| / max SR_ref along the band slip; error_axial the same "
                "along the axial strain (both over both runs' records, the shorter curve's last value held); "
                "slip_compared = the variant's slip at the common end over the reference's; cost = DEM CPU / the "
@@ -386,7 +388,8 @@ def report(out: Path, recs: list[dict]):
     fig, ax = plt.subplots(figsize=(10, 5.5))
     fams = sorted({r["family"] for r in recs})
     cmap = plt.get_cmap("tab10")
-    pts = [r for r in recs if np.isfinite(r["error"]) and r["name"] not in (REFERENCE, "tables", "gauss_perturbed")]
+    pts = [r for r in recs if np.isfinite(r["error"]) and r["name"] not in (against, "tables", "gauss_perturbed")]
+    stem = "study_band" if against == REFERENCE else f"study_band_vs_{against}"
     placed = []
     for r in pts:
         c = cmap(fams.index(r["family"]) % 10)
@@ -420,12 +423,13 @@ def report(out: Path, recs: list[dict]):
     ax.set_ylabel("max |SR - SR_ref| / max SR_ref along the band slip [%]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ref = next(r for r in recs if r["name"] == REFERENCE)
-    ax.set_title(f"Shear band from DEM cells (reference: 16 Gauss-point cells, DEM CPU {ref['dem_cpu_s']:.0f} s);\n"
+    ref = next(r for r in recs if r["name"] == against)
+    what = "16 Gauss-point cells" if against == REFERENCE else f"the variant {against}"
+    ax.set_title(f"Shear band from DEM cells (reference: {what}, DEM CPU {ref['dem_cpu_s']:.0f} s);\n"
                  f"{platform.machine()} {os.cpu_count()} cores, Debian; absolute times indicative; (n) = band cells",
                  fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "study_band.png", dpi=120)
+    fig.savefig(out / f"{stem}.png", dpi=120)
     plt.close(fig)
     names = [pts[i]["name"] for i in front]
     lines = ["| variant | family | band cells (end) | steps | ends at | DEM CPU s | cost | error (slip) | slip reached "
@@ -467,7 +471,7 @@ def report(out: Path, recs: list[dict]):
     lines.append(f"Pareto front (error along the slip against DEM cost): {' -> '.join(names)}.")
     met = [r["name"] for r in pts if r["cost"] <= 0.25 and r["error"] <= 0.02]
     lines.append(f"Within the issue's target (cost <= 1/4, error <= 2 %): {', '.join(met) if met else 'none'}.")
-    (out / "study_band.md").write_text("\n".join(lines) + "\n")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return names
 
@@ -476,8 +480,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "study_band")
     ap.add_argument("--only", default="", help="comma-separated variant names (default: all but "
-                                               f"{', '.join(OPTIONAL)}); the reference always runs first")
+                                               f"{', '.join(OPTIONAL)}); the reference (or --against) runs first")
     ap.add_argument("--seed", type=int, default=None, help="packing seed of every variant (default: the demo's)")
+    ap.add_argument("--against", default=REFERENCE,
+                    help="compare with this finished variant instead of the reference, without running the reference "
+                         "(e.g. element while the reference runs); writes study_band_vs_NAME.{csv,png,md}")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.seed is not None:
@@ -486,18 +493,21 @@ def main(argv=None):
     for n in names:
         if n not in VARIANTS:
             ap.error(f"unknown variant {n!r}; known: {', '.join(VARIANTS)}")
-    names = [REFERENCE] + [n for n in names if n != REFERENCE]
+    ref_name = a.against
+    if ref_name not in VARIANTS or ref_name in IN_PROCESS:
+        ap.error(f"--against: unknown or unsuitable variant {ref_name!r}")
+    names = [ref_name] + [n for n in names if n != ref_name]
     log = lambda s: print(s, flush=True)      # noqa: E731
     for n in names:
         rec = run_dp_hardening(a.out, log) if n in IN_PROCESS else run_variant(n, a.out, log)
         if rec:
             log(f"[study_band] {n}: DEM CPU {rec['dem_cpu_s']:.0f} s, wall {rec['wall_s']:.0f} s, "
                 f"band cells {rec['band_cells_end']}")
-    if not (a.out / "runs" / REFERENCE / "result.json").exists():
-        log("[study_band] the reference did not run; nothing to compare")
+    if not (a.out / "runs" / ref_name / "result.json").exists():
+        log(f"[study_band] {ref_name} did not run; nothing to compare")
         return 1
-    ref = history(a.out, REFERENCE)
-    ref_cpu = run_costs(a.out / "runs" / REFERENCE / "run")["dem_cpu_s"]
+    ref = history(a.out, ref_name)
+    ref_cpu = run_costs(a.out / "runs" / ref_name / "run")["dem_cpu_s"]
     recs = []
     for n in list(VARIANTS) + ["tables"]:
         if n == "tables":
@@ -514,7 +524,7 @@ def main(argv=None):
             rec["cost"] = rec["dem_cpu_s"] / ref_cpu
         rec.update(errors(ref, history(a.out, n)))
         recs.append(rec)
-    report(a.out, recs)
+    report(a.out, recs, ref_name)
     return 0
 
 
