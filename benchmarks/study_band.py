@@ -371,6 +371,7 @@ def errors(ref: dict, other: dict) -> dict:
 def report(out: Path, recs: list[dict], against: str = REFERENCE):
     """The chart and tables of ``recs``, compared with ``against`` (the reference, or another finished
     variant: then the files are ``study_band_vs_<against>.*`` and the title says so)."""
+    stem = "study_band" if against == REFERENCE else f"study_band_vs_{against}"
     from multiscale.output import pyplot, write_csv
     keys = ["name", "family", "n_particles", "steps", "cells_end", "band_cells_end", "dem_probes", "wall_s",
             "cpu_s", "dem_cpu_s", "prepare_cpu_s", "cost", "error", "error_axial", "error_to_peak", "error_axial_to_peak",
@@ -389,7 +390,6 @@ def report(out: Path, recs: list[dict], against: str = REFERENCE):
     fams = sorted({r["family"] for r in recs})
     cmap = plt.get_cmap("tab10")
     pts = [r for r in recs if np.isfinite(r["error"]) and r["name"] not in (against, "tables", "gauss_perturbed")]
-    stem = "study_band" if against == REFERENCE else f"study_band_vs_{against}"
     placed = []
     for r in pts:
         c = cmap(fams.index(r["family"]) % 10)
