@@ -198,8 +198,8 @@ def variant_scenario(name: str, prepared: Path | None, overrides: dict | None = 
         for tt in tables:
             t = t.setdefault(tt, {})
         t[key] = v
-    if prepared is not None:
-        sc["dem"]["prepared"] = str(prepared)
+    if prepared is not None:     # absolute: the scenario file resolves a relative path from its own folder
+        sc["dem"]["prepared"] = str(Path(prepared).resolve())
     sc["title"] = f"{sc['title']} (study_band variant {name})"
     return sc
 
