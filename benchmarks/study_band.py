@@ -72,7 +72,7 @@ Cost: the CPU time of every LIGGGHTS process of the run's load steps (``runs.*.d
 summary.json; the cell's preparation and consolidation, paid once per packing, apart) relative to the
 reference's; the whole run's CPU (FE, Python, preparation and the [tables] reference included) is also written.
 
-    .venv/bin/python benchmarks/study_band.py --out results/study_band               # ~80 min CPU, ~60-80 min wall on 2 cores
+    .venv/bin/python benchmarks/study_band.py --out results/study_band               # ~100 min CPU (the inertial and engine variants: ~17 of it), ~80-100 min wall on 2 cores
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only element,adaptive_0.1
     .venv/bin/python benchmarks/study_band.py --out results/study_band_seed2 --seed 2 --only adaptive_0.1
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only dp_hardening,stress_dilatancy
