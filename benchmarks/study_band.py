@@ -12,6 +12,11 @@ reference, 140 steps per Gauss point, is the variant ``gauss_steps_140``):
 * load-step size (35, 140 steps), probe strain increment (``probe_scale`` 0.5, 2), cell size (200 grains,
   its own packing prepared with the same seed), cell boundary (the periodic cell of ``docs/dem.md``, its own
   packing), all with the element mapping;
+* the inertial number of the cells' motions (``element_I5e-4``, ``element_I1e-3``: the strain rate, the cost
+  knob DEM users turn first; set with ``update_params(inertial_target=...)`` on a clone of the shared
+  consolidated base cell, so packing and consolidated state are the reference's) and the engine that runs
+  the decks (``element_process``, ``element_I1e-3_process``: one ``liggghts`` process per deck), all with the
+  element mapping;
 * coupling mode: ``stress_dilatancy`` (the demo, element mapping, with ``dem.mode = "stress_dilatancy"``:
   friction ``eta = eta_cv + beta`` from each probe's plastic dilatancy, eq. 2.9) with ``[material]
   critical_friction`` = the DP eta_cv of the element DNS below: the mean of q/p - beta (plastic) over its
@@ -67,10 +72,11 @@ Cost: the CPU time of every LIGGGHTS process of the run's load steps (``runs.*.d
 summary.json; the cell's preparation and consolidation, paid once per packing, apart) relative to the
 reference's; the whole run's CPU (FE, Python, preparation and the [tables] reference included) is also written.
 
-    .venv/bin/python benchmarks/study_band.py --out results/study_band               # ~80 min CPU, ~60-80 min wall on 2 cores
+    .venv/bin/python benchmarks/study_band.py --out results/study_band               # ~100 min CPU (the inertial and engine variants: ~17 of it), ~80-100 min wall on 2 cores
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only element,adaptive_0.1
     .venv/bin/python benchmarks/study_band.py --out results/study_band_seed2 --seed 2 --only adaptive_0.1
     .venv/bin/python benchmarks/study_band.py --out results/study_band --only dp_hardening,stress_dilatancy
+    .venv/bin/python benchmarks/study_band.py --out results/study_band --only element,element_I5e-4,element_I1e-3,element_process
 
 Writes ``study_band.csv``, ``study_band.png`` (error against DEM cost, Pareto front marked, the issue's
 target box; the fitted baseline a square), ``study_band.md`` (the table for docs/performance.md) and
@@ -131,6 +137,21 @@ VARIANTS = {
                         {"dem.inside": "gauss", "loading.axial_strain": DEMO_AXIAL_STRAIN * (1 + PERTURBATION)}),
     # the demo's mapping rerun the same way: how far one cell-per-element realisation moves
     "element_perturbed": ("mapping repeatability", {"loading.axial_strain": DEMO_AXIAL_STRAIN * (1 + PERTURBATION)}),
+    # the cost knob DEM users turn first: the inertial number of the cells' motions (CELL_PARAMS below; the
+    # reference stays at 2.5e-4), and the engine that runs the decks, on the shipped element mapping
+    "element_I5e-4": ("inertial number", {}),
+    "element_I1e-3": ("inertial number", {}),
+    "element_process": ("engine", {"dem.engine": "process"}),
+    "element_I1e-3_process": ("engine", {"dem.engine": "process"}),
+}
+#: run-time parameters of the variant's cells, set with ``update_params`` on a clone of the shared consolidated
+#: base cell (as ``study_speed_accuracy`` does on its clones): the same packing and consolidated state as the
+#: reference, only the load steps' motions change (a [dem.cell] key would be ignored by a clone of a prepared
+#: cell, which keeps the parameters it was prepared with)
+CELL_PARAMS = {
+    "element_I5e-4": {"inertial_target": 5e-4},
+    "element_I1e-3": {"inertial_target": 1e-3},
+    "element_I1e-3_process": {"inertial_target": 1e-3},
 }
 #: variants that are not run by default (their cost is that of several others together)
 OPTIONAL = ("gauss_steps_140",)
@@ -177,8 +198,8 @@ def variant_scenario(name: str, prepared: Path | None, overrides: dict | None = 
         for tt in tables:
             t = t.setdefault(tt, {})
         t[key] = v
-    if prepared is not None:
-        sc["dem"]["prepared"] = str(prepared)
+    if prepared is not None:     # absolute: the scenario file resolves a relative path from its own folder
+        sc["dem"]["prepared"] = str(Path(prepared).resolve())
     sc["title"] = f"{sc['title']} (study_band variant {name})"
     return sc
 
@@ -200,14 +221,28 @@ def run_variant(name: str, out: Path, log) -> dict | None:
     if res.exists():
         return json.loads(res.read_text())
     n = n_particles(name)
-    # the prepared cell of these cell parameters: the first finished run with them prepared it
+    # the prepared cell of these cell parameters: the first run with them that prepared and consolidated it
+    # (finished, or past its consolidation: consolidation.csv is written once the base cell is final)
     prepared = None
     for other in VARIANTS:
         base = out / "runs" / other / "run" / "cells" / "base"
-        if other != name and (out / "runs" / other / "result.json").exists() and cell_key(other) == cell_key(name) \
-                and (base / "cell.json").exists():
+        done = (out / "runs" / other / "result.json").exists() or (out / "runs" / other / "run" / "consolidation.csv").exists()
+        if other != name and done and cell_key(other) == cell_key(name) and (base / "cell.json").exists():
             prepared = base
             break
+    if name in CELL_PARAMS:
+        if prepared is None:
+            log(f"[study_band] {name}: no finished run with its cell parameters to clone the base cell from "
+                "(the reference runs first; rerun after it has finished)")
+            return None
+        from multiscale.dem.cell import DEMCell
+        mine = d / "prepared"
+        if not (mine / "cell.json").exists():
+            if mine.exists():      # an interrupted clone
+                import shutil
+                shutil.rmtree(mine)
+            DEMCell.load(prepared).clone(mine).update_params(**CELL_PARAMS[name])
+        prepared = mine
     overrides = {k: (element_dns(out, log)["_meta"]["critical_friction"] if v == ETA_CV else v)
                  for k, v in VARIANTS[name][1].items()}
     sc = variant_scenario(name, prepared, overrides)
@@ -227,7 +262,7 @@ def run_variant(name: str, out: Path, log) -> dict | None:
         log(f"[study_band] {name} FAILED (rc {r.returncode}); see {d / 'log.txt'}:\n{r.stderr[-1500:]}")
         return None
     rec = {"name": name, "family": VARIANTS[name][0], "n_particles": n, "wall_s": wall, "cpu_s": cpu,
-           "overrides": overrides, "prepared_from": str(prepared) if prepared else None,
+           "overrides": overrides, "cell_params": CELL_PARAMS.get(name, {}), "prepared_from": str(prepared) if prepared else None,
            **run_costs(run_dir)}
     res.write_text(json.dumps(rec, indent=1))
     # the phenomenological baseline comes with every run: the [tables] curve of the same mesh
@@ -333,16 +368,19 @@ def errors(ref: dict, other: dict) -> dict:
 
 
 # -- outputs ------------------------------------------------------------------------------------------
-def report(out: Path, recs: list[dict]):
+def report(out: Path, recs: list[dict], against: str = REFERENCE):
+    """The chart and tables of ``recs``, compared with ``against`` (the reference, or another finished
+    variant: then the files are ``study_band_vs_<against>.*`` and the title says so)."""
+    stem = "study_band" if against == REFERENCE else f"study_band_vs_{against}"
     from multiscale.output import pyplot, write_csv
     keys = ["name", "family", "n_particles", "steps", "cells_end", "band_cells_end", "dem_probes", "wall_s",
             "cpu_s", "dem_cpu_s", "prepare_cpu_s", "cost", "error", "error_axial", "error_to_peak", "error_axial_to_peak",
             "slip_compared", "peak_stress_ratio", "peak_axial_strain"]
     cols = {k: [r.get(k, float("nan")) for r in recs] for k in keys}
     cols = {k: (np.array(v, float) if all(isinstance(x, (int, float)) for x in v) else v) for k, v in cols.items()}
-    write_csv(out / "study_band.csv", cols,
-              ["speed against accuracy of the DEM shear band (demos/shear_band_dem.toml); SI; reference: one cell "
-               "per band Gauss point", f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores; "
+    write_csv(out / f"{stem}.csv", cols,
+              ["speed against accuracy of the DEM shear band (demos/shear_band_dem.toml); SI; reference: "
+               + ("one cell per band Gauss point" if against == REFERENCE else f"the variant {against}"), f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores; "
                "times indicative", "error = max |SR - SR_ref| / max SR_ref along the band slip; error_axial the same "
                "along the axial strain (both over both runs' records, the shorter curve's last value held); "
                "slip_compared = the variant's slip at the common end over the reference's; cost = DEM CPU / the "
@@ -351,7 +389,7 @@ def report(out: Path, recs: list[dict]):
     fig, ax = plt.subplots(figsize=(10, 5.5))
     fams = sorted({r["family"] for r in recs})
     cmap = plt.get_cmap("tab10")
-    pts = [r for r in recs if np.isfinite(r["error"]) and r["name"] not in (REFERENCE, "tables", "gauss_perturbed")]
+    pts = [r for r in recs if np.isfinite(r["error"]) and r["name"] not in (against, "tables", "gauss_perturbed")]
     placed = []
     for r in pts:
         c = cmap(fams.index(r["family"]) % 10)
@@ -385,12 +423,13 @@ def report(out: Path, recs: list[dict]):
     ax.set_ylabel("max |SR - SR_ref| / max SR_ref along the band slip [%]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ref = next(r for r in recs if r["name"] == REFERENCE)
-    ax.set_title(f"Shear band from DEM cells (reference: 16 Gauss-point cells, DEM CPU {ref['dem_cpu_s']:.0f} s);\n"
+    ref = next(r for r in recs if r["name"] == against)
+    what = "16 Gauss-point cells" if against == REFERENCE else f"the variant {against}"
+    ax.set_title(f"Shear band from DEM cells (reference: {what}, DEM CPU {ref['dem_cpu_s']:.0f} s);\n"
                  f"{platform.machine()} {os.cpu_count()} cores, Debian; absolute times indicative; (n) = band cells",
                  fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "study_band.png", dpi=120)
+    fig.savefig(out / f"{stem}.png", dpi=120)
     plt.close(fig)
     names = [pts[i]["name"] for i in front]
     lines = ["| variant | family | band cells (end) | steps | ends at | DEM CPU s | cost | error (slip) | slip reached "
@@ -432,7 +471,7 @@ def report(out: Path, recs: list[dict]):
     lines.append(f"Pareto front (error along the slip against DEM cost): {' -> '.join(names)}.")
     met = [r["name"] for r in pts if r["cost"] <= 0.25 and r["error"] <= 0.02]
     lines.append(f"Within the issue's target (cost <= 1/4, error <= 2 %): {', '.join(met) if met else 'none'}.")
-    (out / "study_band.md").write_text("\n".join(lines) + "\n")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return names
 
@@ -441,8 +480,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "study_band")
     ap.add_argument("--only", default="", help="comma-separated variant names (default: all but "
-                                               f"{', '.join(OPTIONAL)}); the reference always runs first")
+                                               f"{', '.join(OPTIONAL)}); the reference (or --against) runs first")
     ap.add_argument("--seed", type=int, default=None, help="packing seed of every variant (default: the demo's)")
+    ap.add_argument("--against", default=REFERENCE,
+                    help="compare with this finished variant instead of the reference, without running the reference "
+                         "(e.g. element while the reference runs); writes study_band_vs_NAME.{csv,png,md}")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.seed is not None:
@@ -451,18 +493,21 @@ def main(argv=None):
     for n in names:
         if n not in VARIANTS:
             ap.error(f"unknown variant {n!r}; known: {', '.join(VARIANTS)}")
-    names = [REFERENCE] + [n for n in names if n != REFERENCE]
+    ref_name = a.against
+    if ref_name not in VARIANTS or ref_name in IN_PROCESS:
+        ap.error(f"--against: unknown or unsuitable variant {ref_name!r}")
+    names = [ref_name] + [n for n in names if n != ref_name]
     log = lambda s: print(s, flush=True)      # noqa: E731
     for n in names:
         rec = run_dp_hardening(a.out, log) if n in IN_PROCESS else run_variant(n, a.out, log)
         if rec:
             log(f"[study_band] {n}: DEM CPU {rec['dem_cpu_s']:.0f} s, wall {rec['wall_s']:.0f} s, "
                 f"band cells {rec['band_cells_end']}")
-    if not (a.out / "runs" / REFERENCE / "result.json").exists():
-        log("[study_band] the reference did not run; nothing to compare")
+    if not (a.out / "runs" / ref_name / "result.json").exists():
+        log(f"[study_band] {ref_name} did not run; nothing to compare")
         return 1
-    ref = history(a.out, REFERENCE)
-    ref_cpu = run_costs(a.out / "runs" / REFERENCE / "run")["dem_cpu_s"]
+    ref = history(a.out, ref_name)
+    ref_cpu = run_costs(a.out / "runs" / ref_name / "run")["dem_cpu_s"]
     recs = []
     for n in list(VARIANTS) + ["tables"]:
         if n == "tables":
@@ -479,7 +524,7 @@ def main(argv=None):
             rec["cost"] = rec["dem_cpu_s"] / ref_cpu
         rec.update(errors(ref, history(a.out, n)))
         recs.append(rec)
-    report(a.out, recs)
+    report(a.out, recs, ref_name)
     return 0
 
 
