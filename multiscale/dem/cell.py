@@ -475,10 +475,10 @@ class DEMCell:
                                      ser["time"], s["vmax"], s["kp"])
                 rec.setdefault("servo_chatter", [0.0, 0.0, 0.0])[i] = ch["index"]
                 if ch["chatter"]:
+                    scaled = "" if s["kp"] == p.kp else f"; run with {s['kp']:.4g} at I = {p.inertial_target:g}"
                     raise ServoError(f"servo on axis {ax} chatters: chatter index {ch['index']:.3g} > "
                                      f"{M.SERVO_CHATTER_LIMIT:g} (relative stress error {ch['amplitude']:.2%} RMS, "
-                                     f"wall drift {ch['drift']:.2f} vel_max); lower kp (now {p.kp:g}, run with "
-                                     f"{s['kp']:.4g} at I = {p.inertial_target:g}) or vel_max "
+                                     f"wall drift {ch['drift']:.2f} vel_max); lower kp (now {p.kp:g}{scaled}) or vel_max "
                                      f"(now {s['vmax']:.3g} m/s)\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}",
                                      kind="chatter", axis=ax, chatter_index=float(ch["index"]),
                                      chatter_limit=float(M.SERVO_CHATTER_LIMIT), amplitude=float(ch["amplitude"]),
