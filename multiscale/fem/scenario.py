@@ -12,7 +12,8 @@
     [body_force]      value = [bx, by(, bz)] [N/m^3]
     [stepping]        steps, min_step, max_iterations, rtol, cutback, grow
     [solver]          linear = "direct" | "cg" | "gmres"
-    [output]          xdmf, every, axis
+    [output]          xdmf, every, axis, localization (acoustic tensor at every Gauss point: XDMF fields
+                      acoustic_det_min, band_inclination_deg per element; history columns; summary onset)
 """
 from __future__ import annotations
 
@@ -336,8 +337,10 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     oo = root.table("output", None)
     xdmf, every, axis = True, 1, compat.gdim(mesh) - 1
     verbose = False
+    localize = False
     if oo is not None:
         xdmf = oo.boolean("xdmf", True)
+        localize = oo.boolean("localization", False)
         every = oo.integer("every", 1, lo=1)
         axis = COMPONENTS[oo.string("axis", "xyz"[axis], choices=list("xyz"[:compat.gdim(mesh)]))]
         verbose = oo.boolean("verbose", False)
@@ -374,17 +377,36 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         rows = _load_checkpoint(pb, stepper, ck_path, out, dem_laws, clock)
         log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step})")
     interrupt.committed("fem", stepper.step)
-    writer = (XDMFWriter(pb, out / "results.xdmf", model_names, resume_t=pb.t if resume is not None else None)
+    loc_units = ({"acoustic_det_min": "-, min over the element's Gauss points of min_n det A(n)/det A_el (H = 0; "
+                                      "1 elastic, <= 0 a band can form)",
+                  "band_inclination_deg": "degrees from +x of the band at that point (NaN: elastic)"}
+                 if localize else None)
+    writer = (XDMFWriter(pb, out / "results.xdmf", model_names, resume_t=pb.t if resume is not None else None,
+                         extra_units=loc_units)
               if xdmf else None)
+    coords = pb.qmap.coordinates() if localize else None
+
+    def localization():
+        """(extra XDMF cell fields, history columns) of the acoustic tensor at every point, or ({}, {})."""
+        if not localize:
+            return {}, {}
+        from . import localization_field as LF
+        det, incl = LF.point_localization(pb.qmap)
+        return LF.cell_fields(pb.qmap, det, incl), LF.global_summary(pb.qmap, det, incl, coords)
+
     if not rows:
-        rows.append(history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq))
-    if writer is not None:
-        writer.write(pb.t)
+        ex, cols0 = localization()
+        rows.append({**history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq), **cols0})
+        if writer is not None:
+            writer.write(pb.t, ex)
+    elif writer is not None:
+        writer.write(pb.t, localization()[0])
 
     def on_step(step, t, res):
-        rows.append(history_row(pb, step, t, res.iterations, axis, model_names, dp_eq))
+        ex, lcols = localization()
+        rows.append({**history_row(pb, step, t, res.iterations, axis, model_names, dp_eq), **lcols})
         if writer is not None and (step % every == 0 or t >= 1.0 - 1e-12):   # and always the final state
-            writer.write(t)
+            writer.write(t, ex)
         if step % every == 0 or t >= 1.0 - 1e-12:
             _save_checkpoint(pb, stepper, ck_path, out, rows, dem_laws, clock)
             interrupt.committed("fem", step)
@@ -433,6 +455,8 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
                             "uninterrupted) up to the last checkpoint of each"),
         "dolfinx": compat.VERSION_TEXT,
     }
+    if localize:
+        summary["localization_onset"] = localization_onset(cols)
     if dem_laws:
         from ..dem import engine as dem_engine
         summary["dem_memory"] = dem_engine.memory_summary()
@@ -440,6 +464,22 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         write_summary(out / "summary.json", summary)
     comm.barrier()
     return summary
+
+
+def localization_onset(cols: dict) -> dict | None:
+    """The first record of a history (columns of :func:`localization_field.global_summary`) with
+    det <= 0 somewhere: step, t, axial strain, where (coordinates [m]) and the band inclination there; None
+    if the acoustic tensor stayed positive definite everywhere."""
+    det = np.asarray(cols["acoustic_det_min"], float)
+    k = np.nonzero(det <= 0.0)[0]
+    if not k.size:
+        return None
+    i = int(k[0])
+    out = {"step": int(cols["step"][i]), "t": float(cols["t"][i]), "axial_strain": float(cols["axial_strain"][i]),
+           "acoustic_det_min": float(det[i]), "localized_points": int(cols["localized_points"][i]),
+           "band_inclination_deg": float(cols["det_min_band_inclination_deg"][i])}
+    out["where_m"] = [float(cols[f"det_min_{a}"][i]) for a in "xyz" if f"det_min_{a}" in cols]
+    return out
 
 
 def _has_checkpoint(out: Path, comm) -> bool:
