@@ -48,6 +48,10 @@ REDUCE = {
     "dem_triaxial_multiscale": ([(r"n_particles = 1000", "n_particles = 150"),
                                  (r"axial_strain = 0.10 ", "axial_strain = 0.004 "), (r"steps = 25 ", "steps = 2 ")],
                                 True),
+    "biaxial_dem": ([(r"cells = \[8, 16\]", "cells = [2, 2]"), (r"box = \[\[0.0, 0.0375\], \[0.00625, 0.04375\]\]",
+                                                                        "box = [[0.0, 0.0], [0.025, 0.05]]"),
+                     (r"n_particles = 400", "n_particles = 150"), (r"steps = 32 ", "steps = 2 "),
+                     (r"value = -0.008 ", "value = -0.0005 ")], True),
     "shear_band_dem": ([(r"n_particles = 400", "n_particles = 150"), (r"steps = 70", "steps = 2"),
                         (r"axial_strain = 0.07", "axial_strain = 0.002")], True),
 }

@@ -41,6 +41,25 @@ carry the deviation of its own cell's past.
 Accuracy of a clone: a point that leaves at step k carries the deviation it had at k-1, at most
 ``tolerance * S(k-1)``, into its new cell for ever; the tolerance bounds the history error of every
 cell's points at every step.
+
+**Stopping the splits** (issue 15: on the small band, tolerance 0.05 went on from 4 cells to 12 and the
+late splits, at the drop, cost the most while the reference itself repeats only to ~1 %). Two rules,
+each off by default (the grouping above is then unchanged, bit for bit), keys of
+``[material.REGION.dem]``:
+
+* ``max_cells = N``: a budget of cells for the region. The wanted new clusters of a step are ranked
+  by how badly they fit their group kept whole (their worst member's deviation from the group's
+  prospective path), worst first, and only as many are made as the budget has room for; the others
+  stay in their group. Once the region has N cells it never splits again.
+* ``split_growth = r``: a group splits only while its spread grows faster than the tolerance: its
+  spread ``sigma_g(k) = max_p |H_p(k) - R_g(k)| / S(k)`` (the group kept whole) must exceed the spread
+  it had after the previous step by more than ``r * tolerance``. A group whose members left the
+  tolerance slowly (differences that grow no faster than the region's strain, e.g. round-off-sized
+  history differences amplified by a drop, or a steady gradient) keeps one cell; the deviation it then
+  carries is recorded (``last["max_deviation"]``, the cell log's ``max_deviation``).
+
+With a rule active the tolerance no longer bounds every point's deviation: ``max_deviation`` says by how
+much it was exceeded.
 """
 from __future__ import annotations
 
@@ -113,15 +132,24 @@ class AdaptiveGrouping:
     advances every group's cell path with the mean increment of its members.
     """
 
-    def __init__(self, n_points: int, tolerance: float):
+    def __init__(self, n_points: int, tolerance: float, max_cells: int | None = None,
+                 split_growth: float | None = None):
         tolerance = float(tolerance)
         if not np.isfinite(tolerance) or tolerance < 0:
             raise ValueError(f"adaptive tolerance must be a finite number >= 0, got {tolerance!r}")
+        if max_cells is not None and int(max_cells) < 1:
+            raise ValueError(f"adaptive max_cells must be a positive integer, got {max_cells!r}")
+        if split_growth is not None and (not np.isfinite(split_growth) or split_growth < 0):
+            raise ValueError(f"adaptive split_growth must be a finite number >= 0, got {split_growth!r}")
         self.n, self.tolerance = int(n_points), tolerance
+        self.max_cells = None if max_cells is None else int(max_cells)
+        self.split_growth = None if split_growth is None else float(split_growth)
         self.groups: list[np.ndarray] = [np.arange(self.n)] if self.n else []
         self.path = np.zeros((len(self.groups), 6))     # R_g: accumulated strain each cell has followed
         self.prev = np.zeros((self.n, 6))               # H at the last step
+        self.spread = np.zeros(len(self.groups))        # each group's largest deviation after the last step
         self.steps = 0
+        self.last: dict = {}                            # what the stop rules did in the last step
 
     @property
     def n_groups(self) -> int:
@@ -142,7 +170,11 @@ class AdaptiveGrouping:
         return d / S if S > 0 else np.where(d > 0, np.inf, 0.0)
 
     def regroup(self, strain) -> list[Split]:
-        """Split groups for the step whose converged accumulated strains are ``strain`` (n, 6)."""
+        """Split groups for the step whose converged accumulated strains are ``strain`` (n, 6).
+
+        The stop rules (both off by default; see "Stopping the splits" in the module text) may hold a
+        group together although some of its points are beyond the tolerance; ``last`` records how many
+        splits were wanted, made and held back by each rule, and the largest deviation left."""
         H = np.asarray(strain, float)
         if H.shape != (self.n, 6):
             raise ValueError(f"adaptive grouping of {self.n} points needs strains of shape ({self.n}, 6), "
@@ -150,37 +182,74 @@ class AdaptiveGrouping:
         dH = H - self.prev
         S = float(_norms(H).max()) if self.n else 0.0
         thr = max(self.tolerance, ROUND_OFF) * S
-        splits: list[Split] = []
+        cand = []            # (score, group, part index, parts) of every wanted new cluster
+        held_growth = 0
+        parts_of = {}
         for i in range(len(self.groups)):        # only the groups that existed before this step
             g = self.groups[i]
             if g.size < 2:
                 continue
-            parts = cluster(H[g] - self.path[i], dH[g], thr)
+            X = H[g] - self.path[i]
+            parts = cluster(X, dH[g], thr)
             if len(parts) == 1:
                 continue
-            self.groups[i] = g[parts[0]]
-            for part in parts[1:]:
-                j = len(self.groups)
+            if self.split_growth is not None:
+                # the group's spread if it stayed whole, against its spread after the last step
+                whole = float(_norms(X - dH[g].mean(axis=0)).max()) / S if S > 0 else 0.0
+                if whole - self.spread[i] <= self.split_growth * self.tolerance:
+                    held_growth += len(parts) - 1
+                    continue
+            parts_of[i] = parts
+            mean_all = dH[g].mean(axis=0)
+            for j, part in enumerate(parts[1:], start=1):
+                # how badly the cluster fits the group kept whole: its worst member's deviation
+                score = float(_norms(X[part] - mean_all).max())
+                cand.append((score, i, j))
+        wanted = len(cand) + held_growth
+        cand.sort(key=lambda c: (-c[0], c[1], c[2]))
+        room = len(cand) if self.max_cells is None else max(0, self.max_cells - len(self.groups))
+        accepted = {(i, j) for _, i, j in cand[:room]}
+        held_budget = len(cand) - min(room, len(cand))
+        splits: list[Split] = []
+        for i in sorted(parts_of):
+            parts = parts_of[i]
+            g = self.groups[i]
+            keep = [parts[0]] + [p for j, p in enumerate(parts[1:], start=1) if (i, j) not in accepted]
+            self.groups[i] = g[np.sort(np.concatenate(keep))]
+            for j, part in enumerate(parts[1:], start=1):
+                if (i, j) not in accepted:
+                    continue
+                k = len(self.groups)
                 self.groups.append(g[part])
                 self.path = np.vstack([self.path, self.path[i]])
-                splits.append(Split(parent=i, child=j, points=g[part]))
+                splits.append(Split(parent=i, child=k, points=g[part]))
         for i, g in enumerate(self.groups):
             self.path[i] = self.path[i] + dH[g].mean(axis=0)
+        dev = _norms(H - self.path[self.labels()]) / S if S > 0 else np.zeros(self.n)
+        self.spread = np.array([float(dev[g].max()) if g.size else 0.0 for g in self.groups])
         self.prev = H.copy()
         self.steps += 1
+        self.last = {"splits_wanted": wanted, "splits_made": len(splits), "held_by_growth": held_growth,
+                     "held_by_budget": held_budget, "max_deviation": float(dev.max()) if dev.size else 0.0}
         return splits
 
     # -- snapshot ------------------------------------------------------------------------------------
     def state(self) -> dict:
         """Arrays that restore this grouping exactly (:meth:`from_state`)."""
         return {"labels": self.labels(), "path": self.path.copy(), "prev": self.prev.copy(),
-                "tolerance": np.array(self.tolerance), "steps": np.array(self.steps)}
+                "tolerance": np.array(self.tolerance), "steps": np.array(self.steps),
+                "spread": self.spread.copy(),
+                "max_cells": np.array(-1 if self.max_cells is None else self.max_cells),
+                "split_growth": np.array(np.nan if self.split_growth is None else self.split_growth)}
 
     @classmethod
     def from_state(cls, st: dict) -> "AdaptiveGrouping":
         lab = np.asarray(st["labels"], int)
-        g = cls(lab.size, float(st["tolerance"]))
+        mc = int(st["max_cells"]) if "max_cells" in st else -1
+        sg = float(st["split_growth"]) if "split_growth" in st else np.nan
+        g = cls(lab.size, float(st["tolerance"]), None if mc < 0 else mc, None if np.isnan(sg) else sg)
         path = np.asarray(st["path"], float)
         g.groups = [np.nonzero(lab == i)[0] for i in range(path.shape[0])]
         g.path, g.prev, g.steps = path.copy(), np.asarray(st["prev"], float).copy(), int(st["steps"])
+        g.spread = (np.asarray(st["spread"], float).copy() if "spread" in st else np.zeros(path.shape[0]))
         return g

@@ -10,6 +10,9 @@
     mapping = "element"          # "gauss", "element", "region" (one shared cell) or "adaptive"
     tolerance = 0.05             # adaptive only: allowed deviation of a point's strain history from its
                                  # cell's, relative to the region's largest strain (multiscale.coupling.adaptive)
+    max_cells = 64               # adaptive only, optional stop rule: at most this many cells, worst-fitting split first
+    split_growth = 0.5           # adaptive only, optional stop rule: split a group only while its spread grows
+                                 # by more than split_growth x tolerance per step
     mode = "independent"         # or "stress_dilatancy" (then critical_friction under [material.band])
     prepared = "cells/base"      # optional: a prepared cell to clone (else one is prepared)
     seed = 1
@@ -95,11 +98,16 @@ class DEMRegionLaw:
         t = table
         self.name, self.model_name, self.model = name, model_name, model
         self.mapping = t.string("mapping", "element", choices=MAPPINGS)
+        self.max_cells = self.split_growth = None
         if self.mapping == "adaptive":
             self.tolerance = t.number("tolerance", DEFAULT_TOLERANCE, nonnegative=True)
-        elif t.has("tolerance"):
-            raise t.error("tolerance", f"only used with mapping = \"adaptive\" (mapping is {self.mapping!r})")
+            # the stop rules of the grouping (multiscale.coupling.adaptive, "Stopping the splits"); off by default
+            self.max_cells = t.integer("max_cells", None, lo=1)
+            self.split_growth = t.number("split_growth", None, nonnegative=True)
         else:
+            for key in ("tolerance", "max_cells", "split_growth"):
+                if t.has(key):
+                    raise t.error(key, f"only used with mapping = \"adaptive\" (mapping is {self.mapping!r})")
             self.tolerance = None
         self.mode = t.string("mode", "independent", choices=("independent", "stress_dilatancy"))
         if self.mode == "stress_dilatancy" and critical_friction is None:
@@ -133,9 +141,15 @@ class DEMRegionLaw:
         self.farm = None
         self.resuming = False   # set by the FE scenario on --resume, before initial(): see load()
 
-    def bind(self, n_cells: int, out: Path, comm):
-        """Called by the FE scenario once the region's owned cells and the output folder are known."""
+    def bind(self, n_cells: int, out: Path, comm, point_keys=None):
+        """Called by the FE scenario once the region's owned cells and the output folder are known.
+
+        ``point_keys`` (optional, one integer per owned point of the region, unique over all ranks and
+        independent of the partition, e.g. the input cell index x points per cell + k): the adaptive
+        grouping under MPI then orders the gathered points by it, so that its clusters (and the result)
+        do not depend on how the mesh was partitioned. Without it the points are taken rank by rank."""
         self.n_cells, self.out, self.comm = int(n_cells), Path(out), comm
+        self.point_keys = None if point_keys is None else np.asarray(point_keys, np.int64)
 
     # -- the law interface --------------------------------------------------------------------------
     def initial(self, n):
@@ -176,8 +190,15 @@ class DEMRegionLaw:
             self.gathered = comm.size > 1
             self.counts = comm.allgather(int(n)) if self.gathered else [int(n)]
             ntot = sum(self.counts)
+            # the canonical order of the points (by their partition-independent keys; serial: the same)
+            self.order = None
+            if self.point_keys is not None and self.point_keys.size != n:
+                raise ScenarioError(f"region {self.name}: {self.point_keys.size} point keys for {n} points")
+            keys = comm.gather(self.point_keys, root=0) if self.gathered else [self.point_keys]
+            if comm.rank == 0 and all(k is not None for k in keys) and ntot:
+                self.order = np.argsort(np.concatenate(keys), kind="stable")
             if comm.rank == 0:
-                grouping = AdaptiveGrouping(ntot, self.tolerance)
+                grouping = AdaptiveGrouping(ntot, self.tolerance, self.max_cells, self.split_growth)
                 cells = [base.clone(root / "rank0" / "g00000")] if ntot else []
                 self._attach_grains(cells)
                 self.inner = DEMCellLaw(self.cfg, cells, make_groups(np.arange(ntot), nq, "adaptive"), ntot,
@@ -232,13 +253,23 @@ class DEMRegionLaw:
                             root=0)
         if comm.rank == 0:
             cat = [np.concatenate([p[j] for p in parts]) for j in range(5)]
-            f, d = self.inner.update(*cat)
+            if self.order is not None:   # the grouping sees the points in their canonical order
+                f, d = self.inner.update(*[a[self.order] for a in cat])
+                f, d = self._unsort(f), self._unsort(d)
+            else:
+                f, d = self.inner.update(*cat)
             cuts = np.cumsum(self.counts)[:-1]
             res = list(zip(np.split(np.asarray(f), cuts), np.split(np.asarray(d), cuts)))
         else:
             self.farm.run([])   # rank 0's cells of the region also run here (the farm's collective call)
             res = None
         return comm.scatter(res, root=0)
+
+    def _unsort(self, a):
+        a = np.asarray(a)
+        out = np.empty_like(a)
+        out[self.order] = a
+        return out
 
     def _log_step(self):
         """One row of OUT/cells/REGION/cells.csv and one progress line (rank 0), counts summed over ranks."""
@@ -256,8 +287,12 @@ class DEMRegionLaw:
                "dem_slots": st.n_slots, "dem_ranks_used": len(st.ranks_used()), "dem_imbalance": st.imbalance,
                "dem_planned_imbalance": st.planned_imbalance, "dem_makespan_s": st.makespan_s,
                "dem_farm_wall_s": st.wall_s}
-        for key, v in row.items():
-            self.cell_log.setdefault(key, []).append(v)
+        grouping = getattr(self.inner, "grouping", None)
+        if grouping is not None:   # adaptive: what the grouping did (the stop rules' holds, the deviation left)
+            for key in ("splits_wanted", "held_by_growth", "held_by_budget", "max_deviation"):
+                row[key] = grouping.last.get(key, 0)
+        for key, v in row.items():   # a column new to a resumed log starts with NaN for the earlier updates
+            self.cell_log.setdefault(key, [float("nan")] * (k - 1)).append(v)
         root = self.out / "cells" / self.name
         write_csv(root / "cells.csv", self.cell_log,
                   [f"DEM cells of region {self.name} (mapping {self.mapping}"

@@ -35,7 +35,9 @@ def point_localization(qmap) -> tuple[np.ndarray, np.ndarray]:
         d, nrm = min_det(C, r.model.elastic, dim=dim)
         det[pl] = d
         if dim == 2:
-            incl[pl] = band_inclination(nrm)
+            # to 1e-3 deg: min_det's search resolves the normal to ~1e-6 rad (6e-5 deg), so digits beyond
+            # that depend on round-off (serial and MPI differed by 4e-7 deg)
+            incl[pl] = np.round(band_inclination(nrm), 3) % 180.0
     return det, incl
 
 

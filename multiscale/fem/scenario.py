@@ -87,7 +87,7 @@ def build_mesh(root: Table, comm):
     return mesh, ctags, ftags, degree, qdeg
 
 
-def build_regions(root: Table, mesh, ctags, out: Path | None = None):
+def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_degree: int | None = None):
     """[regions] and [material]: a list of quadrature.Region plus model names per region.
 
     A material with a ``dem`` table is driven by DEM cells (:mod:`multiscale.coupling.region_law`);
@@ -146,7 +146,12 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
             if crit is not None and mname == "matsuoka_nakai":
                 crit = float(np.radians(crit))
             law = DEMRegionLaw(name, mname, model, t.table("dem"), base, crit)
-            law.bind(len(cells), out if out is not None else Path("results"), mesh.comm)
+            # partition-independent point keys (input cell index x points per cell + k) for the
+            # adaptive grouping under MPI; the points per cell from the mesh's quadrature rule
+            nq = len(compat.quadrature_rule(mesh, quadrature_degree)[1]) if quadrature_degree else None
+            orig = compat.original_cell_index(mesh)[np.asarray(cells, np.int64)]
+            keys = (orig[:, None] * nq + np.arange(nq)[None, :]).reshape(-1) if nq else None
+            law.bind(len(cells), out if out is not None else Path("results"), mesh.comm, point_keys=keys)
             t.finish()
         else:
             mname, model, law = build_material(t, base, t.where("friction"))
@@ -314,7 +319,9 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     root.raw("description", None)
 
     mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
-    regions, model_names = build_regions(root, mesh, ctags, out)
+    from .problem import default_quadrature_degree
+    regions, model_names = build_regions(root, mesh, ctags, out,
+                                         qdeg or default_quadrature_degree(compat.cell_name(mesh), degree))
     dem_laws = [r.law for r in regions if getattr(r.law, "is_dem", False)]
     if resume is not None:
         resume = resume if _has_checkpoint(out, comm) else None   # nothing committed yet: start afresh
@@ -432,6 +439,7 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     cost = clock.totals()
     cols = {k: [r[k] for r in rows] for k in rows[0]}
     npts = pb.qmap.global_counts()["points"]
+    driven = [(d.boundary, d.component, d.value) for d in dirichlet if np.any(d.value.values != 0.0)]
     if rank == 0:
         force_unit = "N" if compat.gdim(mesh) == 3 else "N/m, per unit thickness (plane strain)"
         write_csv(out / "history.csv", cols, HISTORY_HEADER + [
@@ -439,7 +447,6 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
             f"Gauss points, {comm.size} MPI ranks; averages over the volume; F<c>_<boundary> = int sigma n ds "
             f"[{force_unit}]",
             f"friction, dilatancy: {angle_units(model_names)}; mu, beta: their Drucker-Prager equivalents [-]"])
-        driven = [(d.boundary, d.component, d.value) for d in dirichlet if np.any(d.value.values != 0.0)]
         history_plot(cols, out / "history.png", driven, compat.gdim(mesh), title or "")
     summary = {
         "kind": "fem", "model": mname, "cells": compat.num_global_cells(mesh),
@@ -457,6 +464,14 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     }
     if localize:
         summary["localization_onset"] = localization_onset(cols)
+        if rank == 0 and xdmf and compat.gdim(mesh) == 2 and driven:
+            from .band_report import band_report
+            el = regions[0].model.elastic
+            rep = band_report(out, (el.E, el.nu), driven[0])
+            summary["band"] = {"inclination_deg": rep["band_increment_since_reference"]["inclination_deg"],
+                               "classical": {k: rep.get("band_elements_at_reference", {}).get(k)
+                                             for k in ("coulomb_deg", "roscoe_deg", "arthur_deg")},
+                               "report": "band.json, band.png"}
     if dem_laws:
         from ..dem import engine as dem_engine
         summary["dem_memory"] = dem_engine.memory_summary()
