@@ -1,5 +1,6 @@
 """The reference ensemble of the biaxial DEM scene (issue 15): ``demos/biaxial_dem.toml`` with one DEM cell
-per Gauss point (the sand region's mapping ``"gauss"``: 508 + 4 = 512 cells), member k with every load
+per Gauss point (the sand region's mapping ``"gauss"``, the demo's stop rules removed: 508 + 4 = 512
+cells), member k with every load
 increment multiplied by 1 + k * 1e-6 (the top displacement scaled; the steps unchanged), and the variants of
 the adaptive mapping (tolerance, stop rules) on the same scene.
 
@@ -38,6 +39,8 @@ def scene(kind: str, member: int = 0, tolerance: float = 0.05, max_cells: int | 
             raise SystemExit(f"{DEMO}: {pat!r} not found (the demo changed; update benchmarks/biaxial_ensemble.py)")
     top = TOP * (1.0 + member * PERTURBATION)
     sub(r"value = -0\.008 ", f"value = {top!r} ")
+    sub(r"split_growth = 0\.25 [^\n]*\n", "")
+    sub(r"max_cells = 64 [^\n]*\n", "")
     if kind == "reference":
         sub(r'mapping = "adaptive"\ntolerance = 0\.05\n', 'mapping = "gauss"\n')
     else:
@@ -48,8 +51,8 @@ def scene(kind: str, member: int = 0, tolerance: float = 0.05, max_cells: int | 
             rule += f"split_growth = {split_growth!r}\n"
         sub(r"tolerance = 0\.05\n", rule)
     if steps is not None:
-        sub(r"steps = 32 ", f"steps = {int(steps)} ")
-        sub(r"initial_probe = \[0\.0, -2\.5e-3, 0\.0\]", f"initial_probe = [0.0, {-0.08 / steps!r}, 0.0]")
+        sub(r"steps = 24 ", f"steps = {int(steps)} ")
+        sub(r"initial_probe = \[0\.0, -3\.333e-3, 0\.0\]", f"initial_probe = [0.0, {-0.08 / steps!r}, 0.0]")
     return f"# written by benchmarks/biaxial_ensemble.py ({kind}, member {member})\n" + text
 
 

@@ -21,9 +21,9 @@ def reduced(tmp_path):
     text = (ROOT / "demos" / "biaxial_dem.toml").read_text()
     for pat, rep in [(r"cells = \[8, 16\]", "cells = [1, 2]"),
                      (r"box = \[\[0.0, 0.0375\], \[0.00625, 0.04375\]\]", "box = [[0.0, 0.0], [0.05, 0.05]]"),
-                     (r"n_particles = 400", "n_particles = 150"), (r"steps = 32 ", "steps = 3 "),
+                     (r"n_particles = 400", "n_particles = 150"), (r"steps = 24 ", "steps = 3 "),
                      (r"value = -0.008 ", "value = -0.00075 "),
-                     (r"tolerance = 0.05\n", "tolerance = 0.0\nmax_cells = 2\n")]:
+                     (r"tolerance = 0.05\n", "tolerance = 0.0\n"), (r"split_growth = 0.25 ", "# split_growth = 0.25 "), (r"max_cells = 64 ", "max_cells = 2 ")]:
         text, n = re.subn(pat, rep, text)
         assert n >= 1, pat
     f = tmp_path / "biaxial_dem.toml"

@@ -50,7 +50,7 @@ REDUCE = {
                                 True),
     "biaxial_dem": ([(r"cells = \[8, 16\]", "cells = [2, 2]"), (r"box = \[\[0.0, 0.0375\], \[0.00625, 0.04375\]\]",
                                                                         "box = [[0.0, 0.0], [0.025, 0.05]]"),
-                     (r"n_particles = 400", "n_particles = 150"), (r"steps = 32 ", "steps = 2 "),
+                     (r"n_particles = 400", "n_particles = 150"), (r"steps = 24 ", "steps = 2 "),
                      (r"value = -0.008 ", "value = -0.0005 ")], True),
     "shear_band_dem": ([(r"n_particles = 400", "n_particles = 150"), (r"steps = 70", "steps = 2"),
                         (r"axial_strain = 0.07", "axial_strain = 0.002")], True),
@@ -133,9 +133,10 @@ def test_demo_serial_and_two_ranks_agree(name, tmp_path):
     for rel in a:
         worst = max(worst, _compare(read_csv(a[rel]), read_csv(b[rel]), exact=kind not in FE_KINDS))
     assert worst <= 1e-8, worst
-    # one set of files: the same file names (checkpoints are per rank count and rank)
+    # one set of files: the same file names (checkpoints are per rank count and rank, and so are the DEM
+    # snapshots under checkpoint_dem/step_N/REGION/rank<r>/)
     def listing(d):
-        return sorted(str(f.relative_to(d)) for f in d.rglob("*") if "checkpoint_" not in f.name)
+        return sorted(str(f.relative_to(d)) for f in d.rglob("*") if "checkpoint_" not in str(f.relative_to(d)))
     assert listing(tmp_path / "mpi") == listing(tmp_path / "serial")
     if kind in FE_KINDS:
         ranks = sorted(f.name for f in (tmp_path / "mpi").rglob("checkpoint_*ranks_rank*.npz"))
