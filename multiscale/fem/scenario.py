@@ -12,7 +12,8 @@
     [body_force]      value = [bx, by(, bz)] [N/m^3]
     [stepping]        steps, min_step, max_iterations, rtol, cutback, grow
     [solver]          linear = "direct" | "cg" | "gmres"
-    [output]          xdmf, every, axis
+    [output]          xdmf, every, axis, localization (acoustic tensor at every Gauss point: XDMF fields
+                      acoustic_det_min, band_inclination_deg per element; history columns; summary onset)
 """
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ def build_mesh(root: Table, comm):
     return mesh, ctags, ftags, degree, qdeg
 
 
-def build_regions(root: Table, mesh, ctags, out: Path | None = None):
+def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_degree: int | None = None):
     """[regions] and [material]: a list of quadrature.Region plus model names per region.
 
     A material with a ``dem`` table is driven by DEM cells (:mod:`multiscale.coupling.region_law`);
@@ -145,14 +146,19 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
             if crit is not None and mname == "matsuoka_nakai":
                 crit = float(np.radians(crit))
             law = DEMRegionLaw(name, mname, model, t.table("dem"), base, crit)
-            engines = {lw.engine: lw.name for lw, _ in dem_laws}
+            engines = {lw.engine: lw.name for lw, _, _ in dem_laws}
             if engines and law.engine not in engines:
                 # the engine is run-level (multiscale.dem.engine): one for every region
                 other = next(iter(engines.items()))
                 raise t.error("dem", f"engine is {law.engine!r} here but {other[0]!r} in region {other[1]!r} "
                                      f"(a key not given means \"library\"); the engine is one per run: set the same "
                                      f"engine in every [material.REGION.dem] table")
-            dem_laws.append((law, len(cells)))
+            # partition-independent point keys (input cell index x points per cell + k) for the
+            # adaptive grouping under MPI; the points per cell from the mesh's quadrature rule
+            nq = len(compat.quadrature_rule(mesh, quadrature_degree)[1]) if quadrature_degree else None
+            orig = compat.original_cell_index(mesh)[np.asarray(cells, np.int64)]
+            keys = (orig[:, None] * nq + np.arange(nq)[None, :]).reshape(-1) if nq else None
+            dem_laws.append((law, len(cells), keys))
             t.finish()
         else:
             mname, model, law = build_material(t, base, t.where("friction"))
@@ -161,8 +167,8 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None):
     if not single:
         mat.finish()
     # the cells are prepared or loaded only now, once every table has been read and checked
-    for law, n in dem_laws:
-        law.bind(n, out if out is not None else Path("results"), mesh.comm)
+    for law, n, keys in dem_laws:
+        law.bind(n, out if out is not None else Path("results"), mesh.comm, point_keys=keys)
     return regions, names
 
 
@@ -323,7 +329,9 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     root.raw("description", None)
 
     mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
-    regions, model_names = build_regions(root, mesh, ctags, out)
+    from .problem import default_quadrature_degree
+    regions, model_names = build_regions(root, mesh, ctags, out,
+                                         qdeg or default_quadrature_degree(compat.cell_name(mesh), degree))
     dem_laws = [r.law for r in regions if getattr(r.law, "is_dem", False)]
     if resume is not None:
         resume = resume if _has_checkpoint(out, comm) else None   # nothing committed yet: start afresh
@@ -346,8 +354,10 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     oo = root.table("output", None)
     xdmf, every, axis = True, 1, compat.gdim(mesh) - 1
     verbose = False
+    localize = False
     if oo is not None:
         xdmf = oo.boolean("xdmf", True)
+        localize = oo.boolean("localization", False)
         every = oo.integer("every", 1, lo=1)
         axis = COMPONENTS[oo.string("axis", "xyz"[axis], choices=list("xyz"[:compat.gdim(mesh)]))]
         verbose = oo.boolean("verbose", False)
@@ -384,17 +394,36 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         rows = _load_checkpoint(pb, stepper, ck_path, out, dem_laws, clock)
         log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step})")
     interrupt.committed("fem", stepper.step)
-    writer = (XDMFWriter(pb, out / "results.xdmf", model_names, resume_t=pb.t if resume is not None else None)
+    loc_units = ({"acoustic_det_min": "-, min over the element's Gauss points of min_n det A(n)/det A_el (H = 0; "
+                                      "1 elastic, <= 0 a band can form)",
+                  "band_inclination_deg": "degrees from +x of the band at that point (NaN: elastic)"}
+                 if localize else None)
+    writer = (XDMFWriter(pb, out / "results.xdmf", model_names, resume_t=pb.t if resume is not None else None,
+                         extra_units=loc_units)
               if xdmf else None)
+    coords = pb.qmap.coordinates() if localize else None
+
+    def localization():
+        """(extra XDMF cell fields, history columns) of the acoustic tensor at every point, or ({}, {})."""
+        if not localize:
+            return {}, {}
+        from . import localization_field as LF
+        det, incl = LF.point_localization(pb.qmap)
+        return LF.cell_fields(pb.qmap, det, incl), LF.global_summary(pb.qmap, det, incl, coords)
+
     if not rows:
-        rows.append(history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq))
-    if writer is not None:
-        writer.write(pb.t)
+        ex, cols0 = localization()
+        rows.append({**history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq), **cols0})
+        if writer is not None:
+            writer.write(pb.t, ex)
+    elif writer is not None:
+        writer.write(pb.t, localization()[0])
 
     def on_step(step, t, res):
-        rows.append(history_row(pb, step, t, res.iterations, axis, model_names, dp_eq))
+        ex, lcols = localization()
+        rows.append({**history_row(pb, step, t, res.iterations, axis, model_names, dp_eq), **lcols})
         if writer is not None and (step % every == 0 or t >= 1.0 - 1e-12):   # and always the final state
-            writer.write(t)
+            writer.write(t, ex)
         if step % every == 0 or t >= 1.0 - 1e-12:
             _save_checkpoint(pb, stepper, ck_path, out, rows, dem_laws, clock)
             interrupt.committed("fem", step)
@@ -420,6 +449,7 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     cost = clock.totals()
     cols = {k: [r[k] for r in rows] for k in rows[0]}
     npts = pb.qmap.global_counts()["points"]
+    driven = [(d.boundary, d.component, d.value) for d in dirichlet if np.any(d.value.values != 0.0)]
     if rank == 0:
         force_unit = "N" if compat.gdim(mesh) == 3 else "N/m, per unit thickness (plane strain)"
         write_csv(out / "history.csv", cols, HISTORY_HEADER + [
@@ -427,7 +457,6 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
             f"Gauss points, {comm.size} MPI ranks; averages over the volume; F<c>_<boundary> = int sigma n ds "
             f"[{force_unit}]",
             f"friction, dilatancy: {angle_units(model_names)}; mu, beta: their Drucker-Prager equivalents [-]"])
-        driven = [(d.boundary, d.component, d.value) for d in dirichlet if np.any(d.value.values != 0.0)]
         history_plot(cols, out / "history.png", driven, compat.gdim(mesh), title or "")
     summary = {
         "kind": "fem", "model": mname, "cells": compat.num_global_cells(mesh),
@@ -443,6 +472,16 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
                             "uninterrupted) up to the last checkpoint of each"),
         "dolfinx": compat.VERSION_TEXT,
     }
+    if localize:
+        summary["localization_onset"] = localization_onset(cols)
+        if rank == 0 and xdmf and compat.gdim(mesh) == 2 and driven:
+            from .band_report import band_report
+            el = regions[0].model.elastic
+            rep = band_report(out, (el.E, el.nu), driven[0])
+            summary["band"] = {"inclination_deg": rep["band_increment_since_reference"]["inclination_deg"],
+                               "classical": {k: rep.get("band_elements_at_reference", {}).get(k)
+                                             for k in ("coulomb_deg", "roscoe_deg", "arthur_deg")},
+                               "report": "band.json, band.png"}
     if dem_laws:
         from ..dem import engine as dem_engine
         summary["dem_memory"] = dem_engine.memory_summary()
@@ -450,6 +489,22 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         write_summary(out / "summary.json", summary)
     comm.barrier()
     return summary
+
+
+def localization_onset(cols: dict) -> dict | None:
+    """The first record of a history (columns of :func:`localization_field.global_summary`) with
+    det <= 0 somewhere: step, t, axial strain, where (coordinates [m]) and the band inclination there; None
+    if the acoustic tensor stayed positive definite everywhere."""
+    det = np.asarray(cols["acoustic_det_min"], float)
+    k = np.nonzero(det <= 0.0)[0]
+    if not k.size:
+        return None
+    i = int(k[0])
+    out = {"step": int(cols["step"][i]), "t": float(cols["t"][i]), "axial_strain": float(cols["axial_strain"][i]),
+           "acoustic_det_min": float(det[i]), "localized_points": int(cols["localized_points"][i]),
+           "band_inclination_deg": float(cols["det_min_band_inclination_deg"][i])}
+    out["where_m"] = [float(cols[f"det_min_{a}"][i]) for a in "xyz" if f"det_min_{a}" in cols]
+    return out
 
 
 def _has_checkpoint(out: Path, comm) -> bool:
