@@ -144,3 +144,29 @@ def test_triaxial_scenario_refuses_to_overwrite_a_previous_run(tmp_path):
     with pytest.raises(ScenarioError, match="--resume"):
         runner("dem_multiscale_triaxial")(load(f), out)
     assert not (out / "prepared").exists()
+
+
+def test_cell_parameters_the_return_map_refuses_are_not_passed_on():
+    """A cell's contractive beta can be so negative that Drucker-Prager's consistency denominator
+    3G + K eta beta is <= 0 (the biaxial scene stopped on it at 7.67 %); DEMCellLaw keeps the points'
+    previous parameters then. Reference: the return map itself, which raises for exactly those pairs."""
+    from multiscale.errors import ParameterError
+    E, nu = 40e6, 0.2
+    model = DruckerPrager(E, nu, allow_dilatancy_above_friction=True)
+    K, G = model.elastic.K, model.elastic.G
+    law = DEMCellLaw.__new__(DEMCellLaw)
+    law.cfg = CellLawConfig(model="drucker_prager", elastic=(K, G))
+    sig = np.array([[-1e5, -1e5, -2e5, 0.0, 0.0, 0.0]])
+    deps = np.array([[0.0, 0.0, -1e-3, 0.0, 0.0, 0.0]])
+    b_crit = -3.0 * G / K        # at eta = 1: A = 0
+    for eta, beta in [(1.0, 0.3), (1.0, -0.5), (1.0, b_crit * 0.999), (1.0, b_crit * 1.001), (0.8, -4.0),
+                      (1.2, -4.0), (0.5, b_crit * 2.5)]:
+        try:
+            model.integrate(sig, deps, np.array([eta]), np.array([beta]), tangent=False)
+            accepted = True
+        except ParameterError:
+            accepted = False
+        assert law._admissible(eta, beta) == accepted, (eta, beta)
+    assert not law._admissible(1.0, b_crit * 1.001) and law._admissible(1.0, b_crit * 0.999)
+    law.cfg = CellLawConfig(model="matsuoka_nakai", elastic=(K, G))
+    assert law._admissible(1.0, -10.0)            # only Drucker-Prager has this bound

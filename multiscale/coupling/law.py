@@ -200,6 +200,7 @@ class CellLog:
             out[f"cell_{k}"] = float(np.mean(v)) if v else float("nan")
         acc = [float(p["measured"]) for p in self.probes]
         out["cell_beta_accepted"] = float(np.mean(acc)) if acc else float("nan")
+        out["dem_inadmissible_kept"] = float(sum(bool(p.get("inadmissible_kept")) for p in self.probes))
         out.update(dem_cells=float(self.n_cells), dem_cells_new=float(self.n_new),
                    dem_cells_advanced_only=float(self.n_advanced - self.n_probed),
                    dem_imbalance=float(self.imbalance), dem_makespan_s=float(self.makespan_s),
@@ -309,8 +310,14 @@ class DEMCellLaw:
             if r is None:
                 continue
             f, d, rec = r
-            fr[self.groups[i]], di[self.groups[i]] = f, d
-            recs.append({"cell": i, "beta": rec["beta_used"], "friction": f, "dilatancy": d,
+            kept = not self._admissible(f, d)
+            if kept:
+                # the return map cannot take these parameters (Drucker-Prager: 3G + K eta beta <= 0, a
+                # contractive beta too negative for the friction): the points keep the previous ones
+                f, d = float(np.mean(fr[self.groups[i]])), float(np.mean(di[self.groups[i]]))
+            else:
+                fr[self.groups[i]], di[self.groups[i]] = f, d
+            recs.append({"cell": i, "inadmissible_kept": kept, "beta": rec["beta_used"], "friction": f, "dilatancy": d,
                          "stress": rec["stress"], "beta_total": float(rec["beta"]),
                          "plastic_fraction": float(rec.get("plastic_fraction", np.nan)),
                          "beta_half_range": float(rec.get("beta_half_range", np.nan)),
@@ -327,6 +334,15 @@ class DEMCellLaw:
         return fr, di
 
     # -- internals ----------------------------------------------------------------------------------
+    def _admissible(self, friction: float, dilatancy: float) -> bool:
+        """Whether the continuum's return map accepts a cell's parameters: for Drucker-Prager the
+        consistency denominator ``3G + K eta beta`` [Pa] (continuum moduli ``cfg.elastic``) must be
+        positive (:meth:`multiscale.constitutive.drucker_prager.DruckerPrager.integrate`)."""
+        if self.cfg.model != "drucker_prager" or self.cfg.elastic is None:
+            return True
+        K, G = self.cfg.elastic
+        return bool(3.0 * G + K * friction * dilatancy > 0.0)
+
     def _regroup(self, strain) -> int:
         """Adaptive splits for this step, before any cell runs: clones of the parents' committed states."""
         splits = self.grouping.regroup(strain)
