@@ -2,7 +2,7 @@
 # One source of truth for setting up multiscale on Debian 12 (bookworm) or 13 (trixie).
 # Used by `make demo`, `make test`, the Dockerfile and CI. Idempotent: when everything is present it
 # only checks (a few seconds).
-#   1. Debian packages (dolfinx, petsc4py, mpi4py, h5py, meshio, matplotlib, liggghts, OpenMPI),
+#   1. Debian packages (dolfinx, petsc4py, mpi4py, h5py, meshio, matplotlib, liggghts, yade, OpenMPI),
 #      installed with apt-get when missing (needs root);
 #   2. .venv made with the system interpreter and --system-site-packages (dolfinx only imports
 #      under /usr/bin/python3), and `pip install -e ".[test]"` into it when pyproject.toml changed.
@@ -11,7 +11,8 @@ cd "$(dirname "$0")/.."
 
 # Everything comes from Debian, including the build and test tools, so set-up needs no PyPI access.
 PKGS="python3-dolfinx python3-petsc4py python3-mpi4py python3-h5py python3-meshio python3-matplotlib
-python3-venv python3-pip python3-setuptools python3-wheel python3-pytest liggghts openmpi-bin make"
+python3-venv python3-pip python3-setuptools python3-wheel python3-pytest liggghts openmpi-bin make
+yade python3-yade"
 
 missing=""
 for p in $PKGS; do
@@ -27,6 +28,7 @@ if [[ -n "$missing" ]]; then
   fi
   apt-get update -q
   # --no-install-recommends: without it liggghts pulls in ParaView and hundreds of packages.
+  # yade + python3-yade: the second DEM engine (multiscale/yade: periodic cells that shear).
   DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $missing
 fi
 
