@@ -1,0 +1,125 @@
+"""The YADE periodic cell (multiscale.yade): a whole 3x3 strain increment, mixed probes, commits.
+
+One 100-grain cell is prepared per module (about 4 CPU s, 1.3 s of it YADE's start-up) and copied
+for each test. References: the imposed displacement gradient (closed form: the cell matrix must go
+from h to (I + H) h), the committed stresses the probe must hold, and the digest of the committed
+files (unchanged by a failure).
+"""
+import shutil
+
+import numpy as np
+import pytest
+
+from multiscale.errors import DEMError
+from multiscale.yade import YadeCell, YadeParams
+from multiscale.yade.kinematics import step_velocity_gradient
+from multiscale.yade.runner import YadeRunner
+
+pytestmark = pytest.mark.dem
+
+#: all nine components: six strains and three rotations, up to 1e-3
+H_FULL = np.array([[-1.0e-3, 4.0e-4, -2.0e-4],
+                   [1.0e-4, 5.0e-4, 3.0e-4],
+                   [-3.0e-4, 2.0e-4, 2.0e-4]])
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory):
+    d = tmp_path_factory.mktemp("yade") / "cell"
+    cell = YadeCell.prepare(d, YadeParams(n_particles=100, confining=1.0e5), seed=1)
+    return d
+
+
+@pytest.fixture
+def cell(prepared, tmp_path):
+    shutil.copytree(prepared, tmp_path / "cell")
+    return YadeCell.load(tmp_path / "cell")
+
+
+def test_step_velocity_gradient_reproduces_increment():
+    # (I + dt L)^n = I + H, forward Euler as YADE integrates the cell; round-off n eps |H| ~ 1e-16 * 1000
+    L = step_velocity_gradient(H_FULL, 1000, 1.0e-6)
+    A = np.eye(3) + 1.0e-6 * L
+    assert np.abs(np.linalg.matrix_power(A, 1000) - np.eye(3) - H_FULL).max() < 1e-13
+
+
+def test_prepared_cell_is_isotropic_and_tension_positive(prepared):
+    c = YadeCell.load(prepared)
+    s = c.stress
+    # YADE's getStress is negative in compression: the committed diagonal is -confining within stress_tol
+    assert np.all(np.abs(np.diag(s) / -1.0e5 - 1.0) <= c.params.stress_tol)
+    # (the shear components are not servo-controlled: a fixed-shape 100-grain cell keeps a residual shear
+    # stress, measured 5.8 % of p for seed 1; not asserted)
+    rec = c.state["record"]
+    assert rec["ufr"] < c.params.ufr_tol and rec["n_particles"] == 100
+    assert 0.6 < rec["solid_fraction"] < 0.7 and rec["coordination"] > 4
+
+
+def test_advance_imposes_all_components_exactly_and_restarts(cell):
+    h0 = cell.h
+    rec = cell.advance(H_FULL)
+    # the cell matrix goes to (I + H) h0: measured 3.5e-14 after 385 steps; round-off bound n eps ~ 1e-13
+    assert np.abs(rec["H"] - H_FULL).max() < 1e-12
+    assert np.abs(cell.h - (np.eye(3) + H_FULL) @ h0).max() < 1e-12 * np.abs(h0).max()
+    assert np.abs(rec["eps"] - 0.5 * (H_FULL + H_FULL.T)).max() < 1e-12
+    assert np.abs(rec["omega"] - 0.5 * (H_FULL - H_FULL.T)).max() < 1e-12
+    assert rec["quasi_static"] and rec["n_move"] > 100
+    assert cell.meta["state"] == 1 and cell.state["op"] == "advance"
+    # restart from the committed state in a new object: a second increment composes with the first
+    again = YadeCell.load(cell.workdir)
+    H2 = np.array([[2e-4, 0, 0], [-3e-4, -5e-4, 0], [0, 1e-4, 0]])
+    rec2 = again.advance(H2)
+    assert np.abs(rec2["H"] - H2).max() < 1e-12
+    total = (np.eye(3) + H2) @ (np.eye(3) + H_FULL) - np.eye(3)
+    assert np.abs(rec2["H_total"] - total).max() < 1e-12
+    assert [s["index"] for s in again.committed_states()] == [0, 1, 2]
+
+
+def test_mixed_probe_holds_its_stress_components(cell):
+    before = cell.digest()
+    s0 = cell.stress
+    H = np.diag([0.0, 0.0, -1.0e-3])
+    H[0, 1] = 5.0e-4             # a shear component too
+    rec = cell.probe(H, stress_controlled=(True, True, False))
+    # xx, yy hold the committed stress: the relaxation stops within stress_tol (measured 0.29 %, 0.33 %)
+    for i in (0, 1):
+        assert abs(rec["stress_raw"][i, i] / s0[i, i] - 1.0) <= cell.params.stress_tol
+    assert rec["servo_error"][2] == 0.0
+    # H_zz is imposed exactly (the velocity gradient's zz row has no other entry); the shear H_xy couples
+    # with the servo's stretch at second order (dF_xy/dt = L_xx F_xy + L_xy F_yy): measured 3.7e-8, bound
+    # |H_xy| (|H_xx| + |H_yy|)
+    assert abs(rec["H"][2, 2] + 1.0e-3) < 1e-12
+    assert abs(rec["H"][0, 1] - 5.0e-4) <= 5.0e-4 * (abs(rec["H"][0, 0]) + abs(rec["H"][1, 1]))
+    # the stress-controlled axes moved (the servo acted: Poisson-type expansion under zz compression)
+    assert rec["H"][0, 0] > 1e-5 and rec["H"][1, 1] > 1e-5
+    assert cell.digest() == before          # a probe commits nothing
+
+
+def test_failures_commit_nothing(cell):
+    before = cell.digest()
+    # refused before any run: a component that would have to hold a tensile stress, a too large increment
+    nruns = len(list((cell.workdir / "runs").iterdir()))
+    with pytest.raises(DEMError, match="too large"):
+        cell.advance(np.eye(3) * 0.6)
+    assert len(list((cell.workdir / "runs").iterdir())) == nruns
+    # a relaxation that cannot reach its equilibrium criterion: YADE runs, the script reports, nothing commits
+    cell.params.ufr_tol, cell.params.relax_chunks, cell.params.skip_relax = 1e-30, 1, False
+    with pytest.raises(DEMError, match="did not reach equilibrium") as e:
+        cell.advance(H_FULL)
+    assert "log tail" in str(e.value)
+    assert cell.digest() == before and cell.meta["state"] == 0
+    # a timeout
+    cell.runner.timeout = 0.01
+    with pytest.raises(DEMError, match="timed out"):
+        cell.advance(H_FULL)
+    assert cell.digest() == before
+    assert YadeCell.load(cell.workdir).meta["state"] == 0
+
+
+def test_runner_reports_a_script_error(tmp_path):
+    r = YadeRunner()
+    with pytest.raises(DEMError, match="boom") as e:
+        r.calculate(tmp_path / "run", "raise RuntimeError('boom')\n")
+    assert "script.py" in str(e.value)
+    with pytest.raises(DEMError, match="not found"):
+        YadeRunner("no-such-yade").executable()
