@@ -323,8 +323,8 @@ class YadeCell:
         """Drained triaxial DNS from the committed state: ``xx``, ``yy`` hold ``confining`` (compression
         magnitude, Pa; default the committed mean lateral stress), ``zz`` compressed at a constant
         velocity gradient ``-rate`` to the log strain ``axial_strain`` (> 0). Not committed. Returns
-        columns ``eps_xx, eps_yy, eps_zz`` (log strains of the cell lengths), ``eps_v``, ``p``, ``q``,
-        ``stress_ratio = q/p``, the stresses and the diagnostics."""
+        columns ``eps_xx, eps_yy, eps_zz`` (log strains of the cell lengths), ``eps_v``, ``p`` (compression positive), ``q``,
+        ``eta = q/p``, ``stress_ratio = -I2/I1`` (as the LIGGGHTS history), the stresses and the diagnostics."""
         sig0 = self.stress
         c = float(confining) if confining is not None else float(-0.5 * (sig0[0, 0] + sig0[1, 1]))
         rate = rate or self.strain_rate(c)
@@ -337,7 +337,8 @@ class YadeCell:
         fr = M.friction(K.sym(ser["stress"]))
         cols = {"eps_xx": lam[:, 0], "eps_yy": lam[:, 1], "eps_zz": lam[:, 2], "eps_a": -lam[:, 2],
                 "eps_v": lam.sum(1), "sig_xx": ser["stress"][:, 0, 0], "sig_yy": ser["stress"][:, 1, 1],
-                "sig_zz": ser["stress"][:, 2, 2], "p": fr["p"], "q": fr["q"], "stress_ratio": fr["eta"],
+                "sig_zz": ser["stress"][:, 2, 2], "p": fr["p"], "q": fr["q"], "eta": fr["eta"],
+                "stress_ratio": fr["stress_ratio"],
                 "coordination": ser["coordination"], "solid_fraction": ser["solid_fraction"],
                 "ufr": ser["ufr"], "step": ser["step"]}
         cols["_meta"] = {k: rec[k] for k in ("rate", "steps", "inertial_number", "cpu_time", "wall_time", "rundir")}

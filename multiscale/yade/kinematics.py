@@ -64,13 +64,15 @@ def increment_of(h0, h1) -> np.ndarray:
 
 
 def sym(A) -> np.ndarray:
+    """Symmetric part of a 3x3 tensor (or of a stack (..., 3, 3))."""
     A = np.asarray(A, float)
-    return 0.5 * (A + A.T)
+    return 0.5 * (A + np.swapaxes(A, -1, -2))
 
 
 def skew(A) -> np.ndarray:
+    """Skew part of a 3x3 tensor (or of a stack (..., 3, 3))."""
     A = np.asarray(A, float)
-    return 0.5 * (A - A.T)
+    return 0.5 * (A - np.swapaxes(A, -1, -2))
 
 
 def strain_measures(H) -> dict:
