@@ -7,10 +7,14 @@ recording, relaxation) and one operation call. It can be rerun by hand in its ru
 (``yade -n -x script.py``).
 
 Mechanics (all SI): spheres of one ``FrictMat`` in a periodic cell (``O.periodic``); Hertz-Mindlin
-contacts (``Ip2_FrictMat_FrictMat_MindlinPhys`` with restitution ``en = es``, viscous damping of
-Tsuji's form, and ``Law2_ScGeom_MindlinPhys_Mindlin``): the law of LIGGGHTS' ``hertz tangential
-history`` (same normal and tangential stiffness ``4/3 E* sqrt(R* d)``, ``8 G* sqrt(R* d)``, same
-restitution damping), no local (Cundall) damping, no gravity.
+contacts (``Ip2_FrictMat_FrictMat_MindlinPhys``, ``Law2_ScGeom_MindlinPhys_Mindlin``): the law of
+LIGGGHTS' ``hertz tangential history``. Checked on two spheres (E = 1e8 Pa, nu = 0.3, r = 0.5 mm,
+overlap 2 um): YADE's normal force, normal tangent stiffness and shear stiffness equal LIGGGHTS'
+``4/3 E* sqrt(R*) d^1.5``, ``2 E* sqrt(R* d)`` and ``8 G* sqrt(R* d)`` to 1e-14. The viscous damping
+is given as the damping ratios ``betan = betas`` of :func:`damping_ratio` (LIGGGHTS' restitution
+damping of Tsuji's form, ``c = 2 sqrt(5/6) |ln e| / sqrt(ln^2 e + pi^2) sqrt(m* k)``): YADE's own
+``en`` uses Thornton's formula instead (ratio 0.454 for e = 0.3 against LIGGGHTS' 0.327, measured).
+No local (Cundall) damping, no gravity.
 
 The cell is driven by its velocity gradient ``O.cell.velGrad`` (1/s; YADE integrates ``hSize <- (I + dt
 velGrad) hSize`` every step). A stress-controlled normal component ``i`` has
@@ -105,7 +109,7 @@ def scene(mu):
         ForceResetter(),
         InsertionSortCollider([Bo1_Sphere_Aabb()], allowBiggerThanPeriod=False),
         InteractionLoop([Ig2_Sphere_Sphere_ScGeom()],
-                        [Ip2_FrictMat_FrictMat_MindlinPhys(en=P["restitution"], es=P["restitution"])],
+                        [Ip2_FrictMat_FrictMat_MindlinPhys(betan=P["beta_damping"], betas=P["beta_damping"])],
                         [Law2_ScGeom_MindlinPhys_Mindlin()]),
         NewtonIntegrator(damping=0.0, gravity=(0, 0, 0)),
         PyRunner(command="servo()", iterPeriod=P["servo_every"], dead=True),
@@ -218,6 +222,14 @@ globals()["op_" + P["op"]]()
 '''
 
 
+def damping_ratio(restitution: float) -> float:
+    """The viscous damping ratio of LIGGGHTS' Hertz restitution damping (Tsuji et al. 1992):
+    ``sqrt(5/6) |ln e| / sqrt(ln^2 e + pi^2)`` with ``c = 2 ratio sqrt(m* k)`` (0.327 for e = 0.3)."""
+    import math
+    le = math.log(restitution)
+    return math.sqrt(5.0 / 6.0) * abs(le) / math.sqrt(le * le + math.pi ** 2)
+
+
 def _literal(x):
     """JSON-able plain Python values of numpy arrays and scalars (for the ``P`` dict)."""
     if isinstance(x, dict):
@@ -238,6 +250,7 @@ def render(op: str, title: str, params: dict) -> str:
     if op not in ("prepare", "increment", "dns"):
         raise ValueError(f"unknown YADE operation {op!r}")
     P = _literal(dict(params, op=op))
+    P["beta_damping"] = damping_ratio(P["restitution"])
     servo = P.get("servo")
     if isinstance(servo, dict):   # JSON keys are strings; the body wants component indices
         P["servo"] = {str(k): v for k, v in servo.items()}
