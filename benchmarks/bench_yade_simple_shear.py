@@ -8,6 +8,7 @@ tau/sigma_n and the volume change at a few shear strains, the peak and the CPU s
 ``yade_simple_shear.csv`` (every record) and ``yade_simple_shear.png`` into ``--out``.
 
     python benchmarks/bench_yade_simple_shear.py --n 300 --seeds 1 --gamma 0.3 --out docs/figures
+    python benchmarks/bench_yade_simple_shear.py --n 300 --seeds 1 --gamma 0.3 --shear-servo   # isotropic start
 
 Conventions: SI, tension positive inside; gamma = F_xy (F = h h0^-1), tau = sigma_xy (symmetrised),
 sigma_n = -sigma_yy (compression positive), eps_v = ln det F (dilation positive).
@@ -37,6 +38,8 @@ def main(argv=None):
     ap.add_argument("--gamma", type=float, default=0.3)
     ap.add_argument("--normal", type=float, default=1.0e5)
     ap.add_argument("--records", type=int, default=150)
+    ap.add_argument("--shear-servo", action="store_true",
+                    help="prepare with the shear stresses servo-controlled to 0 (YadeParams.prep_shear_servo)")
     ap.add_argument("--cell", type=Path, default=None, help="a prepared YADE cell folder to copy (one seed)")
     ap.add_argument("--out", type=Path, default=Path("bench_out"))
     ap.add_argument("--work", type=Path, default=None)
@@ -50,13 +53,14 @@ def main(argv=None):
             shutil.copytree(a.cell, d)
             cell = YadeCell.load(d)
         else:
-            cell = YadeCell.prepare(d, YadeParams.from_dem(DEMParams(n_particles=a.n, confining=a.normal)), seed=seed)
+            cell = YadeCell.prepare(d, YadeParams.from_dem(DEMParams(n_particles=a.n, confining=a.normal),
+                                                          prep_shear_servo=a.shear_servo), seed=seed)
         h = cell.simple_shear(a.gamma, normal_stress=a.normal, n_records=a.records)
         cpu = cell.cpu_time + cpu_s() - c0
         g, r, v = np.asarray(h["gamma"]), np.asarray(h["stress_ratio"]), np.asarray(h["eps_v"])
         curves[seed] = h
         k = int(np.argmax(r))
-        print(f"seed {seed}: N = {cell.state['record']['n_particles']}, phi0 = {cell.state['record']['solid_fraction']:.4f}, "
+        print(f"seed {seed}: initial tau/sigma_n = {r[0]:+.4f}, N = {cell.state['record']['n_particles']}, phi0 = {cell.state['record']['solid_fraction']:.4f}, "
               f"peak tau/sigma_n = {r[k]:.3f} at gamma = {g[k]:.3f}; "
               + ", ".join(f"gamma {lv:g}: {np.interp(lv, g, r):.3f} / {100 * np.interp(lv, g, v):+.2f} %"
                           for lv in LEVELS if lv <= g[-1] + 1e-12)

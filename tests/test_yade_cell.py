@@ -55,6 +55,16 @@ def test_prepared_cell_is_isotropic_and_tension_positive(prepared):
     assert 0.6 < rec["solid_fraction"] < 0.7 and rec["coordination"] > 4
 
 
+def test_preparation_with_shear_servo_is_isotropic(tmp_path):
+    # prep_shear_servo: the shear stresses are servo-controlled to 0 as well; the stage ends only when
+    # every |s_ij| <= stress_tol p (measured 9.8e-4 p at most for seed 1, against 5.8e-2 p without)
+    c = YadeCell.prepare(tmp_path / "c", YadeParams(n_particles=100, prep_shear_servo=True), seed=1)
+    s = c.stress
+    assert np.all(np.abs(np.diag(s) / -1.0e5 - 1.0) <= c.params.stress_tol)
+    off = np.abs(s - np.diag(np.diag(s))).max()
+    assert off <= c.params.stress_tol * 1.0e5 * 1.02    # p within stress_tol of 1e5
+
+
 def test_advance_imposes_all_components_exactly_and_restarts(cell):
     h0 = cell.h
     rec = cell.advance(H_FULL)

@@ -84,7 +84,9 @@ class YadeCell:
     def prepare(cls, workdir, params: YadeParams | None = None, *, seed: int = 0) -> "YadeCell":
         """Seeded loose packing (:func:`multiscale.dem.cell.make_packing`: the LIGGGHTS cell's packing for
         the same seed), isotropic servo compaction to ``confining`` with friction ``mu_prep`` (stage A),
-        then friction ``mu`` and equilibrium again (stage B); commits state 0."""
+        then friction ``mu`` and equilibrium again (stage B); commits state 0. With
+        ``prep_shear_servo`` the shear stresses are servo-controlled to 0 as well (the cell's shape
+        changes by a spin-free pure shear), so the prepared stress is isotropic in all six components."""
         params = params or YadeParams()
         cls._check(params)
         workdir = Path(workdir)
@@ -102,7 +104,8 @@ class YadeCell:
         res, rundir = cell._run("prepare", {
             "h0": np.diag(hi - lo), "positions": x - lo, "radii": r, "E": params.E, "nu": params.nu,
             "density": params.density, "mu_prep": params.mu_prep, "confining": params.confining,
-            "rmax": rmax, "chunk": params.chunk, "max_chunks": params.max_chunks, "every": params.chunk})
+            "rmax": rmax, "chunk": params.chunk, "max_chunks": params.max_chunks, "every": params.chunk,
+            "shear_servo": [[0, 1, 0.0], [0, 2, 0.0], [1, 2, 0.0]] if params.prep_shear_servo else []})
         rec = cell._record(res, None, np.diag(hi - lo))
         rec.update(rate_max=rmax, converged=res.result["converged"])
         cell.meta["h_ref"] = rec["h"]          # strains of later states are measured from this cell

@@ -28,6 +28,9 @@ class YadeParams:
     confining: float = _D.confining    # Pa, isotropic consolidation stress (compression magnitude)
     mu_prep: float = _D.mu_prep        # friction during compaction (lower = denser)
     prep_rate_factor: float = 10.0     # compaction: servo strain rate at most this x the quasi-static rate
+    # preparation: also servo the shear stresses to 0 (within stress_tol x p) by a pure-shear velocity
+    # gradient; False: fixed cell shape, as the LIGGGHTS periodic cell (a residual shear stress remains)
+    prep_shear_servo: bool = False
     # numerics and control
     dt_factor: float = _D.dt_factor    # dt = dt_factor * Rayleigh time of the smallest grain
     inertial_target: float = _D.inertial_target   # strain rates give this inertial number (limit 1e-3)

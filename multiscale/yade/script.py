@@ -80,27 +80,43 @@ def record():
     SERIES["solid_fraction"].append(solid_fraction())
 
 # the drive of the current phase: imposed velocity gradient and stress-controlled normal components
-DRIVE = {"L": [[0.0] * 3 for _ in range(3)], "servo": {}, "rmax": 0.0, "kp": 0.0}
+DRIVE = {"L": [[0.0] * 3 for _ in range(3)], "servo": {}, "shear": {}, "rmax": 0.0, "kp": 0.0}
+
+def clamp(e):
+    return max(-1.0, min(1.0, e))
 
 def servo():
     """velGrad = imposed part + the normal components of the stress servo"""
     L = [row[:] for row in DRIVE["L"]]
-    if DRIVE["servo"]:
+    if DRIVE["servo"] or DRIVE["shear"]:
         s = utils.getStress()
         for i, target in DRIVE["servo"].items():
             e = DRIVE["kp"] * (target - float(s[i, i])) / abs(target)
-            L[i][i] = DRIVE["rmax"] * max(-1.0, min(1.0, e))
+            L[i][i] = DRIVE["rmax"] * clamp(e)
+        if DRIVE["shear"]:
+            # shear components held by a pure-shear (spin-free) rate: too much s_ij -> negative d_ij
+            pref = max(-(float(s[0, 0]) + float(s[1, 1]) + float(s[2, 2])) / 3.0, 1.0)
+            for (i, j), target in DRIVE["shear"].items():
+                sij = 0.5 * (float(s[i, j]) + float(s[j, i]))
+                L[i][j] = L[j][i] = -0.5 * DRIVE["rmax"] * clamp(DRIVE["kp"] * (sij - target) / pref)
     set_velgrad(L)
 
 def servo_errors():
     s = utils.getStress()
-    return {str(i): abs(float(s[i, i]) / t - 1.0) for i, t in DRIVE["servo"].items()}
+    out = {str(i): abs(float(s[i, i]) / t - 1.0) for i, t in DRIVE["servo"].items()}
+    if DRIVE["shear"]:
+        pref = max(-(float(s[0, 0]) + float(s[1, 1]) + float(s[2, 2])) / 3.0, 1.0)
+        for (i, j), t in DRIVE["shear"].items():
+            out[f"{i}{j}"] = abs(0.5 * (float(s[i, j]) + float(s[j, i])) - t) / pref
+    return out
 
-def drive(L, servo_targets, rmax, kp):
+def drive(L, servo_targets, rmax, kp, shear=None):
     DRIVE["L"] = [[float(x) for x in row] for row in L]
     DRIVE["servo"] = {int(i): float(t) for i, t in servo_targets.items()}
+    if shear is not None:
+        DRIVE["shear"] = {(int(i), int(j)): float(t) for i, j, t in shear}
     DRIVE["rmax"], DRIVE["kp"] = float(rmax), float(kp)
-    O.engines[-2].dead = not DRIVE["servo"]     # the servo runner
+    O.engines[-2].dead = not (DRIVE["servo"] or DRIVE["shear"])     # the servo runner
     set_velgrad(DRIVE["L"])
 
 def scene(mu):
@@ -178,7 +194,7 @@ def op_prepare():
         O.bodies.append(utils.sphere((x, y, z), r, material=mat))
     scene(P["mu_prep"])
     target = {i: -P["confining"] for i in range(3)}
-    drive([[0.0] * 3 for _ in range(3)], target, P["rmax"], P["kp"])
+    drive([[0.0] * 3 for _ in range(3)], target, P["rmax"], P["kp"], shear=P.get("shear_servo", []))
     record()
     out = {"converged": {}}
     for tag, mu in (("A", P["mu_prep"]), ("B", P["mu"])):
