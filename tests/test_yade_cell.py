@@ -103,6 +103,12 @@ def test_mixed_probe_holds_its_stress_components(cell):
     # the stress-controlled axes moved (the servo acted: Poisson-type expansion under zz compression)
     assert rec["H"][0, 0] > 1e-5 and rec["H"][1, 1] > 1e-5
     assert cell.digest() == before          # a probe commits nothing
+    # a clone of the committed state probes the same path: YADE restarts are deterministic on one
+    # thread (measured: stress and H identical to the last bit, N = 100); asserted to 1e-9 p and 1e-12
+    other = cell.clone(cell.workdir.parent / "clone")
+    rec2 = other.probe(H, stress_controlled=(True, True, False))
+    assert np.abs(rec2["stress"] - rec["stress"]).max() <= 1e-9 * 1.0e5
+    assert np.abs(rec2["H"] - rec["H"]).max() <= 1e-12
 
 
 def test_failures_commit_nothing(cell):

@@ -112,6 +112,23 @@ class YadeCell:
         cell._commit(rundir, rec, "prepare")
         return cell
 
+    def clone(self, new_workdir, state: int | None = None) -> "YadeCell":
+        """A new cell in ``new_workdir`` holding a copy of the committed state (or of the earlier committed
+        state ``state``) only, with ``meta["cloned_from"]``; its next run starts from that state."""
+        new = Path(new_workdir)
+        if self.holds_cell(new):
+            raise DEMError(f"{new} already holds a YADE cell")
+        k = self.meta["state"] if state is None else int(state)
+        if not self.state_path(k).exists():
+            raise DEMError(f"{self.workdir}: no committed state {k} to clone")
+        (new / "states").mkdir(parents=True, exist_ok=True)
+        (new / "runs").mkdir(exist_ok=True)
+        for ext in ("yade.gz", "json"):
+            shutil.copy2(self.workdir / "states" / f"{k:04d}.{ext}", new / "states" / f"{k:04d}.{ext}")
+        meta = dict(self.meta, state=k, cloned_from=f"{self.workdir.resolve()} state {k}")
+        _write_json(new / "cell.json", {"params": self.params.to_dict(), "meta": meta})
+        return YadeCell.load(new)
+
     @staticmethod
     def _check(p: YadeParams):
         bad = [k for k in ("d_min", "d_max", "density", "E", "confining", "dt_factor", "inertial_target",
@@ -228,7 +245,8 @@ class YadeCell:
         _write_json(self.workdir / "cell.json", {"params": self.params.to_dict(), "meta": self.meta})
 
     def committed_states(self) -> list[dict]:
-        return [self.state_json(k) for k in range(self.meta["state"] + 1)]
+        """Every ``states/NNNN.json`` kept in the folder, in order (a clone holds only its copied state)."""
+        return [json.loads(f.read_text()) for f in sorted((self.workdir / "states").glob("[0-9][0-9][0-9][0-9].json"))]
 
     # -- increments ----------------------------------------------------------------------------------
     def _plan(self, H, stress_controlled, rate):
