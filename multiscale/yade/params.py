@@ -69,5 +69,10 @@ class YadeParams:
         """The YADE cell of the LIGGGHTS cell ``p`` (every shared field copied), then ``overrides``."""
         d = {k: v for k, v in p.to_dict().items() if k in {f.name for f in fields(cls)} and k != "binary"}
         d.update(skip_relax=bool(p.advance_skip_relax))
+        bad = sorted(set(overrides) - {f.name for f in fields(cls)})
+        if bad:
+            from ..errors import DEMError
+            raise DEMError(f"unknown YADE cell parameter(s) {bad}; the fields of YadeParams are "
+                           f"{sorted(f.name for f in fields(cls))}")
         d.update(overrides)
         return cls.from_dict(d)
