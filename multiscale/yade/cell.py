@@ -193,7 +193,8 @@ class YadeCell:
         p = self.params
         rundir = self._next_rundir(op)
         base = {"dt": self.meta["dt"], "mu": p.mu, "restitution": p.restitution, "kp": p.kp,
-                "stress_tol": p.stress_tol, "ufr_tol": p.ufr_tol, "servo": {}, "servo_every": p.servo_every}
+                "stress_tol": p.stress_tol, "ufr_tol": p.ufr_tol, "servo": {}, "servo_every": p.servo_every,
+                "avoid_ratcheting": bool(p.avoid_ratcheting)}
         text = script.render(kind or op, f"{op} ({self.workdir.name})", dict(base, **values))
         res = self.runner.calculate(rundir, text)
         self.cpu_time += res.cpu_time

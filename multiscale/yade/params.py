@@ -23,6 +23,10 @@ class YadeParams:
     E: float = _D.E                    # Pa, grain Young's modulus
     nu: float = _D.nu
     restitution: float = _D.restitution
+    # Ig2_Sphere_Sphere_ScGeom.avoidGranularRatcheting (YADE's default True: the rolling part of the
+    # relative velocity uses the radii); False uses the contact point's distances, as LIGGGHTS does
+    # (r - overlap/2)
+    avoid_ratcheting: bool = True
     mu: float = _D.mu                  # interparticle friction
     # preparation
     confining: float = _D.confining    # Pa, isotropic consolidation stress (compression magnitude)

@@ -124,7 +124,7 @@ def scene(mu):
     O.engines = [
         ForceResetter(),
         InsertionSortCollider([Bo1_Sphere_Aabb()], allowBiggerThanPeriod=False),
-        InteractionLoop([Ig2_Sphere_Sphere_ScGeom()],
+        InteractionLoop([Ig2_Sphere_Sphere_ScGeom(avoidGranularRatcheting=P["avoid_ratcheting"])],
                         [Ip2_FrictMat_FrictMat_MindlinPhys(betan=P["beta_damping"], betas=P["beta_damping"])],
                         [Law2_ScGeom_MindlinPhys_Mindlin()]),
         NewtonIntegrator(damping=0.0, gravity=(0, 0, 0)),
