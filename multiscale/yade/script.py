@@ -276,3 +276,41 @@ def render(op: str, title: str, params: dict) -> str:
             "P = " + pprint.pformat(P, width=110, compact=True, sort_dicts=True) + "\n"
             "P['servo'] = {int(k): v for k, v in P.get('servo', {}).items()}\n")
     return head + BODY
+
+
+TWO_SPHERES = r'''
+import json, math
+m = O.materials.append(FrictMat(young=P["E"], poisson=P["nu"], density=2650.0, frictionAngle=math.atan(10.0)))
+r, d1 = P["r"], P["overlap1"]
+O.bodies.append(utils.sphere((0, 0, 0), r, material=m, fixed=True))
+O.bodies.append(utils.sphere((2 * r - d1, 0, 0), r, material=m, fixed=True))
+O.engines = [ForceResetter(), InsertionSortCollider([Bo1_Sphere_Aabb()]),
+             InteractionLoop([Ig2_Sphere_Sphere_ScGeom()], [Ip2_FrictMat_FrictMat_MindlinPhys()],
+                             [Law2_ScGeom_MindlinPhys_Mindlin()]),
+             NewtonIntegrator(damping=0.0, gravity=(0, 0, 0))]
+O.dt = 1e-7
+O.run(1, True)
+i = O.interactions[0, 1]
+out = {"Fn1": i.phys.normalForce.norm(), "kn1": i.phys.kn, "ks1": i.phys.ks}
+def move(v, n=100):
+    # a fixed body moves with its prescribed velocity; one step at rest applies the last motion
+    O.bodies[1].state.vel = tuple(x / (n * O.dt) for x in v)
+    O.run(n, True)
+    O.bodies[1].state.vel = (0, 0, 0)
+    O.run(1, True)
+move((0, P["shear"], 0))
+out["Fs_sheared"] = i.phys.shearForce.norm()
+move((-(P["overlap2"] - d1), 0, 0))
+out.update(Fs_closed=i.phys.shearForce.norm(), ks2=i.phys.ks, Fn2=i.phys.normalForce.norm())
+with open("result.json", "w") as f:
+    json.dump(out, f)
+'''
+
+
+def render_two_spheres(E: float, nu: float, r: float, overlap1: float, shear: float, overlap2: float) -> str:
+    """The script of the contact-law check: two fixed spheres of radius ``r`` [m] at overlap ``overlap1``;
+    the second is moved tangentially by ``shear`` [m] and then towards the first to ``overlap2``. Writes
+    normal force, stiffnesses and shear forces [N, N/m] to ``result.json``."""
+    P = {"E": E, "nu": nu, "r": r, "overlap1": overlap1, "shear": shear, "overlap2": overlap2}
+    return ("# multiscale YADE contact-law check: two Hertz-Mindlin spheres (SI units)\n"
+            "P = " + pprint.pformat(P) + "\n" + TWO_SPHERES)
