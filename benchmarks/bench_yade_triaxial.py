@@ -14,8 +14,9 @@ and ``yade_triaxial.png`` (q/p and eps_v against axial strain) into ``--out``.
 
 Conventions: SI, tension positive inside; printed and plotted: axial strain eps_a = -eps_zz
 (compression positive), eps_v = tr(log strain) (dilation positive), q/p with p compression positive.
-Differences between the engines that remain: YADE's restitution damping follows Thornton et al. (2013),
-LIGGGHTS' Tsuji et al.; YADE's stress servo acts on the velocity gradient every 10 steps with gain 1,
+The contact stiffnesses and the damping ratios are the same in both (multiscale/yade/script.py).
+Differences between the engines that remain: YADE's tangential force is incremental, LIGGGHTS' total
+(tests/test_yade_contact.py); YADE's stress servo acts on the velocity gradient every 10 steps with gain 1,
 LIGGGHTS' on the box length rate every step with gain 10 (docs/dem.md).
 """
 from __future__ import annotations
