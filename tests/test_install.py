@@ -15,3 +15,8 @@ def test_dolfinx_stack_imports():
 
 def test_liggghts_installed():
     assert shutil.which("liggghts") is not None
+
+
+def test_yade_installed():
+    # the second DEM engine (multiscale/yade), installed by tools/setup.sh (yade, python3-yade)
+    assert shutil.which("yade") is not None
