@@ -42,8 +42,9 @@ class YadeParams:
     ufr_tol: float = _D.ufr_tol        # unbalanced-force ratio at equilibrium (YADE utils.unbalancedForce)
     # stress servo: velGrad_ii = rmax clamp(kp (target - s_ii)/|target|, -1, 1), rmax = servo_rate_factor x
     # the motion's strain rate; updated every servo_every steps. kp = 1 gives a response time of a few
-    # hundred steps, several times the time an elastic wave needs to cross the cell (kp = 10, the wall
-    # cell's value, made the YADE cell oscillate: unbalanced force ratio ~0.5 at mu = 0.5, measured)
+    # hundred steps, several times the time an elastic wave needs to cross the cell (an estimate). With
+    # kp = 10, the wall cell's value, and an update every step, the cell oscillated: unbalanced-force
+    # ratio 0.4-0.8 at mu = 0.5, measured (docs/dem.md)
     kp: float = 1.0
     servo_rate_factor: float = 10.0
     servo_every: int = 10
