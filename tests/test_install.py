@@ -65,3 +65,9 @@ def test_liggghts_installed():
     out = subprocess.run([exe, "-log", "none", "-echo", "none"], input="", capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 0 and "LIGGGHTS" in out.stdout + out.stderr
+
+
+def test_yade_installed():
+    # the second DEM engine (multiscale/yade), installed by tools/setup.sh (yade, python3-yade); its runs
+    # are exercised in tests/test_yade_cell.py
+    assert shutil.which("yade") is not None
