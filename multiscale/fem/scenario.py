@@ -17,6 +17,8 @@
 """
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import shutil
 import time
@@ -87,7 +89,8 @@ def build_mesh(root: Table, comm):
     return mesh, ctags, ftags, degree, qdeg
 
 
-def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_degree: int | None = None):
+def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_degree: int | None = None,
+                  bind: bool = True):
     """[regions] and [material]: a list of quadrature.Region plus model names per region.
 
     A material with a ``dem`` table is driven by DEM cells (:mod:`multiscale.coupling.region_law`);
@@ -166,8 +169,9 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_
         names[name] = mname
     if not single:
         mat.finish()
-    # the cells are prepared or loaded only now, once every table has been read and checked
-    for law, n, keys in dem_laws:
+    # the cells are prepared or loaded only now, once every table has been read and checked (and not at
+    # all when the scenario is only checked: that prepares no cell)
+    for law, n, keys in (dem_laws if bind else []):
         law.bind(n, out if out is not None else Path("results"), mesh.comm, point_keys=keys)
     return regions, names
 
@@ -314,6 +318,14 @@ def _sweep(root: Table, out: Path, resume, check_only=False) -> dict | None:
     return summary
 
 
+class _NotProbed:
+    """The parameter law of a DEM region under ``multiscale check``: its cells are neither prepared nor
+    probed, so the checked problem is built with friction and dilatancy 0 there (never stepped)."""
+
+    def initial(self, n):
+        return np.zeros(n), np.zeros(n)
+
+
 def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> dict | None:
     from . import compat
     from .newton import LoadStepper, NewtonOptions, StepperOptions
@@ -331,7 +343,12 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
     from .problem import default_quadrature_degree
     regions, model_names = build_regions(root, mesh, ctags, out,
-                                         qdeg or default_quadrature_degree(compat.cell_name(mesh), degree))
+                                         qdeg or default_quadrature_degree(compat.cell_name(mesh), degree),
+                                         bind=not check_only)
+    if check_only:
+        # a check runs no DEM cell: the forms are built with the parameters unknown (zero) in DEM regions
+        regions = [dataclasses.replace(r, law=_NotProbed()) if getattr(r.law, "is_dem", False) else r
+                   for r in regions]
     dem_laws = [r.law for r in regions if getattr(r.law, "is_dem", False)]
     if resume is not None:
         resume = resume if _has_checkpoint(out, comm) else None   # nothing committed yet: start afresh
