@@ -160,3 +160,31 @@ def test_true_triaxial_demo_sweep(tmp_path):
     h = read_csv(tmp_path / "out" / "b_0.5" / "history.csv")
     for k in ("sig_xx", "sig_yy", "sig_zz", "eps_v"):
         assert np.abs(h[k] - mp[k]).max() / np.abs(mp[k]).max() < 1e-8, k
+
+
+def test_a_run_that_stops_early_writes_its_committed_steps(tmp_path):
+    """An axial pressure ramp 100 -> 400 kPa above the Drucker-Prager limit load (eta = 1.1: sigma_1 <=
+    273.7 kPa at 100 kPa confinement, closed form as in test_fem_newton: reached at 100 + 300 t = 273.7 kPa,
+    t = 0.579) stops the stepping with a ConvergenceError; the committed (sub-)steps up to there are still
+    written: history.csv, history.png and summary.json with completed = false and the reason."""
+    import re
+    from multiscale.errors import ConvergenceError
+    text = BASE.replace('''[[dirichlet]]
+boundary = "zmax"
+component = "z"
+value = -0.02
+''', '''[[traction]]
+boundary = "zmax"
+pressure = { times = [0, 1], values = [100e3, 400e3] }
+''')
+    assert text != BASE
+    with pytest.raises(ConvergenceError, match=r"(?s)minimum step.*committed load step\(s\) are written") as e:
+        _run(text, tmp_path)
+    out = tmp_path / "out"
+    h = read_csv(out / "history.csv")
+    n = int(re.search(r"the (\d+) committed load step", str(e.value)).group(1))
+    assert len(h["t"]) == n + 1 and h["t"][0] == 0.0
+    assert 0.57 < h["t"][-1] < 0.5791          # the last committed state lies just below the limit load
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] is False and "minimum step" in s["stopped"] and s["final_t"] == pytest.approx(h["t"][-1])
+    assert (out / "history.png").stat().st_size > 1000

@@ -29,7 +29,7 @@ from mpi4py import MPI
 
 from .. import interrupt
 from ..clock import Clock
-from ..errors import ScenarioError
+from ..errors import ConvergenceError, ScenarioError
 from ..output import HISTORY_HEADER, write_csv, write_summary
 from ..scenario import Table
 
@@ -330,7 +330,6 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     from . import compat
     from .newton import LoadStepper, NewtonOptions, StepperOptions
     from .output import XDMFWriter, angle_units, history_row
-    from .plots import history_plot
     from .problem import MechanicsProblem
     from ..material_point import dp_equivalent
     comm = MPI.COMM_WORLD
@@ -455,14 +454,34 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     from ..progress import ProgressLine
     progress = ProgressLine(steps, "fem", enabled=not verbose)
     stepper.on_step = on_step
+    stopped = None
     try:
         targets = [(i + 1) / steps for i in range(steps) if (i + 1) / steps > pb.t + 1e-12]
         for tt in targets:
             stepper.advance(tt)
+    except ConvergenceError as e:
+        stopped = e      # the outputs of the committed steps are still written, then the error is raised
     finally:
         progress.close()
         if writer is not None:
             writer.close()
+    summary = _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, model_names, mname, init,
+                       linear, degree, localize, xdmf, dem_laws, title, stopped)
+    if stopped is not None:
+        raise ConvergenceError(f"{stopped}\n(the {len(rows) - 1} committed load step(s) are written to {out}: "
+                               "history.csv, history.png, summary.json with \"completed\": false)") from None
+    return summary
+
+
+def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, model_names, mname, init, linear,
+             degree, localize, xdmf, dem_laws, title, stopped) -> dict:
+    """history.csv + history.png, the band report, summary.json of the committed steps ``rows``;
+    ``stopped``: the error that ended the stepping early (None: the run finished)."""
+    from . import compat
+    from .output import angle_units
+    from .plots import history_plot
+    comm = MPI.COMM_WORLD
+    rank = comm.rank
     cost = clock.totals()
     cols = {k: [r[k] for r in rows] for k in rows[0]}
     npts = pb.qmap.global_counts()["points"]
@@ -488,7 +507,10 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
                             "summed over the segments of an interrupted and resumed run (segments = 1: "
                             "uninterrupted) up to the last checkpoint of each"),
         "dolfinx": compat.VERSION_TEXT,
+        "completed": stopped is None,
     }
+    if stopped is not None:
+        summary["stopped"] = str(stopped).splitlines()[0]
     if localize:
         summary["localization_onset"] = localization_onset(cols)
         if rank == 0 and xdmf and compat.gdim(mesh) == 2 and driven:
