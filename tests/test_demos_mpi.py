@@ -90,8 +90,8 @@ def _histories(out: Path) -> dict[str, Path]:
     return files
 
 
-# measured times, the farm's ratios of them, and where the cells ran (dem_ranks_used)
-TIMING = re.compile(r"(wall|_s$|seconds|cpu|imbalance|ranks_used)")
+# measured times, the farm's ratios of them, and where the cells ran (dem_ranks_used, dem_slots = ranks x workers)
+TIMING = re.compile(r"(wall|_s$|seconds|cpu|imbalance|ranks_used|slots)")
 
 
 def _compare(a: dict, b: dict, exact: bool) -> float:
