@@ -264,20 +264,22 @@ class CellFarm:
         every = comm.allgather(mine) if comm is not None else [mine]
         glob = [(r, i, d) for r, lst in enumerate(every) for i, d in enumerate(lst)]
         est = fill_estimates([d[3] for _, _, d in glob], [d[4] for _, _, d in glob])
-        n_slots = self.n_slots
-        if self.helpers and threading.current_thread() is not threading.main_thread():
-            n_slots = self.workers      # (the helpers answer the main thread only: concurrent modes stay here)
+        # the helper ranks answer the main thread only: farms run from concurrent threads stay on this rank
+        helped = bool(self.helpers) and threading.current_thread() is threading.main_thread()
+        n_slots = self.n_slots if helped or not self.helpers else self.workers
         slots = lpt(est, n_slots)
         planned = imbalance(slot_loads(est, slots, n_slots))
         here = [g for g, s in enumerate(slots) if s // self.workers == self.rank]
         here.sort(key=lambda g: (-est[g], g))    # longest first on this rank's threads
 
         t0 = time.perf_counter()
-        if self.helpers and threading.current_thread() is threading.main_thread():
-            outcomes = self._run_with_helpers(glob, slots, est, cells)
-        else:
-            outcomes = run_jobs([(g, glob[g][2], cells[glob[g][1]] if cells is not None and glob[g][0] == self.rank
-                                  else None) for g in here], self.workers, self.retries, self.rank)
+        asked = self._send_to_helpers(glob, slots, est) if helped else []
+        outcomes = run_jobs([(g, glob[g][2], cells[glob[g][1]] if cells is not None and glob[g][0] == self.rank
+                              else None) for g in here], self.workers, self.retries, self.rank)
+        for r in asked:
+            got = parallel.result_of(r)
+            outcomes.update(got["outcomes"])
+            _REMOTE_CPU[0] += got["cpu_s"]
         wall = time.perf_counter() - t0
 
         # results to their owners, costs to everybody
@@ -317,27 +319,21 @@ class CellFarm:
                     refresh(cells[i])
         return [back[i][1] for i in range(len(jobs))]
 
-    def _run_with_helpers(self, glob, slots, est, cells) -> dict:
-        """Rank 0 of a serial kind: the jobs of slots beyond its own go to the helper ranks
-        (:func:`serve` there), the rest run here; ``{g: outcome}`` as :func:`run_jobs`."""
+    def _send_to_helpers(self, glob, slots, est) -> list[int]:
+        """Rank 0 of a serial kind: the jobs of the slots beyond its own go to the helper ranks (:func:`serve`
+        there, longest first), without waiting; returns the ranks asked, whose results :meth:`run` collects."""
         from ..dem import engine
         w = self.workers
-        parts = {k: sorted((g for g, s in enumerate(slots) if s // w == k), key=lambda g: (-est[g], g))
-                 for k in range(self.size)}
+        asked = []
         for k, r in enumerate(self.helpers, start=1):
-            if parts[k]:
+            part = sorted((g for g, s in enumerate(slots) if s // w == k), key=lambda g: (-est[g], g))
+            if part:
                 parallel.call_on(r, "multiscale.coupling.farm:serve", {
-                    "jobs": [(g, glob[g][2]) for g in parts[k]], "workers": w, "retries": self.retries,
+                    "jobs": [(g, glob[g][2]) for g in part], "workers": w, "retries": self.retries,
                     "rank": k, "engine": engine.settings.engine,
                     "memory_budget_mb": engine.settings.memory_budget_mb})
-        outcomes = run_jobs([(g, glob[g][2], cells[glob[g][1]] if cells is not None else None) for g in parts[0]],
-                            w, self.retries, 0)
-        for k, r in enumerate(self.helpers, start=1):
-            if parts[k]:
-                got = parallel.result_of(r)
-                outcomes.update(got["outcomes"])
-                _REMOTE_CPU[0] += got["cpu_s"]
-        return outcomes
+                asked.append(r)
+        return asked
 
     def last_cost(self, owner: int | None = None) -> dict:
         """``{index: measured cost_s}`` of the last run's jobs owned by ``owner`` (default: this rank)."""
