@@ -49,7 +49,9 @@ def _text(s: str) -> str:
 
 
 def _reductions(root: Path):
-    sys.path.insert(0, str(root / "tests"))
+    """The tree's table, or this script's tree's for a tree older than the table (same demos)."""
+    here = Path(__file__).resolve().parent.parent
+    sys.path.insert(0, str(root / "tests" if (root / "tests" / "demo_reductions.py").exists() else here / "tests"))
     import demo_reductions          # noqa: E402  (the tree's own table)
     return demo_reductions
 
