@@ -215,9 +215,9 @@ def run_band(scenario: Path, law, E: float, nu: float):
     from multiscale.scenario import load
     from multiscale.shear_band.mesh import band_mesh
     from multiscale.shear_band.run import run_case
-    from multiscale.shear_band.scenario import _read
-    r = _read(load(scenario))
-    geom, refs, loading = r[1], r[2], r[7]
+    from multiscale.scenarios.shear_band import read_scenario
+    sc = read_scenario(load(scenario))
+    geom, refs, loading = sc.geometry, sc.refinements, sc.loading
     mesh, tags = band_mesh(MPI.COMM_WORLD, geom, refs[0])
     return run_case(mesh, tags, geom.width, geom.height, {1: law, 0: law}, loading, E=E, nu=nu,
                     lvdt_heights=geom.lvdt_heights())

@@ -60,7 +60,7 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench_band_engines")
     a = ap.parse_args(argv)
     from multiscale.output import read_csv
-    from multiscale.shear_band.run import compare_curves
+    from multiscale.curves import compare_curves
     variants = [("library", "library", None), ("process", "process", None)]
     if a.legacy_tree is not None:
         variants.append(("legacy", None, a.legacy_tree.resolve()))

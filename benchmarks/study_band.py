@@ -290,7 +290,7 @@ def run_dp_hardening(out: Path, log) -> dict:
     """The fitted baseline: the DP hardening law fitted to the element DNS (in sample for the band's material)
     in both regions of the demo's band specimen, the reference's continuum elasticity (E, nu of its cell)."""
     from multiscale.output import write_csv
-    from multiscale.shear_band.scenario import HISTORY_COMMENTS
+    from multiscale.shear_band.outputs import HISTORY_COMMENTS
     d = out / "runs" / "dp_hardening"
     if (d / "result.json").exists():
         return json.loads((d / "result.json").read_text())
@@ -347,9 +347,9 @@ def history(out: Path, name: str) -> dict:
 
 # -- error measures -----------------------------------------------------------------------------------
 def errors(ref: dict, other: dict) -> dict:
-    """The study's measures (module docstring): :func:`multiscale.shear_band.run.compare_curves` relative to
+    """The study's measures (module docstring): :func:`multiscale.curves.compare_curves` relative to
     the reference's peak, along the slip and along the axial strain, over the whole run and to its peak."""
-    from multiscale.shear_band.run import compare_curves
+    from multiscale.curves import compare_curves
 
     def err(along, upto=None):
         try:

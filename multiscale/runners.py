@@ -21,7 +21,7 @@ KINDS = {
     "fem": "multiscale.fem.scenario:run_scenario",
     "dem_triaxial": "multiscale.dem.scenario:run_scenario",
     "dem_multiscale_triaxial": "multiscale.coupling.triaxial:run_scenario",
-    "shear_band": "multiscale.shear_band.scenario:run_scenario",
+    "shear_band": "multiscale.scenarios.shear_band:run_scenario",
 }
 
 

@@ -248,3 +248,47 @@ def test_path_following_strain_increment_limit():
     for _ in range(4):
         fol.advance()
     assert max(incs) <= 1e-3 and fol.increment_cutbacks >= 1 and pb.t > 0
+
+
+# -- Newton options: line search, elastic fallback, pre-commit hook (multiscale.fem.newton) ------------
+
+def test_line_search_and_elastic_fallback_reach_the_plain_newton_equilibrium():
+    """The options of the one Newton against plain Newton (a second method; the step's equilibrium is
+    unique: same committed state, same return map). Over two plastic steps of the biaxial specimen:
+    with the line search (here every full step decreases |R|, so it must not change the iterates beyond
+    round-off) and with the elastic fallback from the first iteration (initial-stiffness iterations:
+    linear convergence, observed order ~1 where plain Newton shows >= 1.8) the displacement agrees to
+    1e-7 relative (all three converged to |R| <= 1e-10 |R_0|; measured: 0 with the line search, 3.6e-10
+    with the fallback, which needs 73 iterations at a contraction of 0.78 each where plain Newton needs 6).
+    The fallback leaves the state's consistent tangent in place, and every committed step counts in
+    ``LoadStepper.fallbacks``; ``before_commit`` sees each converged trial state before the commit."""
+    from multiscale.fem.newton import ElasticFallback
+    runs = {}
+    for name, opts in (("plain", NewtonOptions()), ("line_search", NewtonOptions(line_search=True)),
+                       ("fallback", NewtonOptions(elastic_fallback=ElasticFallback(after=0, max_iterations=3000)))):
+        pb = biaxial()
+        st = LoadStepper(pb, opts, StepperOptions(dt=0.25))
+        res, seen = [], []
+        st.on_step = lambda s, t, r: res.append(r)
+        st.before_commit = lambda: seen.append((pb.t, float(np.abs(pb.qmap.trial["strain"]
+                                                                    - pb.qmap.committed["strain"]).max())))
+        st.advance(0.25)
+        st.advance(0.5)
+        assert [r.converged for r in res] == [True, True] and len(seen) == 2
+        assert [t for t, _ in seen] == [0.25, 0.5] and all(d > 0 for _, d in seen)   # the trial, uncommitted
+        runs[name] = (pb, st, res)
+    u_ref = runs["plain"][0].u.x.array
+    for name in ("line_search", "fallback"):
+        u = runs[name][0].u.x.array
+        assert np.abs(u - u_ref).max() <= 1e-7 * np.abs(u_ref).max(), name
+    plain_res, fb = runs["plain"][2], runs["fallback"]
+    assert runs["plain"][1].fallbacks == 0 and fb[1].fallbacks == 2 and all(r.fallback for r in fb[2])
+    r = np.asarray(fb[2][-1].residuals)
+    assert len(r) > 2 * len(plain_res[-1].residuals)
+    orders = convergence_orders(r, floor=1e-9 * r[0])
+    assert orders and 0.7 < np.median(orders) < 1.3, orders
+    # the consistent tangent of the state is back after an elastic assembly
+    q = fb[0].qmap
+    before = q.tangent_q.x.array.copy()
+    fb[0].assemble_jacobian(elastic=True)
+    assert np.array_equal(q.tangent_q.x.array, before)

@@ -271,8 +271,8 @@ def test_displacement_control_stops_at_a_snap_back():
     parameters the tables give for the next step, equilibrium exists for the top moved back by one step
     but not for it moved on by one step (no convergence in 120 iterations, any step size); with the
     previous step's (higher) parameters the forward step converges in a few iterations."""
-    from multiscale.fem.newton import NewtonOptions
-    from multiscale.shear_band.run import newton_line_search
+    from multiscale.fem.newton import newton_step
+    from multiscale.shear_band.run import newton_options
     mesh, tags = band_mesh(MPI.COMM_WORLD, G, 1)
     clock = [0.0]
     laws = _laws(clock)
@@ -291,7 +291,7 @@ def test_displacement_control_stops_at_a_snap_back():
                 f, d = laws[tag].at(np.full(p.size, at_strain))
                 q.set_parameters(f, d, points=p)
         pb.set_time(t)
-        return newton_line_search(pb, NewtonOptions(max_iterations=40)).converged
+        return newton_step(pb, newton_options()).converged
     assert attempt(ck["t"] - dt)                 # the top moved back one step: equilibrium
     assert not attempt(ck["t"] + dt)             # moved on: none
     assert attempt(ck["t"] + dt, at_strain=0.035)  # the previous parameters: no snap-back yet
@@ -303,7 +303,7 @@ def test_strain_increment_limit_resolves_the_snap_back(demo):
     instead of 105), and the curve along the band slip stays that of the unbounded run (measured 1.6 % at
     most to 7 % with the triaxial map; with the demo's plane-strain map to 4 %: 12 redone, 1.4 %; the
     bounded run's tables see their global-axial abscissa in finer steps; asserted 3 %)."""
-    from multiscale.shear_band.run import compare_curves
+    from multiscale.curves import compare_curves
     _, _, hist = demo
     mesh, tags = band_mesh(MPI.COMM_WORLD, G, 1)
     clock = [0.0]
@@ -359,7 +359,7 @@ def test_compare_curves_counts_a_drop_the_other_run_has_not_reached():
     the reference by the drop, 0.26 - 0.18 = 0.08 (its last value held along the reference's further slip);
     a comparison over the common range only would give 0. Symmetric: swapping the runs gives the same
     value. Cut at the common axial strain: records of the longer run past it are not compared."""
-    from multiscale.shear_band.run import compare_curves
+    from multiscale.curves import compare_curves
     ref = {"band_slip": np.array([0.0, 0.5, 1.0, 1.1, 1.3]), "axial_strain": np.array([0.0, 0.02, 0.04, 0.05, 0.06]),
            "stress_ratio": np.array([0.25, 0.26, 0.26, 0.18, 0.18])}
     late = {"band_slip": np.array([0.0, 0.5, 0.95]), "axial_strain": np.array([0.0, 0.03, 0.06]),

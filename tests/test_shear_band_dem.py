@@ -236,13 +236,13 @@ def test_shipped_demo_reads():
     """demos/shear_band_dem.toml is valid (read only, nothing run): 20 elements, DEM band, tables reference."""
     from conftest import ROOT
     from multiscale.scenario import load
-    from multiscale.shear_band import scenario as S
-    mode, geom, refs, mat, inside, outside, measure, load_, imp, xdmf, png, dem = S._read(
-        load(ROOT / "demos" / "shear_band_dem.toml"))
-    assert mode == "band" and refs == [1] and geom.nx * geom.ny == 20
+    from multiscale.scenarios.shear_band import read_scenario
+    sc = read_scenario(load(ROOT / "demos" / "shear_band_dem.toml"))
+    dem = sc.dem
+    assert sc.mode == "band" and sc.refinements == [1] and sc.geometry.nx * sc.geometry.ny == 20
     assert dem.inside == "element" and dem.outside == "region" and dem.stress_axes == ["x"]
-    assert dem.cell["confining"] == -load_.sigma_lateral == 105e3
-    assert inside is not None        # the tables reference curve
+    assert dem.cell["confining"] == -sc.loading.sigma_lateral == 105e3
+    assert sc.inside is not None        # the tables reference curve
 
 
 def test_explicit_elasticity_does_not_probe():

@@ -147,14 +147,15 @@ def run_mode(mode, base_cell, out: Path, model_name, K, G, confining, axial, ste
 
 
 def compare(h, dns, limit=ERROR_LIMIT):
-    """Largest |stress-ratio| difference and relative eps_v difference up to ``limit`` axial strain."""
+    """Largest |stress-ratio| difference and relative eps_v difference (over the DNS's largest |eps_v|)
+    up to ``limit`` axial strain: the records of ``h`` against the DNS interpolated there
+    (:func:`multiscale.curves.max_difference`)."""
+    from ..curves import max_difference
     ea_d, ea = -dns["eps_zz"], -h["eps_zz"]
     m = ea <= limit + 1e-12
-    sr = np.interp(ea[m], ea_d, dns["stress_ratio"])
-    ev = np.interp(ea[m], ea_d, dns["eps_v"])
     dm = ea_d <= limit + 1e-12
-    return (float(np.max(np.abs(h["stress_ratio"][m] - sr))),
-            float(np.max(np.abs(h["eps_v"][m] - ev)) / np.max(np.abs(dns["eps_v"][dm]))))
+    return (max_difference(ea_d, dns["stress_ratio"], ea[m], h["stress_ratio"][m]),
+            max_difference(ea_d, dns["eps_v"], ea[m], h["eps_v"][m], scale=np.max(np.abs(dns["eps_v"][dm]))))
 
 
 def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_only=False) -> dict | None:

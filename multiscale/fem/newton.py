@@ -14,6 +14,10 @@ This differs from dolfinx's ``NewtonSolver``, which divides by the first correct
 iterations, divergence, non-finite numbers, a local return-map failure, a failed linear solve) is undone
 and retried with ``dt * cutback``; after ``grow_after`` consecutive easy steps the step grows by ``grow``
 up to ``dt_max``. Below ``dt_min`` it raises :class:`multiscale.errors.ConvergenceError`.
+
+Options of the Newton (:class:`NewtonOptions`): a backtracking line search on ``|R_free|``
+(:func:`backtrack`, shared with the path follower) and an elastic fallback (:class:`ElasticFallback`,
+initial-stiffness iterations once the consistent tangent fails), for softening problems (the shear band).
 """
 from __future__ import annotations
 
@@ -28,13 +32,33 @@ from ..errors import ConvergenceError
 from .problem import LinearSolveFailure, MechanicsProblem
 
 
-@dataclass
+@dataclass(frozen=True)
+class ElasticFallback:
+    """Initial-stiffness iterations of :func:`newton_step`: after ``after`` consistent-tangent iterations
+    without convergence (past the loss of ellipticity the consistent tangent is indefinite), the iteration
+    goes on with the elastic stiffness of every region (linearly convergent but robust), up to
+    ``max_iterations`` iterations in all (counted from the start of the step)."""
+    after: int = 15
+    max_iterations: int = 120
+
+
+@dataclass(frozen=True)
 class NewtonOptions:
+    """Options of :func:`newton_step` (the one FE Newton of the package).
+
+    ``line_search``: backtrack on ``|R_free|`` (:func:`backtrack`: halve the correction down to
+    ``min_step`` until the residual decreases); softening makes full steps cycle between elastic and
+    plastic states of neighbouring points, the line search breaks the cycle. ``elastic_fallback``:
+    :class:`ElasticFallback` or None. ``divergence``: ``|R_k| > divergence |R_0|`` counts as failure
+    (``math.inf``: never)."""
     rtol: float = 1e-10
     atol: float = 0.0
     ftol: float = 1e-13
     max_iterations: int = 20
     divergence: float = 1e6     # |R_k| > divergence |R_0| counts as failure
+    line_search: bool = False
+    min_step: float = 1.0 / 64  # smallest line-search factor
+    elastic_fallback: ElasticFallback | None = None
 
 
 @dataclass
@@ -43,12 +67,50 @@ class NewtonResult:
     iterations: int
     residuals: list = field(default_factory=list)   # |R_free| at iterations 0..k
     reason: str = ""
+    #: converged after switching to the elastic stiffness (NewtonOptions.elastic_fallback)
+    fallback: bool = False
+
+
+def backtrack(problem: MechanicsProblem, u0: np.ndarray, du: np.ndarray, r: float, *, accept_full=False,
+              min_step: float = 1.0 / 64, set_step: Callable[[float], None] | None = None):
+    """Backtracking line search on ``|R_free|``: ``u = u0 + alpha du`` with ``alpha = 1, 1/2, ...`` until
+    ``|R| < (1 - 1e-4 alpha) r`` or ``alpha <= min_step`` (or at once with ``accept_full``).
+    ``set_step(alpha)`` is called after ``u`` is set (path following moves the load factor with it).
+    Returns ``(|R_free|, |R_all|, err)``: ``err`` a return-map failure message (then ``|R| = inf`` and
+    ``|R_all|`` None), else None. One loop for :func:`newton_step` and
+    :func:`multiscale.fem.path_following.controlled_step`."""
+    alpha = 1.0
+    while True:
+        problem.u.x.array[:] = u0 + alpha * du
+        if set_step is not None:
+            set_step(alpha)
+        err = problem.update_state()
+        rn, full = (math.inf, None) if err else problem.assemble_residual()
+        if accept_full or rn < (1.0 - 1e-4 * alpha) * r or alpha <= min_step:
+            return rn, full, err
+        alpha *= 0.5
+
+
+def _correct(problem: MechanicsProblem, opts: NewtonOptions, r: float, elastic: bool):
+    """One Newton correction from the current state: assemble (the elastic stiffness if ``elastic``),
+    solve, update (with the line search of ``opts``). Returns ``(|R_free|, |R_all|, err)``; raises
+    LinearSolveFailure."""
+    problem.assemble_jacobian(elastic=elastic)
+    if not opts.line_search:
+        problem.solve_increment()
+        err = problem.update_state()
+        return (math.inf, None, err) if err else (*problem.assemble_residual(), None)
+    u0 = problem.u.x.array.copy()
+    problem.solve_increment()
+    du = problem.u.x.array - u0
+    return backtrack(problem, u0, du, r, accept_full=elastic, min_step=opts.min_step)
 
 
 def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions(),
                 log: Callable[[str], None] | None = None) -> NewtonResult:
     """Solve the current load step from the committed state. Returns the residual history; failure is
-    reported as ``converged=False`` with a reason (the caller cuts back)."""
+    reported as ``converged=False`` with a reason (the caller cuts back). ``opts`` may add a line search
+    and an elastic fallback (:class:`NewtonOptions`)."""
     problem.apply_dirichlet()
     res = []
     err = problem.update_state()
@@ -57,29 +119,28 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
     r, full = problem.assemble_residual()
     r0 = r
     res.append(r)
-    for it in range(opts.max_iterations + 1):
+    fb = opts.elastic_fallback
+    maxit = max(opts.max_iterations, fb.max_iterations) if fb is not None else opts.max_iterations
+    for it in range(maxit + 1):
         if not math.isfinite(r):
             return NewtonResult(False, it, res, "non-finite residual")
         tol = max(opts.rtol * r0, opts.atol + opts.ftol * full)
         if log:
             log(f"    newton {it:2d}: |R| = {r:.3e}  (|R|/|R0| = {r / r0 if r0 > 0 else 0.0:.3e})")
         if r <= tol:
-            return NewtonResult(True, it, res, "converged")
-        if it == opts.max_iterations:
+            return NewtonResult(True, it, res, "converged", fallback=fb is not None and it > fb.after)
+        if it == maxit:
             break
         if r > opts.divergence * max(r0, 1e-300):
             return NewtonResult(False, it, res, "diverging")
-        problem.assemble_jacobian()
         try:
-            problem.solve_increment()
+            r, full, err = _correct(problem, opts, r, elastic=fb is not None and it >= fb.after)
         except LinearSolveFailure as e:
             return NewtonResult(False, it, res, str(e))
-        err = problem.update_state()
         if err:
             return NewtonResult(False, it + 1, res, f"return map: {err}")
-        r, full = problem.assemble_residual()
         res.append(r)
-    return NewtonResult(False, opts.max_iterations, res, f"no convergence in {opts.max_iterations} iterations")
+    return NewtonResult(False, maxit, res, f"no convergence in {maxit} iterations")
 
 
 def increment_cut(limit: float, measured: float, cutback: float) -> float:
@@ -109,6 +170,10 @@ class LoadStepper:
     """Advance a :class:`MechanicsProblem` through its load history with automatic step control.
 
     ``on_step(step, t, result)`` is called after every converged and committed step; it may write output.
+    ``before_commit()`` (None: nothing) is called on the converged trial state of a step, before
+    ``problem.commit`` updates the parameters (e.g. to analyse the state the step solved with).
+    ``fallbacks`` counts the committed steps that converged on the elastic fallback
+    (:attr:`NewtonOptions.elastic_fallback`).
     """
 
     def __init__(self, problem: MechanicsProblem, newton: NewtonOptions = NewtonOptions(),
@@ -121,10 +186,9 @@ class LoadStepper:
         self.iterations = 0
         self.step = 0
         self._easy = 0
+        self.fallbacks = 0
         self.timers = {"newton": 0.0}
-        #: the Newton solver of one step, ``f(problem, options, log) -> NewtonResult`` (replaceable,
-        #: e.g. by a line-search variant for softening problems)
-        self.newton_solver = newton_step
+        self.before_commit: Callable[[], None] | None = None
 
     def advance(self, t_target: float, hook=True) -> NewtonResult:
         """One converged step ending exactly at ``t_target`` if it converges; cuts back (sub-steps)
@@ -138,7 +202,7 @@ class LoadStepper:
             t_new = t_target if dt == t_target - pb.t else pb.t + dt
             pb.set_time(t_new)
             t0 = time.perf_counter()
-            res = self.newton_solver(pb, self.newton, self.log)
+            res = newton_step(pb, self.newton, self.log)
             self.timers["newton"] += time.perf_counter() - t0
             self.iterations += res.iterations
             limit = self.opts.max_strain_increment
@@ -171,8 +235,11 @@ class LoadStepper:
                         "the stepping ([stepping] steps) or lower [stepping] min_step.")
                 self.dt = new
                 continue
+            if self.before_commit is not None:
+                self.before_commit()
             pb.commit(hook=hook)
             self.step += 1
+            self.fallbacks += res.fallback
             if res.iterations <= self.opts.easy_iterations:
                 self._easy += 1
             else:

@@ -21,8 +21,9 @@ it is formed exactly for loads linear in ``t`` (one-sided difference quotient ot
 ``apply_lifting``. Convergence: ``|R_free| <= max(rtol |R|_ref, atol + ftol |F|)`` (as
 :func:`multiscale.fem.newton.newton_step`; ``|R|_ref`` the largest free residual of the step's iterations, at
 least ``|q_free| |dt_step|``, the out-of-balance of the load increment; the floor is ``ROUNDOFF_FACTOR`` times
-``ftol |F|``) and ``|phi(u) - phi_target|`` at round-off. A backtracking line search on ``|R_free|`` (as ``newton_line_search`` of the shear-band driver)
-stops cycling between elastic and plastic states.
+``ftol |F|``) and ``|phi(u) - phi_target|`` at round-off. A backtracking line search on ``|R_free|``
+(:func:`multiscale.fem.newton.backtrack`, the one of :func:`~multiscale.fem.newton.newton_step`) stops cycling
+between elastic and plastic states.
 
 SI units; the functional's weights are dimensionless (``phi`` in m when the weights are O(1)).
 """
@@ -39,7 +40,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat
-from .newton import NewtonOptions, NewtonResult, increment_cut
+from .newton import NewtonOptions, NewtonResult, backtrack, increment_cut
 from .problem import LinearSolveFailure, MechanicsProblem
 
 
@@ -195,20 +196,11 @@ def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctiona
         db.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with da.localForm() as la, db.localForm() as lb:
             du = la.array_r + dt * lb.array_r
-        alpha = 1.0
-        while True:
-            pb.u.x.array[:] = u0 + alpha * du
-            pb.set_time(t0 + alpha * dt)
-            err = pb.update_state()
-            rn = math.inf if err else None
-            if not err:
-                rn, full = pb.assemble_residual()
-            if not line_search or rn < (1.0 - 1e-4 * alpha) * r or alpha <= 1.0 / 64 or it == 0:
-                break
-            alpha *= 0.5
+        rn, full_n, err = backtrack(pb, u0, du, r, accept_full=not line_search or it == 0, min_step=opts.min_step,
+                                    set_step=lambda alpha: pb.set_time(t0 + alpha * dt))
         if err:
             return ControlResult(False, it + 1, res, f"return map: {err}", pb.t, functional.value())
-        r = rn
+        r, full = rn, full_n
         r_ref = max(r_ref, r)
         res.append(r)
     return ControlResult(False, opts.max_iterations, res, f"no convergence in {opts.max_iterations} iterations "
@@ -244,10 +236,11 @@ class PathOptions:
 class PathFollower:
     """Advance a problem by controlled steps ``phi -> phi + increment``.
 
-    ``on_step(step, t, result)`` is called after every committed step (like :class:`LoadStepper`).
-    ``finish_solver(problem, newton_options, log) -> NewtonResult`` (default
-    :func:`multiscale.fem.newton.newton_step`) lands the last step exactly on ``t_end`` under ordinary
-    (prescribed-``t``) control when a controlled step would pass it."""
+    ``on_step(step, t, result)`` is called after every committed step and ``before_commit()`` before it
+    (like :class:`LoadStepper`). :func:`multiscale.fem.newton.newton_step` with the ``newton`` options
+    (line search and elastic fallback included, if set) lands the last step exactly on ``t_end`` under
+    ordinary (prescribed-``t``) control when a controlled step would pass it; ``fallbacks`` counts those
+    that converged on the elastic fallback."""
 
     problem: MechanicsProblem
     functional: DisplacementFunctional
@@ -259,7 +252,8 @@ class PathFollower:
     iterations: int = 0
     cutbacks: int = 0                  # every redone step, whatever the reason
     increment_cutbacks: int = 0        # of which redone for PathOptions.max_strain_increment
-    finish_solver: Callable | None = None
+    before_commit: Callable[[], None] | None = None
+    fallbacks: int = 0
 
     def __post_init__(self):
         self.increment = self.options.increment
@@ -269,7 +263,7 @@ class PathFollower:
 
     def advance(self, t_end: float | None = None, hook: bool = True):
         """One committed step (after cut-backs): controlled, or, when the controlled step would end past
-        ``t_end``, a prescribed step to ``t_end`` (``finish_solver``; if that fails, the controlled step is
+        ``t_end``, a prescribed step to ``t_end`` (:func:`~multiscale.fem.newton.newton_step`; if that fails, the controlled step is
         retried with the increment scaled to land near ``t_end``). Returns the step's result."""
         from ..errors import ConvergenceError
         from .newton import newton_step
@@ -304,12 +298,13 @@ class PathFollower:
             elif past and not too_far and not tried_finish:
                 tried_finish = True
                 pb.set_time(t_end)
-                fin = (self.finish_solver or newton_step)(pb, self.newton, self.log)
+                fin = newton_step(pb, self.newton, self.log)
                 self.iterations += fin.iterations
                 if fin.converged:
                     res = ControlResult(True, fin.iterations, fin.residuals, "finished under prescribed t",
                                         pb.t, self.functional.value())
                     dt = pb.t - ck["t"]
+                    self.fallbacks += fin.fallback
                     break
                 pb.restore(ck)
                 # secant: the increment that would have landed on t_end (kept away from 0 and from 1)
@@ -333,7 +328,15 @@ class PathFollower:
                     "The controlled quantity may have stopped growing along the path (choose another "
                     "functional) or the problem is ill-posed.")
             self.increment = new
+        if self.before_commit is not None:
+            self.before_commit()
         pb.commit(hook=hook)
+        self._committed(res, dt, max_inc)
+        return res
+
+    def _committed(self, res, dt, max_inc):
+        """After a committed step: count it, grow the increment after easy steps, call ``on_step``."""
+        o = self.options
         self.step += 1
         self._last_dt, self._last_inc = dt, self.increment
         if res.iterations <= o.easy_iterations:
@@ -345,5 +348,4 @@ class PathFollower:
             self._easy = 0
         self.last = res
         if self.on_step:
-            self.on_step(self.step, pb.t, res)
-        return res
+            self.on_step(self.step, self.problem.t, res)

@@ -283,11 +283,17 @@ class MechanicsProblem:
         self.timers["assemble_vector"] += time.perf_counter() - t0
         return b.norm(), full
 
-    def assemble_jacobian(self):
+    def assemble_jacobian(self, elastic: bool = False):
+        """Assemble the consistent tangent into ``self.A``; ``elastic``: the elastic stiffness of every
+        region instead (:meth:`QuadratureMap.elastic_tangent`; the state's tangent is kept)."""
         import time
         t0 = time.perf_counter()
         self.A.zeroEntries()
-        fem.petsc.assemble_matrix(self.A, self.a, self.bcs)
+        if elastic:
+            with self.qmap.elastic_tangent():
+                fem.petsc.assemble_matrix(self.A, self.a, self.bcs)
+        else:
+            fem.petsc.assemble_matrix(self.A, self.a, self.bcs)
         self.A.assemble()
         self.timers["assemble_matrix"] += time.perf_counter() - t0
 

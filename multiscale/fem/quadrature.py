@@ -22,6 +22,7 @@ copied into quadrature-space functions (``sigma``, ``tangent_q``) used by the re
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -187,6 +188,20 @@ class QuadratureMap:
         a[self._dof] = st["stress"]
         b = self.tangent_q.x.array.reshape(-1, 36)
         b[self._dof36] = st["tangent"].reshape(-1, 36)
+
+    @contextlib.contextmanager
+    def elastic_tangent(self):
+        """Within the block the tangent field the forms read holds every region's elastic stiffness
+        (the initial-stiffness iterations of :class:`multiscale.fem.newton.ElasticFallback`); the
+        previous tangent is put back on exit."""
+        b = self.tangent_q.x.array.reshape(-1, 36)
+        saved = b.copy()
+        for reg in self.regions:
+            b[self._dof36[reg.points]] = reg.model.elastic.C.reshape(36)
+        try:
+            yield
+        finally:
+            b[:] = saved
 
     def advance(self, hook=True):
         """Commit the trial state of a converged step, then update friction and dilatancy per region."""

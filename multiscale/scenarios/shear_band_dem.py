@@ -33,31 +33,53 @@ from mpi4py import MPI
 from ..constitutive.drucker_prager import DruckerPrager
 from ..output import write_csv, write_summary
 from ..clock import cpu_s
-from .dem_source import REGION_NAMES, base_cell, continuum_elasticity, make_laws
-from .mesh import band_mesh
-from .run import run_case
+from ..shear_band.dem_source import REGION_NAMES, base_cell, continuum_elasticity, make_laws
+from ..shear_band.mesh import band_mesh
+from ..shear_band.outputs import HISTORY_COMMENTS, plots, write_xdmf
+from ..shear_band.run import run_case
 
 
 def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=True, png=True, t0=None,
             tables_map: str | None = None) -> dict:
     """Run the DEM-backed band specimen on every refinement; returns (and writes) the summary."""
-    from . import scenario as S
-    from ..fem import compat
     out = Path(out)
     t0 = time.perf_counter() if t0 is None else t0
     cpu0 = cpu_s()
-    E_tab, nu_tab, crit = material          # the [material] elasticity: the [tables] reference run's
-    comm = MPI.COMM_SELF   # serial kind: under mpirun rank 0 runs it alone (multiscale.runners.SERIAL)
+    E_tab, nu_tab, _ = material          # the [material] elasticity: the [tables] reference run's
     base, base_info = base_cell(src, out / "cells" / "base", load.sigma_axial, load.sigma_lateral)
     elastic = continuum_elasticity(src, base)     # the DEM run's: by default the consolidated cell's
     E, nu = elastic["E"], elastic["nu"]
     print(f"[dem] continuum elasticity ({elastic['source']}): E = {E:.4g} Pa, nu = {nu:.3f}"
           + (f" (cell probe {elastic['probe']:g}: K = {elastic['K']:.4g} Pa, G = {elastic['G']:.4g} Pa)"
              if "K" in elastic else ""), flush=True)
-    model = DruckerPrager(E, nu)
     write_csv(out / "consolidation.csv", _path_columns(base_info["consolidation_path"]), [
         "committed stress path of the base DEM cell: x and z hold their wall stress, y shortened by deps_yy "
         "(log strain, tension positive); sig_* Love-Weber, wall_* wall stresses [Pa]; wall_s per advance [s]"])
+    runs, ref_runs, laws_of, elements_of = _run_meshes(out, geom, refs, material, src, load, tables, base, E, nu)
+    _write_csvs(out, runs, ref_runs, laws_of, elements_of)
+    summary = _summary(runs, ref_runs, laws_of, src, base_info, elastic, E_tab, nu_tab, tables_map)
+    if xdmf:
+        for n, res in runs.items():
+            write_xdmf(res, out / f"deviatoric_strain_{n}.xdmf")
+    if png:
+        files = plots(out, runs, "band", geom)
+        files.append(_parameter_plot(out, runs, laws_of))
+        if ref_runs:
+            files.append(_comparison_plot(out, runs, ref_runs))
+        summary["plots"] = files
+    summary["wall_time_s"] = time.perf_counter() - t0
+    summary["cpu_time_s"] = cpu_s() - cpu0
+    write_summary(out / "summary.json", summary)
+    return summary
+
+
+def _run_meshes(out, geom, refs, material, src, load, tables, base, E, nu):
+    """The DEM runs (and the [tables] reference runs, ``tables`` not None) on every refinement: returns
+    ``(runs, ref_runs, laws_of, elements_of)``, each keyed by the mesh name."""
+    from ..fem import compat
+    E_tab, nu_tab, crit = material          # the [material] elasticity: the [tables] reference run's
+    comm = MPI.COMM_SELF   # serial kind: under mpirun rank 0 runs it alone (multiscale.runners.SERIAL)
+    model = DruckerPrager(E, nu)
     runs, ref_runs, laws_of, elements_of = {}, {}, {}, {}
     crit_law = crit if src.mode == "stress_dilatancy" else None
     for r in refs:
@@ -77,16 +99,25 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
             ref_runs[name] = run_case(mesh, tags, geom.width, geom.height, tables(clock), load, E=E_tab, nu=nu_tab,
                                       lvdt_heights=geom.lvdt_heights(), clock_ref=clock,
                                       progress=f"shear_band {name} tables")
+    return runs, ref_runs, laws_of, elements_of
+
+
+def _write_csvs(out, runs, ref_runs, laws_of, elements_of):
+    """The histories (DEM and tables reference), cells.csv, cell_parameters.csv, element_parameters.csv."""
     for n, res in runs.items():
-        write_csv(out / f"history_{n}.csv", res.columns, S.HISTORY_COMMENTS + [
+        write_csv(out / f"history_{n}.csv", res.columns, HISTORY_COMMENTS + [
             "dem_wall_s / dem_cpu_s: wall time of the step's cell updates and CPU time of their LIGGGHTS "
             "processes [s]; dem_probed: cells probed in the step; eta_band_mean / beta_band_mean: mean "
             "over the band cells, eta_outside / beta_outside: the outside cell"])
     for n, res in ref_runs.items():
-        write_csv(out / f"history_tables_{n}.csv", res.columns, S.HISTORY_COMMENTS + [
+        write_csv(out / f"history_tables_{n}.csv", res.columns, HISTORY_COMMENTS + [
             "reference: the same mesh with the [tables] dilatancy and eq. 2.9 friction"])
     _cells_csv(out, runs, laws_of, elements_of)
     _element_csv(out, runs, elements_of)
+
+
+def _summary(runs, ref_runs, laws_of, src, base_info, elastic, E_tab, nu_tab, tables_map) -> dict:
+    """summary.json without the plots and the run's wall and CPU times (module docstring)."""
     summary = {"kind": "shear_band", "mode": "band", "material_source": "dem", "dem_mode": src.mode,
                "mappings": {"band": src.inside, "outside": src.outside}, "stress_axes": src.stress_axes,
                "base_cell": base_info, "elasticity": elastic,
@@ -128,20 +159,8 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
                                            "peak_axial_strain": r.info["peak_axial_strain"],
                                            "final_axial_strain": r.info["final_axial_strain"]}
                                        for n, r in ref_runs.items()}
-    if xdmf:
-        for n, res in runs.items():
-            S._write_xdmf(res, out / f"deviatoric_strain_{n}.xdmf")
-    if png:
-        files = S._plots(out, runs, "band", geom)
-        files.append(_parameter_plot(out, runs, laws_of))
-        if ref_runs:
-            files.append(_comparison_plot(out, runs, ref_runs))
-        summary["plots"] = files
     summary["dem_wall_time_s"] = dem_wall
     summary["dem_cpu_time_s"] = dem_cpu
-    summary["wall_time_s"] = time.perf_counter() - t0
-    summary["cpu_time_s"] = cpu_s() - cpu0
-    write_summary(out / "summary.json", summary)
     return summary
 
 
