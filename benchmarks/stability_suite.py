@@ -278,8 +278,8 @@ def group_newton(S: Suite):
     # post-peak softening: friction drops with the plastic shear strain; localization in the weak zone
     def softening(steps, max_it, dt_min):
         def f():
-            soft = par.Table([0.0, 0.002, 0.02], [0.3, 0.1, 0.0], [1.1, 1.1, 0.7], measure="gamma_p")
-            weak = par.Table([0.0, 0.002, 0.02], [0.2, 0.1, 0.0], [0.8, 0.8, 0.5], measure="gamma_p")
+            soft = par.TableLaw([0.0, 0.002, 0.02], [0.3, 0.1, 0.0], [1.1, 1.1, 0.7], measure="gamma_p")
+            weak = par.TableLaw([0.0, 0.002, 0.02], [0.2, 0.1, 0.0], [0.8, 0.8, 0.5], measure="gamma_p")
             pb = biaxial_weak_square(top=-0.04, law_weak=weak, law_sand=soft)
             st = LoadStepper(pb, NewtonOptions(max_iterations=max_it), StepperOptions(dt=1.0 / steps, dt_min=dt_min))
             fy = []
@@ -584,7 +584,7 @@ def group_coupling(S: Suite):
     # the frozen-parameter scheme: friction and dilatancy of step k are those updated after step k-1
     xs = [0.0, 0.005, 0.02, 0.06]
     eta_t, beta_t = [0.6, 1.1, 1.1, 0.9], [0.0, 0.4, 0.1, -0.05]
-    law = par.Table(xs, beta_t, eta_t, measure="gamma_p")
+    law = par.TableLaw(xs, beta_t, eta_t, measure="gamma_p")
     axial, p0 = -0.05, 1e5
     m = DruckerPrager(50e6, 0.25)
     ref = drive(m, law, "triaxial_compression", p0, axial, 4000)

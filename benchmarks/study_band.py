@@ -31,7 +31,7 @@ reference, 140 steps per Gauss point, is the variant ``gauss_steps_140``):
     friction the coupled law takes from a cell stress in independent mode (q/p). The fit is
     ``study_speed_accuracy.fit_dp_hardening``: friction and plastic dilatancy (elastic part removed with the
     reference's K, G) averaged over bins of 0.005 in the deviatoric strain eps_s, as piecewise-linear
-    tables against eps_s (``multiscale.parameters.Table``). One such material fills both regions of the
+    tables against eps_s (``multiscale.parameters.TableLaw``). One such material fills both regions of the
     demo's mesh, with the reference's continuum E, nu (its cell's), the demo's loads and band-slip control
     (``multiscale.shear_band.run.run_case``, in this process). The fit is in sample for the band's
     material (the same cell, the same element path and step) but the band itself is never fitted. The

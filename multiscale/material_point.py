@@ -221,7 +221,7 @@ def build_law(mat: Table, name: str, base: Path):
     crit = None if crit is None else _angle(name, crit)
     tab = mat.table("table", None)
     if tab is not None:
-        measure = tab.string("measure", "eps_s", choices=par.Table.MEASURES)
+        measure = tab.string("measure", "eps_s", choices=par.TableLaw.POINT_MEASURES)
         f = tab.path_value("file", base, None)
         if f is not None:
             from .output import read_csv
@@ -245,9 +245,9 @@ def build_law(mat: Table, name: str, base: Path):
             raise mat.error("critical_friction", "a table without a friction column needs critical_friction "
                                                  "(stress-dilatancy)")
         try:
-            return par.Table(x, _angle(name, np.asarray(dil, float)),
-                             None if fri is None else _angle(name, np.asarray(fri, float)),
-                             model=name, critical_friction=crit, measure=measure)
+            return par.TableLaw(x, _angle(name, np.asarray(dil, float)),
+                                None if fri is None else _angle(name, np.asarray(fri, float)),
+                                model=name, critical_friction=crit, measure=measure)
         except ValueError as e:
             raise mat.error("table", str(e)) from None
     dil = _angle(name, mat.number("dilatancy"))

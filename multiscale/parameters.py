@@ -46,19 +46,32 @@ class Constant:
         return friction, dilatancy
 
 
-class Table:
-    """Piecewise-linear tables against a strain measure, held constant beyond the ends.
+class TableLaw:
+    """The table-driven parameter law: piecewise-linear tables against a strain measure, held constant
+    beyond the ends (the one class behind the ``[material] law = "table"`` of the FE and material-point
+    kinds, the shear-band specimen's dilatancy tables and the lab tests' dilatancy tables).
 
-    ``x`` is the abscissa; ``measure`` says which: ``"eps_s"`` (deviatoric strain of the total strain,
-    sqrt(2/3)|dev eps|), ``"gamma_p"`` (accumulated plastic deviatoric strain) or ``"axial"``
-    (-eps_zz, axial shortening positive). ``dilatancy`` is tabulated; ``friction`` is either
-    tabulated too or follows from stress-dilatancy with ``critical_friction`` for ``model``.
+    ``x`` is the abscissa; ``measure`` says which:
+
+    * ``"eps_s"``: deviatoric strain of the total strain, sqrt(2/3)|dev eps|;
+    * ``"gamma_p"``: accumulated plastic deviatoric strain;
+    * ``"axial"``: -eps_zz, axial shortening positive;
+    * ``"abs_axial"``: |eps_zz|, increasing in compression and in extension (the lab tests' tables);
+    * ``"global_axial"``: one number for every point, ``clock()`` (the shear-band specimen's nominal axial
+      strain, supplied by its driver).
+
+    ``dilatancy`` is tabulated; ``dilatancy_of`` (optional) maps the interpolated tabulated value to the
+    model's dilatancy (the shear band tabulates angles in degrees and maps them to the DP beta).
+    ``friction`` is either tabulated too or follows from stress-dilatancy with ``critical_friction`` for
+    ``model``. Units: the model's (module docstring).
     """
 
-    MEASURES = ("eps_s", "gamma_p", "axial")
+    MEASURES = ("eps_s", "gamma_p", "axial", "abs_axial", "global_axial")
+    #: the measures of a point's own state: those a scenario's ``[material]`` table may name
+    POINT_MEASURES = ("eps_s", "gamma_p", "axial")
 
     def __init__(self, x, dilatancy, friction=None, *, model=None, critical_friction=None,
-                 measure="eps_s"):
+                 measure="eps_s", dilatancy_of=None, clock=None):
         self.x = np.asarray(x, float)
         self.dil = np.asarray(dilatancy, float)
         if self.x.ndim != 1 or self.x.size < 1 or self.dil.shape != self.x.shape:
@@ -78,9 +91,13 @@ class Table:
             if self.fri.shape != self.x.shape:
                 raise ParameterError("friction column must match the table length")
         self.model, self.critical = model, critical_friction
+        self.dilatancy_of = dilatancy_of
+        self.clock = clock or (lambda: 0.0)
 
     def _at(self, s):
         d = np.interp(s, self.x, self.dil)
+        if self.dilatancy_of is not None:
+            d = self.dilatancy_of(d)
         if self.fri is None:
             f = stress_dilatancy_friction(self.model, d, self.critical)
         else:
@@ -92,10 +109,14 @@ class Table:
             return inv.deviatoric_strain(strain)
         if self.measure == "gamma_p":
             return np.asarray(gamma_p, float)
+        if self.measure == "global_axial":
+            return np.full(np.asarray(gamma_p).shape[0], float(self.clock()))
+        if self.measure == "abs_axial":
+            return np.abs(np.asarray(strain, float)[:, 2])
         return -np.asarray(strain, float)[:, 2]
 
     def initial(self, n):
-        f, d = self._at(np.zeros(n) + self.x[0] * 0)
+        f, d = self._at(np.zeros(n))
         return np.broadcast_to(f, (n,)).copy(), np.broadcast_to(d, (n,)).copy()
 
     def update(self, strain, stress, gamma_p, friction, dilatancy):

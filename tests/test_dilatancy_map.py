@@ -7,7 +7,7 @@ import pytest
 from multiscale.constitutive.drucker_prager import DruckerPrager
 from multiscale.errors import ScenarioError
 from multiscale.material_point import MaterialPoint
-from multiscale.shear_band.tables import DILATANCY_MAPS, DilatancyTable, beta_from_psi, plane_strain_psi
+from multiscale.shear_band.tables import DILATANCY_MAPS, psi_table_law, beta_from_psi, plane_strain_psi
 
 PSI = np.radians(14.0)
 
@@ -62,10 +62,10 @@ def test_table_psi_14_realised_on_a_driven_plane_strain_point(dmap, expected):
 def test_table_law_uses_its_map():
     x, psi = np.array([0.0, 0.1]), np.array([14.0, 14.0])
     for m in DILATANCY_MAPS:
-        f, d = DilatancyTable(x, psi, 1.15, dilatancy_map=m).initial(2)
+        f, d = psi_table_law(x, psi, 1.15, dilatancy_map=m).initial(2)
         assert np.allclose(d, beta_from_psi(PSI, m), rtol=1e-14) and np.allclose(f, 1.15 + d, rtol=1e-14)
     with pytest.raises(ValueError, match="dilatancy_map"):
-        DilatancyTable(x, psi, dilatancy_map="axisymmetric")
+        psi_table_law(x, psi, dilatancy_map="axisymmetric")
 
 
 def test_scenario_rejects_an_unknown_map(tmp_path):

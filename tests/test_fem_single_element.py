@@ -27,12 +27,12 @@ COLS = ("sig_xx", "sig_yy", "sig_zz", "eps_xx", "eps_yy", "eps_zz", "eps_v", "st
 def _law(model, evolving):
     if model == "drucker_prager":
         if evolving:   # dilatancy decays with gamma_p, friction by stress-dilatancy eta = eta_cv + beta
-            return par.Table([0.0, 0.01, 0.05], [0.3, 0.15, 0.0], model=model, critical_friction=0.9,
-                             measure="gamma_p")
+            return par.TableLaw([0.0, 0.01, 0.05], [0.3, 0.15, 0.0], model=model, critical_friction=0.9,
+                                measure="gamma_p")
         return par.Constant(1.1, 0.3)
     if evolving:
-        return par.Table([0.0, 0.01, 0.03, 0.08], np.radians([0.0, 12.0, 8.0, 0.0]), model=model,
-                         critical_friction=np.radians(30.0), measure="eps_s")
+        return par.TableLaw([0.0, 0.01, 0.03, 0.08], np.radians([0.0, 12.0, 8.0, 0.0]), model=model,
+                            critical_friction=np.radians(30.0), measure="eps_s")
     return par.Constant(np.radians(35.0), np.radians(8.0))
 
 

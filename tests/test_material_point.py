@@ -137,7 +137,7 @@ def test_frozen_parameter_scheme_converges_first_order():
     # closed form with error O(step): halving the step halves the error
     xs = np.array([0.0, 0.01, 0.03, 0.1])
     eta_t, beta_t = np.array([0.6, 1.0, 1.1, 1.1]), np.array([0.0, 0.3, 0.1, 0.0])
-    law = par.Table(xs, beta_t, eta_t, measure="gamma_p")
+    law = par.TableLaw(xs, beta_t, eta_t, measure="gamma_p")
     errs = []
     for steps in (50, 100, 200):
         # to -1.5 % axial strain: the parameters are still evolving (gamma_p ~ 0.01)
@@ -156,7 +156,7 @@ def test_frozen_parameter_scheme_converges_first_order():
 
 
 def test_stress_dilatancy_law_gives_friction_from_dilatancy():
-    law = par.StressDilatancy(par.Table([0.0, 0.02], [0.0, 0.2], measure="eps_s", model="drucker_prager",
-                                        critical_friction=1.0), "drucker_prager", 1.0)
+    law = par.StressDilatancy(par.TableLaw([0.0, 0.02], [0.0, 0.2], measure="eps_s", model="drucker_prager",
+                                           critical_friction=1.0), "drucker_prager", 1.0)
     h = drive(DruckerPrager(E, NU), law, "triaxial_compression", P0, -0.03, 60)
     assert np.allclose(h["mu"] - h["beta"], 1.0, atol=1e-14)

@@ -17,7 +17,7 @@ from multiscale.runners import runner
 from multiscale.scenario import load
 from multiscale.shear_band.mesh import BAND, BandGeometry, band_arrays, band_mesh
 from multiscale.shear_band.run import Loading, run_case
-from multiscale.shear_band.tables import DATA, DilatancyTable, read_table
+from multiscale.shear_band.tables import DATA, psi_table_law, read_table
 
 ROOT = Path(__file__).resolve().parents[1]
 G = BandGeometry()
@@ -29,8 +29,8 @@ def _laws(clock, crit=1.15, inside=None, outside=None, dilatancy_map="triaxial")
     ck = (lambda: clock[0])
     # default: the triaxial psi -> beta map, with which the values asserted on these runs were measured
     # (regression values); the shipped demo uses the plane-strain map (test_shipped_demo_one_command)
-    return {1: DilatancyTable(*inside, crit, clock=ck, dilatancy_map=dilatancy_map),
-            0: DilatancyTable(*outside, crit, clock=ck, dilatancy_map=dilatancy_map)}
+    return {1: psi_table_law(*inside, crit, clock=ck, dilatancy_map=dilatancy_map),
+            0: psi_table_law(*outside, crit, clock=ck, dilatancy_map=dilatancy_map)}
 
 
 def test_band_mesh_geometry_and_nested_refinement():

@@ -211,8 +211,8 @@ def _softening_biaxial(top=-0.04):
     """The biaxial specimen with a weak square (8 x 16 quads) with softening friction tables."""
     pytest.importorskip("dolfinx")
     from multiscale.fem.drivers import biaxial_weak_square
-    soft = par.Table([0.0, 0.002, 0.02], [0.3, 0.1, 0.0], [1.1, 1.1, 0.7], measure="gamma_p")
-    soft_weak = par.Table([0.0, 0.002, 0.02], [0.2, 0.1, 0.0], [0.8, 0.8, 0.5], measure="gamma_p")
+    soft = par.TableLaw([0.0, 0.002, 0.02], [0.3, 0.1, 0.0], [1.1, 1.1, 0.7], measure="gamma_p")
+    soft_weak = par.TableLaw([0.0, 0.002, 0.02], [0.2, 0.1, 0.0], [0.8, 0.8, 0.5], measure="gamma_p")
     return biaxial_weak_square(8, top, law_weak=soft_weak, law_sand=soft)
 
 

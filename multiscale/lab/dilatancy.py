@@ -21,7 +21,7 @@ Procedure (Andrade & Tu 2009, section 5.1), for one test and calibrated elastic 
    (:func:`contraction_bound`). None of the shipped tests reaches these bounds.
 
 Tables are returned against the axial strain magnitude |eps_zz| (increasing in compression and in
-extension) and used through :class:`AxialTable`, a law for :func:`multiscale.material_point.drive`.
+extension) and used through :func:`axial_law`, a law for :func:`multiscale.material_point.drive`.
 """
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ import numpy as np
 from ..constitutive.elasticity import Elasticity
 from ..constitutive import invariants as inv
 from ..errors import ParameterError
+from ..parameters import TableLaw
 from ..coupling.upscaling import psi_from_ratio
 from .data import LabTest
 
@@ -131,27 +132,13 @@ def contraction_bound(E: float, nu: float, eta_cv: float) -> float:
     return 0.5 * (-eta_cv + np.sqrt(disc))
 
 
-class AxialTable:
-    """Friction and dilatancy law for the driver: dilatancy interpolated in a table against the
-    axial strain magnitude |eps_zz| (held constant beyond the ends), friction from stress-dilatancy
-    (DP eq. 2.9 or MN eq. 2.14) with the critical-state friction. Works for compression and extension
-    (the abscissa increases in both), semi-implicitly like :class:`multiscale.parameters.Table`."""
-
-    def __init__(self, table: DilatancyTable, critical_friction: float):
-        from ..parameters import stress_dilatancy_friction
-        self.table, self.critical = table, float(critical_friction)
-        self._sd = stress_dilatancy_friction
-
-    def _at(self, ax):
-        d = np.interp(ax, self.table.axial, self.table.dilatancy)
-        return self._sd(self.table.model, d, self.critical), d
-
-    def initial(self, n):
-        f, d = self._at(np.zeros(n))
-        return np.atleast_1d(f).copy(), np.atleast_1d(d).copy()
-
-    def update(self, strain, stress, gamma_p, friction, dilatancy):
-        return self._at(np.abs(np.asarray(strain, float)[:, 2]))
+def axial_law(table: DilatancyTable, critical_friction: float) -> TableLaw:
+    """Friction and dilatancy law for the driver: dilatancy interpolated in ``table`` against the axial
+    strain magnitude |eps_zz| (held constant beyond the ends), friction from stress-dilatancy (DP eq. 2.9
+    or MN eq. 2.14) with the critical-state friction. Works for compression and extension (the abscissa
+    increases in both); a :class:`multiscale.parameters.TableLaw` with ``measure = "abs_axial"``."""
+    return TableLaw(table.axial, table.dilatancy, model=table.model, critical_friction=float(critical_friction),
+                    measure="abs_axial")
 
 
 def mobilised_friction(test: LabTest, model: str):
@@ -163,8 +150,8 @@ def mobilised_friction(test: LabTest, model: str):
     return np.arcsin(s)
 
 
-class LawTable(AxialTable):
-    """:class:`AxialTable` with the friction from a stress-dilatancy law of :mod:`multiscale.lab.laws`
+class LawTable(TableLaw):
+    """:func:`axial_law` with the friction from a stress-dilatancy law of :mod:`multiscale.lab.laws`
     (Matsuoka-Nakai only): the tabulated dilatancy angle psi and plastic dilatancy ratio r against
     |eps_zz|, and for the state-dependent law the void ratio ``e0 + (1 + e0) tr(eps)`` and the mean
     stress of the driven point itself (not the measured ones)."""
@@ -177,7 +164,9 @@ class LawTable(AxialTable):
         if law == "li_dafalias" and void_ratio is None:
             raise ParameterError("dilatancy law 'li_dafalias' needs the predicted test's initial void ratio "
                                  "(void_ratio of the [[tests]] entry, or --void-ratio of lab-predict)")
-        super().__init__(table, np.radians(constants["phi_cv_deg"]))
+        super().__init__(table.axial, table.dilatancy, model=table.model,
+                         critical_friction=float(np.radians(constants["phi_cv_deg"])), measure="abs_axial")
+        self.table = table
         self.law, self.c, self.extension, self.e0 = law, dict(constants), bool(extension), void_ratio
         self.p0 = float(confining) if confining is not None else float(self.c.get("p_ref_Pa", 1.0))
         self._sd = sd

@@ -117,7 +117,7 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
     table = dil.extract(test, model, E, nu, cf_model, smooth, min_plastic)
     law_name = law
     if consts is None:
-        law = dil.AxialTable(table, cf_model)
+        law = dil.axial_law(table, cf_model)
     else:
         law = dil.LawTable(table, law_name, consts, test.is_extension, void_ratio, test.confining)
     mat = make_model(model, E, nu)

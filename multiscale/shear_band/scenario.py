@@ -32,7 +32,7 @@ from ..output import write_csv, write_summary
 from ..scenario import Table
 from .mesh import BandGeometry, band_mesh, rectangle_mesh
 from .run import CONTROLS, Loading, compare_curves, run_case
-from .tables import DILATANCY_MAPS, MEASURES, DilatancyTable, read_table
+from .tables import DILATANCY_MAPS, MEASURES, psi_table_law, read_table
 
 
 def _read(root: Table):
@@ -126,8 +126,8 @@ def _laws(inside, outside, crit, measure, clock, factor_in=1.0):
     """``measure``: (abscissa, dilatancy map) of the tables."""
     ck = (lambda: clock[0])
     m, dmap = measure
-    return {1: DilatancyTable(inside[0], factor_in * inside[1], crit, m, ck, dilatancy_map=dmap),
-            0: DilatancyTable(outside[0], outside[1], crit, m, ck, dilatancy_map=dmap)}
+    return {1: psi_table_law(inside[0], factor_in * inside[1], crit, m, ck, dilatancy_map=dmap),
+            0: psi_table_law(outside[0], outside[1], crit, m, ck, dilatancy_map=dmap)}
 
 
 def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> dict | None:

@@ -22,8 +22,8 @@ Abscissa (``measure``):
 * ``"gamma_p"``: the point's own accumulated plastic deviatoric strain (a local softening law, used by the
   imperfection demo to show the mesh dependence of Remark 8).
 
-Note: :class:`multiscale.parameters.Table` with ``measure = "axial"`` reads ``-eps_zz``, which is zero in
-plane strain (the FE axial direction is y in 2D); hence this module's laws.
+The law is a :class:`multiscale.parameters.TableLaw` (:func:`psi_table_law`); its ``measure = "axial"`` reads
+``-eps_zz``, which is zero in plane strain (the FE axial direction is y in 2D), hence the measures above.
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ import numpy as np
 
 from ..constitutive import invariants as inv
 from ..errors import ScenarioError
-from ..parameters import stress_dilatancy_friction
+from ..parameters import TableLaw
 
 DATA = Path(__file__).resolve().parents[2] / "demos" / "data" / "shear_band"
 MEASURES = ("global_axial", "gamma_p")
@@ -82,37 +82,15 @@ def read_table(path) -> tuple[np.ndarray, np.ndarray]:
     return x, d
 
 
-class DilatancyTable:
-    """Per-point law (``initial``/``update``) from a psi(measure) table with eq. 2.9 friction; beta from
-    psi by ``dilatancy_map`` (:func:`beta_from_psi`)."""
-
-    def __init__(self, x, psi_deg, critical_friction=1.15, measure="global_axial", clock=None,
-                 dilatancy_map="plane_strain"):
-        if measure not in MEASURES:
-            raise ValueError(f"measure must be one of {MEASURES}, got {measure!r}")
-        if dilatancy_map not in DILATANCY_MAPS:
-            raise ValueError(f"dilatancy_map must be one of {DILATANCY_MAPS}, got {dilatancy_map!r}")
-        self.dilatancy_map = dilatancy_map
-        self.x = np.asarray(x, float)
-        self.psi = np.asarray(psi_deg, float)
-        self.critical = float(critical_friction)
-        self.measure = measure
-        self.clock = clock or (lambda: 0.0)
-
-    def beta(self, s):
-        psi = np.radians(np.interp(s, self.x, self.psi))
-        return beta_from_psi(psi, self.dilatancy_map)
-
-    def at(self, s):
-        b = self.beta(s)
-        return stress_dilatancy_friction("drucker_prager", b, self.critical), b
-
-    def initial(self, n):
-        f, d = self.at(np.zeros(n))
-        return np.broadcast_to(f, (n,)).copy(), np.broadcast_to(d, (n,)).copy()
-
-    def update(self, strain, stress, gamma_p, friction, dilatancy):
-        n = np.asarray(gamma_p).shape[0]
-        s = np.full(n, float(self.clock())) if self.measure == "global_axial" else np.asarray(gamma_p, float)
-        f, d = self.at(s)
-        return np.broadcast_to(f, (n,)).copy(), np.broadcast_to(d, (n,)).copy()
+def psi_table_law(x, psi_deg, critical_friction=1.15, measure="global_axial", clock=None,
+                  dilatancy_map="plane_strain") -> TableLaw:
+    """Per-point law (``initial``/``update``) from a psi(measure) table [deg] with eq. 2.9 friction
+    (``eta = eta_cv + beta``); beta from the interpolated psi by ``dilatancy_map`` (:func:`beta_from_psi`).
+    ``measure``: one of :data:`MEASURES`; ``clock()`` gives the specimen's nominal axial strain."""
+    if measure not in MEASURES:
+        raise ValueError(f"measure must be one of {MEASURES}, got {measure!r}")
+    if dilatancy_map not in DILATANCY_MAPS:
+        raise ValueError(f"dilatancy_map must be one of {DILATANCY_MAPS}, got {dilatancy_map!r}")
+    return TableLaw(x, psi_deg, model="drucker_prager", critical_friction=float(critical_friction),
+                    measure=measure, clock=clock,
+                    dilatancy_of=lambda psi: beta_from_psi(np.radians(psi), dilatancy_map))
