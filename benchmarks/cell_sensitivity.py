@@ -40,7 +40,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from multiscale.dem.cell import DEMCell  # noqa: E402
 from multiscale.clock import children_cpu_s  # noqa: E402

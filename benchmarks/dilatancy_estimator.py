@@ -27,12 +27,10 @@ Run: .venv/bin/python benchmarks/dilatancy_estimator.py --out docs/figures
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from multiscale.constitutive.drucker_prager import DruckerPrager  # noqa: E402
 from multiscale.constitutive.elasticity import Elasticity  # noqa: E402

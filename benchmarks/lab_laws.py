@@ -25,14 +25,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from multiscale.coupling.upscaling import psi_from_ratio  # noqa: E402
 from multiscale.lab import calibrate as cal  # noqa: E402

@@ -25,11 +25,11 @@ reference, 140 steps per Gauss point, is the variant ``gauss_steps_140``):
 
   - ``dp_hardening``: a Drucker-Prager hardening law *fitted* to the "DNS" of the band's material. That DNS
     is a homogeneous plane-strain element test of the reference's consolidated base cell (a clone of
-    ``runs/gauss/run/cells/base``; ``band_fit.element_dns``): x holds its committed lateral wall stress
+    ``runs/gauss/run/cells/base``; ``plane_strain_dns``): x holds its committed lateral wall stress
     (-105 kPa), y is shortened by the demo's load step (-1e-3 log strain) 70 times, z strain controlled with
     a zero increment; each step a committed, relaxed advance, recording the strains, stresses and the DP
     friction the coupled law takes from a cell stress in independent mode (q/p). The fit is
-    ``study_speed_accuracy.fit_dp_hardening``: friction and plastic dilatancy (elastic part removed with the
+    ``multiscale.lab.hardening.fit_dp_hardening``: friction and plastic dilatancy (elastic part removed with the
     reference's K, G) averaged over bins of 0.005 in the deviatoric strain eps_s, as piecewise-linear
     tables against eps_s (``multiscale.parameters.TableLaw``). One such material fills both regions of the
     demo's mesh, with the reference's continuum E, nu (its cell's), the demo's loads and band-slip control
@@ -99,11 +99,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import band_fit  # noqa: E402  (the element DNS and the fitted DP hardening baseline)
-from study_speed_accuracy import pareto  # noqa: E402  (the triaxial element's chart: same front rule)
-
-from multiscale.clock import children_cpu_s, self_cpu_s  # noqa: E402
+from multiscale.clock import children_cpu_s, self_cpu_s
+from multiscale.lab.hardening import fit_dp_hardening
+from multiscale.overrides import apply as apply_overrides, dump_toml
+from multiscale.pareto import front as pareto
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "demos" / "shear_band_dem.toml"
@@ -130,7 +129,7 @@ VARIANTS = {
     "n_200": ("cell size", {"dem.cell.n_particles": 200}),
     "periodic": ("cell boundary", {"dem.cell.boundary": "periodic"}),
     "stress_dilatancy": ("mode", {"dem.mode": "stress_dilatancy", "material.critical_friction": ETA_CV}),
-    "dp_hardening": ("baseline", {}),      # no scenario run: band_fit, in this process (run_dp_hardening)
+    "dp_hardening": ("baseline", {}),      # no scenario run: in this process (run_dp_hardening)
     "gauss_steps_140": ("reference refinement", {"dem.inside": "gauss", "loading.steps": 140}),
     # the reference with increments 1e-6 relative larger: how far the reference repeats itself
     "gauss_perturbed": ("reference repeatability",
@@ -160,28 +159,6 @@ IN_PROCESS = ("dp_hardening",)
 
 
 # -- scenario files -----------------------------------------------------------------------------------
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} to TOML")
-
-
-def dump_toml(d: dict, prefix: str = "") -> str:
-    """TOML text of nested dicts of scalars and lists (what a scenario holds)."""
-    lines = [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, dict)]
-    for k, v in d.items():
-        if isinstance(v, dict):
-            name = f"{prefix}{k}"
-            lines += ["", f"[{name}]", dump_toml(v, name + ".")]
-    return "\n".join(lines)
-
-
 #: overrides applied to every variant (``--seed``: another packing of the same cell parameters)
 COMMON: dict = {}
 
@@ -192,12 +169,7 @@ def variant_scenario(name: str, prepared: Path | None, overrides: dict | None = 
     sc = tomllib.loads(SCENARIO.read_text())
     for key in ("inside", "outside"):
         sc["tables"][key] = str((SCENARIO.parent / sc["tables"][key]).resolve())
-    for dotted, v in {**COMMON, **(VARIANTS[name][1] if overrides is None else overrides)}.items():
-        *tables, key = dotted.split(".")
-        t = sc
-        for tt in tables:
-            t = t.setdefault(tt, {})
-        t[key] = v
+    sc = apply_overrides(sc, {**COMMON, **(VARIANTS[name][1] if overrides is None else overrides)})
     if prepared is not None:     # absolute: the scenario file resolves a relative path from its own folder
         sc["dem"]["prepared"] = str(Path(prepared).resolve())
     sc["title"] = f"{sc['title']} (study_band variant {name})"
@@ -278,11 +250,11 @@ def _reference_summary(out: Path) -> dict:
 
 
 def element_dns(out: Path, log) -> dict:
-    """The plane-strain element DNS of the reference's consolidated base cell (:func:`band_fit.element_dns`,
+    """The plane-strain element DNS of the reference's consolidated base cell (:func:`plane_strain_dns`,
     the demo's load step and step count), run once per ``out`` into ``runs/dp_hardening``."""
     summ = _reference_summary(out)
     ld, el = variant_scenario(REFERENCE, None)["loading"], summ["elasticity"]
-    return band_fit.element_dns(Path(summ["base_cell"]["folder"]), out / "runs" / "dp_hardening",
+    return plane_strain_dns(Path(summ["base_cell"]["folder"]), out / "runs" / "dp_hardening",
                                 -ld["axial_strain"] / ld["steps"], ld["steps"], el["K"], el["G"], log)
 
 
@@ -296,7 +268,7 @@ def run_dp_hardening(out: Path, log) -> dict:
         return json.loads((d / "result.json").read_text())
     dns = element_dns(out, log)
     meta, el = dns["_meta"], _reference_summary(out)["elasticity"]
-    law, fit = band_fit.fit_and_check(dns, el["E"], el["nu"], el["K"], el["G"], d)
+    law, fit = fit_and_check(dns, el["E"], el["nu"], el["K"], el["G"], d)
     ins = fit["in_sample"]
     log(f"[study_band] dp_hardening: {len(fit['eps_s'])} knots, friction table within "
         f"{ins['max_friction_table_misfit']:.4f} of the DNS's mu; in sample (element path) max |SR - SR_DNS| "
@@ -307,7 +279,7 @@ def run_dp_hardening(out: Path, log) -> dict:
                                      "the dp_hardening run uses (its material: fit.json)\n"
                                      + dump_toml(variant_scenario("dp_hardening", None)) + "\n")
     c0, t0 = self_cpu_s(), time.perf_counter()
-    res = band_fit.run_band(d / "scenario.toml", law, el["E"], el["nu"])
+    res = run_band(d / "scenario.toml", law, el["E"], el["nu"])
     fe_wall, fe_cpu = time.perf_counter() - t0, self_cpu_s() - c0
     write_csv(d / "history.csv", res.columns, HISTORY_COMMENTS + [
         "dp_hardening: friction and dilatancy tables against eps_s fitted to the element DNS (fit.json), both "
@@ -322,6 +294,214 @@ def run_dp_hardening(out: Path, log) -> dict:
            "critical_friction": meta["critical_friction"], "in_sample": ins, "knots": len(fit["eps_s"])}
     (d / "result.json").write_text(json.dumps(rec, indent=1))
     return rec
+
+
+# -- the fitted baseline: the band material's plane-strain element DNS and the DP hardening law fitted to it
+#    (was benchmarks/band_fit.py):
+#
+#  The DEM shear band's phenomenological baseline: a Drucker-Prager hardening law fitted to an element DNS.
+#
+#  Used by ``benchmarks/study_band.py`` (variants ``dp_hardening`` and ``stress_dilatancy``); see its docstring.
+#
+#  * :func:`element_dns`: the "DNS" of the band's material, a homogeneous plane-strain element test of the
+#    consolidated DEM cell the band's cells are cloned from (a clone of it): x (lateral) holds its committed
+#    wall stress, y (axial) is shortened by the demo's load step per step, z strain controlled with a zero
+#    increment; each step is a committed :meth:`multiscale.dem.cell.DEMCell.advance` (the path driver
+#    :func:`multiscale.dem.stress_path.drive_path`, as the consolidation's), relaxed after its motion
+#    as the consolidation path (:func:`multiscale.shear_band.dem_source.consolidate`) is, and to a wall-stress
+#    tolerance of 1e-4 instead of the cell's 5e-3: an advance holds the *committed* wall stress, so what each
+#    step ends above it (within the tolerance, always on the same side) accumulates; at 5e-3 the held lateral
+#    stress drifted 8.3 % over the demo's 70 steps (to -114 kPa), at 1e-4 0.13 %, for 18 s of DEM CPU
+#    instead of 12 s (seed 1).
+#    Per step: accumulated log strains, Love-Weber stresses, the DP friction the coupled law takes from a cell
+#    stress in independent mode (``mu``), total and plastic dilatancy;
+#  * :func:`critical_friction`: its critical-state DP friction eta_cv, the mean of mu - beta over the last
+#    third (as :func:`multiscale.coupling.triaxial.critical_friction_from` for the triaxial DNS) with the
+#    *plastic* dilatancy, the beta the stress-dilatancy law adds to eta_cv (``eta = eta_cv + beta``, beta of
+#    the cells' probes with the elastic part removed). In this plane-strain test the mean stress changes
+#    throughout (sigma_zz follows the axial stress), so the elastic volume change is not negligible even late
+#    in the test: the triaxial recipe's total beta gives an eta_cv about 0.1 off (0.81 against 0.72 for seed
+#    1, whose stresses still rise; 0.55 against 0.65 for seed 2, which softens); both are recorded;
+#  * :func:`fit_and_check`: the piecewise-linear hardening law (``multiscale.lab.hardening.fit_dp_hardening``:
+#    friction and plastic dilatancy against eps_s) and its in-sample misfit, the fitted law driven along the
+#    same plane-strain path by the material-point return map (:class:`multiscale.material_point.MaterialPoint`);
+#  * :func:`run_band`: the band specimen of a scenario file with one parameter law in both regions.
+#
+#  SI units, tension positive; axial strain reported as shortening.
+#: wall-stress tolerance of the element DNS's relaxation (the cells' default is 5e-3; module docstring)
+DNS_STRESS_TOL = 1e-4
+
+
+def plane_strain_dns(base_cell: Path, folder: Path, deps: float, steps: int, K: float, G: float, log=print) -> dict:
+    """The plane-strain element test of a clone of ``base_cell`` (``steps`` axial increments ``deps`` < 0),
+    cached in ``folder`` (``element_dns.csv``, ``element_dns.json``; the clone in ``folder/cell``).
+    Returns the columns and ``_meta`` (DEM CPU and wall time, eta_cv, the lateral stress drift)."""
+    from multiscale.coupling.upscaling import parameters_from_probe
+    from multiscale.constitutive.tensors import to_mandel
+    from multiscale.dem import measures as M
+    from multiscale.dem.cell import DEMCell
+    from multiscale.dem.stress_path import drive_path, fixed_increments, path_columns
+    from multiscale.output import read_csv, write_csv
+    folder = Path(folder)
+    meta_path = folder / "element_dns.json"
+    if meta_path.exists():
+        dns = read_csv(folder / "element_dns.csv")
+        dns["_meta"] = json.loads(meta_path.read_text())
+        return dns
+    shutil.rmtree(folder / "cell", ignore_errors=True)      # an interrupted attempt
+    cell = DEMCell.load(base_cell).clone(folder / "cell")
+    # relaxed committed steps, as consolidate(), to a tight tolerance (module docstring)
+    cell.update_params(advance_skip_relax=False, stress_tol=DNS_STRESS_TOL)
+    state0 = copy.deepcopy(cell.state)
+    log(f"[element DNS] plane strain, {steps} x {deps:g} along y, x held at {state0['wall_stress'][0]:.6g} Pa ...")
+    c = path_columns(drive_path(cell, fixed_increments([0.0, deps, 0.0], steps), (True, False, False)), state0)
+    eps, sig, wall, sf, conv, cpu, wall_s = (c[k] for k in ("eps", "stress", "wall_stress", "solid_fraction",
+                                                           "converged", "cpu_s", "wall_s"))
+    s6 = to_mandel(sig)
+    # the DP friction the coupled law gives a cell stress in independent mode (eta = q/p)
+    mu, _ = parameters_from_probe("drucker_prager", s6, np.zeros(len(s6)))
+    ev, es = M.vol_dev(eps)
+    fr = M.friction(sig)
+    d_eps, d_sig = np.diff(eps, axis=0), np.diff(sig, axis=0)
+    bp = [np.nan]
+    for de, ds in zip(d_eps, d_sig):
+        evp, esp, _ = M.plastic_increments(de, ds, K, G)
+        bp.append(evp / esp if esp > 0 else np.nan)
+    cols = {"step": np.arange(steps + 1), "eps_xx": eps[:, 0], "eps_yy": eps[:, 1], "eps_zz": eps[:, 2],
+            "eps_v": ev, "eps_s": es, "sig_xx": sig[:, 0, 0], "sig_yy": sig[:, 1, 1], "sig_zz": sig[:, 2, 2],
+            "wall_xx": wall[:, 0], "wall_yy": wall[:, 1], "wall_zz": wall[:, 2], "p": fr["p"], "q": fr["q"],
+            "stress_ratio": fr["stress_ratio"], "mu": mu, "beta": M.incremental_beta(eps),
+            "beta_plastic": np.array(bp), "solid_fraction": sf, "converged": conv, "dem_cpu_s": cpu, "dem_wall_s": wall_s}
+    write_csv(folder / "element_dns.csv", cols, [
+        f"plane-strain element test of the consolidated DEM cell {base_cell} (a clone): x held at its committed "
+        f"wall stress, y shortened by {deps:g} (log strain) per committed advance (relaxed), z zero strain",
+        "SI, tension positive; eps_* accumulated log strains from the consolidated state; sig_* Love-Weber, "
+        "wall_* wall stresses [Pa]; mu = q/p (the coupled law's DP friction in independent mode); beta = "
+        "d eps_v/d eps_s of the step (total), beta_plastic with the elastic part removed (K, G of the run)",
+        f"converged: the step's relaxation met the equilibrium criteria (wall stresses within {DNS_STRESS_TOL:g}); "
+        "dem_cpu_s / dem_wall_s: CPU time of the step's LIGGGHTS process and its wall time [s]"])
+    meta = {"base_cell": str(base_cell), "deps": deps, "steps": steps, "K": K, "G": G,
+            "dem_cpu_s": float(np.sum(cpu)), "dem_wall_s": float(np.sum(wall_s)),
+            "stress_tol": DNS_STRESS_TOL, "unconverged_steps": int(steps + 1 - sum(conv)),
+            "lateral_drift": float(wall[-1, 0] / wall[0, 0] - 1.0)}
+    meta["critical_friction"] = critical_friction(cols)
+    meta["critical_friction_total_beta"] = critical_friction(cols, "beta")
+    meta_path.write_text(json.dumps(meta, indent=1))
+    log(f"[element DNS] DEM CPU {meta['dem_cpu_s']:.1f} s, peak mu {mu.max():.4f} at eps_yy "
+        f"{eps[np.argmax(mu), 1]:.4f}, eta_cv {meta['critical_friction']:.4f} (with the total dilatancy "
+        f"{meta['critical_friction_total_beta']:.4f}), lateral drift {100 * meta['lateral_drift']:.3f} %, "
+        f"{meta['unconverged_steps']} unconverged steps")
+    cols["_meta"] = meta
+    return cols
+
+
+def critical_friction(dns: dict, beta: str = "beta_plastic") -> float:
+    """DP eta_cv of the element DNS: the mean of mu - ``dns[beta]`` over its last third (eq. 2.9), by
+    :func:`multiscale.coupling.triaxial.critical_friction_from` along y (the axial axis here)."""
+    from multiscale.coupling.triaxial import critical_friction_from
+    return critical_friction_from({"eps_yy": dns["eps_yy"], "mu": dns["mu"], "beta": dns[beta]}, "drucker_prager",
+                                  axis="y")
+
+
+def fit_and_check(dns: dict, E: float, nu: float, K: float, G: float, folder: Path):
+    """Fit the DP hardening law to ``dns``, drive it along the DNS's path, write ``fit.json``,
+    ``fit_check.csv`` and ``fit.png``; returns ``(law, fit)`` (``fit["in_sample"]`` holds the misfit).
+
+    Two misfits: the friction table against the DNS's q/p at the DNS's own eps_s (the fit alone), and the
+    stress ratio of the material point against the DNS's along the axial strain (fit and continuum). The
+    second is larger where DP's plane strain differs from the cell's: DP's circular cone puts the
+    out-of-plane stress near the middle (seed 2 at 6 %: -235 kPa against the cell's -144 kPa), so the
+    mean stress, the elastic compaction (K of the cell's small-strain probe) and hence the lateral strain
+    differ and the point's eps_s lags the DNS's (by 0.01 at 6 %), delaying its softening."""
+    from multiscale.constitutive.drucker_prager import DruckerPrager
+    from multiscale.constitutive import invariants as inv
+    from multiscale.material_point import MaterialPoint
+    from multiscale.output import write_csv
+    law, fit = fit_dp_hardening(dns, K, G)
+    # in sample: the fitted law, one material point on the DNS's path (return map of the FE's DP model);
+    # material-point axes: x lateral (held), z axial, y the zero-strain axis (the band's z)
+    ea = -np.asarray(dns["eps_yy"])
+    steps = len(ea) - 1
+    mp = MaterialPoint(DruckerPrager(E, nu), "plane_strain", -float(dns["sig_xx"][0]), -float(ea[-1]), steps)
+    mp.sig[0, :3] = [dns["sig_xx"][0], dns["sig_zz"][0], dns["sig_yy"][0]]
+    fr, di = law.initial(1)
+    rows = [(0.0, float(inv.stress_ratio(mp.sig)[0]), 0.0, float(mp.sig[0, 1]))]
+    for k in range(1, steps + 1):
+        mp.step(k, fr, di)
+        mp.commit()
+        fr, di = law.update(mp.eps, mp.sig, mp.gamma_p, fr, di)
+        rows.append((-float(mp.eps[0, 2]), float(inv.stress_ratio(mp.sig)[0]),
+                     float(inv.deviatoric_strain(mp.eps)[0]), float(mp.sig[0, 1])))
+    ea_mp, sr, es_mp, s_out = (np.array(c) for c in zip(*rows))
+    sr_fit = np.interp(ea, ea_mp, sr)
+    diff = np.abs(sr_fit - dns["stress_ratio"])
+    # the table alone, at the DNS's own deviatoric strains (no continuum: what the fit itself misses)
+    table_diff = np.abs(np.interp(dns["eps_s"], fit["eps_s"], fit["friction"]) - dns["mu"])
+    fit["in_sample"] = {"max_abs_stress_ratio_misfit": float(diff.max()),
+                        "max_relative_misfit": float(diff.max() / np.max(dns["stress_ratio"])),
+                        "at_axial_strain": float(ea[np.argmax(diff)]),
+                        "mean_abs_stress_ratio_misfit": float(diff.mean()),
+                        "max_friction_table_misfit": float(table_diff.max()),
+                        "mean_friction_table_misfit": float(table_diff.mean()),
+                        "peak_stress_ratio_dns": float(np.max(dns["stress_ratio"])),
+                        "peak_stress_ratio_fit": float(np.max(sr))}
+    fit.update(E=E, nu=nu, K=K, G=G, measure="eps_s", knots=0.005)
+    (folder / "fit.json").write_text(json.dumps(fit, indent=1))
+    write_csv(folder / "fit_check.csv", {"axial_strain": ea, "stress_ratio_dns": dns["stress_ratio"],
+                                         "stress_ratio_fit": sr_fit, "eps_s_dns": dns["eps_s"],
+                                         "eps_s_fit": np.interp(ea, ea_mp, es_mp), "sig_zz_dns": dns["sig_zz"],
+                                         "sig_zz_fit": np.interp(ea, ea_mp, s_out)},
+              ["in-sample check: the fitted DP hardening law on one material point along the element DNS's "
+               "plane-strain path (lateral stress held, axial shortening, zero out-of-plane strain); stress ratio "
+               "-I2/I1; axial_strain = -eps_yy of the DNS (shortening positive); eps_s deviatoric strain; "
+               "sig_zz the out-of-plane stress [Pa] (the material point's y axis); *_fit interpolated at the DNS's "
+               "axial strains"])
+    _plot_fit(folder / "fit.png", dns, fit, ea, sr_fit)
+    return law, fit
+
+
+def _plot_fit(path, dns, fit, ea, sr_fit):
+    from multiscale.output import pyplot
+    plt = pyplot()
+    fig, axs = plt.subplots(1, 3, figsize=(12, 3.6))
+    es = dns["eps_s"]
+    axs[0].plot(100 * es, dns["mu"], "k.", ms=4, label="element DNS: mu = q/p")
+    axs[0].plot(100 * np.array(fit["eps_s"]), fit["friction"], "r-o", ms=3, label="fitted table")
+    axs[0].set_ylabel("friction eta (DP)")
+    mid = 100 * 0.5 * (es[1:] + es[:-1])
+    axs[1].plot(mid, dns["beta_plastic"][1:], "k.", ms=4, label="element DNS: plastic d eps_v / d eps_s")
+    axs[1].plot(mid, dns["beta"][1:], ".", color="0.6", ms=3, label="element DNS: total")
+    axs[1].plot(100 * np.array(fit["eps_s"]), fit["dilatancy"], "r-o", ms=3, label="fitted table")
+    axs[1].set_ylabel("dilatancy beta (DP)")
+    for a in axs[:2]:
+        a.set_xlabel("deviatoric strain eps_s [%]")
+    axs[2].plot(100 * ea, dns["stress_ratio"], "k.", ms=4, label="element DNS")
+    axs[2].plot(100 * ea, sr_fit, "r-", label="fitted law (material point)")
+    axs[2].set_xlabel("axial strain [%]")
+    axs[2].set_ylabel("stress ratio -I2/I1")
+    axs[2].set_title(f"in sample: max misfit {fit['in_sample']['max_abs_stress_ratio_misfit']:.4f}", fontsize=9)
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.suptitle("DP hardening law fitted to the plane-strain element DNS of the band's consolidated cell", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_band(scenario: Path, law, E: float, nu: float):
+    """The band specimen of ``scenario`` (its mesh, loads and control; first refinement) with ``law`` in both
+    regions and elasticity E [Pa], nu: :func:`multiscale.shear_band.run.run_case` in this process."""
+    from mpi4py import MPI
+    from multiscale.scenario import load
+    from multiscale.shear_band.mesh import band_mesh
+    from multiscale.shear_band.run import run_case
+    from multiscale.shear_band.scenario import _read
+    r = _read(load(scenario))
+    geom, refs, loading = r[1], r[2], r[7]
+    mesh, tags = band_mesh(MPI.COMM_WORLD, geom, refs[0])
+    return run_case(mesh, tags, geom.width, geom.height, {1: law, 0: law}, loading, E=E, nu=nu,
+                    lvdt_heights=geom.lvdt_heights())
 
 
 def run_costs(run_dir: Path) -> dict:

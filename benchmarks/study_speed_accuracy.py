@@ -131,35 +131,8 @@ def reference(out: Path, confining: float, n=1000, boundary="walls"):
 
 
 from multiscale.clock import cpu_s as _cpu  # noqa: E402  (this process + its LIGGGHTS children and workers)
-
-
-def fit_dp_hardening(dns, K, G, knots=0.005):
-    """Piecewise-linear DP hardening law fitted to a DNS: friction (eta of the DNS) and plastic dilatancy
-    (the DNS's d eps_v / d eps_s with the elastic part removed with K, G [Pa]; the total ratio where the
-    plastic shear is below half the shear) against the deviatoric strain eps_s, averaged over bins of
-    width ``knots``: what a user calibrating a hardening law on one test would do."""
-    from multiscale.dem import measures as M
-    from multiscale.parameters import Table
-    es = np.asarray(dns["eps_s"])
-    deps = np.stack([np.diff(dns[f"eps_{a}"]) for a in ("xx", "yy", "zz")], 1)
-    dsig = np.stack([np.diff(dns[f"sig_{a}"]) for a in ("xx", "yy", "zz")], 1)
-    inc = np.array([M.plastic_increments(de, np.diag(ds), K, G)[:2] + M.vol_dev(de) for de, ds in zip(deps, dsig)])
-    mid = 0.5 * (es[1:] + es[:-1])
-    mu_rows = np.asarray(dns["mu"])[1:]
-    edges = np.arange(0.0, es.max() + knots, knots)
-    x, mu, be = [0.0], [float(dns["mu"][0])], []
-    for a, b in zip(edges[:-1], edges[1:]):
-        m = (mid >= a) & (mid < b)
-        if m.sum():
-            x.append(float(np.mean(mid[m])))
-            mu.append(float(np.mean(mu_rows[m])))
-            # ratio of sums over the bin; where the plastic shear is under half the shear, the
-            # elastic split is ill-conditioned (it gave beta > friction here): the total ratio
-            ev_p, es_p, ev, es_ = (float(np.sum(inc[m, j])) for j in range(4))
-            be.append(ev_p / es_p if es_p >= 0.5 * es_ else ev / es_)
-    be = [be[0]] + be
-    be = np.minimum(np.array(be), np.array(mu))      # DP rejects dilatancy above friction
-    return Table(np.array(x), be, np.array(mu), measure="eps_s"), {"eps_s": x, "friction": mu, "dilatancy": list(be)}
+from multiscale.lab.hardening import fit_dp_hardening  # noqa: E402
+from multiscale.pareto import front as pareto  # noqa: E402
 
 
 def run_one(name: str, out: Path) -> dict:
@@ -216,15 +189,6 @@ def run_one(name: str, out: Path) -> dict:
            "n_cells": 0 if cells is None else len(cells)}
     (d / "result.json").write_text(json.dumps(rec, indent=1))
     return rec
-
-
-def pareto(points):
-    """Indices of the points not dominated in (cost, error), both minimised."""
-    idx = []
-    for i, (c, e) in enumerate(points):
-        if not any((c2 <= c and e2 <= e) and (c2 < c or e2 < e) for j, (c2, e2) in enumerate(points) if j != i):
-            idx.append(i)
-    return sorted(idx, key=lambda i: points[i][0])
 
 
 def chart(out: Path, recs: list[dict]):

@@ -84,9 +84,11 @@ def elastic_probe(cell, de: float = 1e-5):
     return K, G
 
 
-def critical_friction_from(h: dict, model: str, start_fraction=2.0 / 3.0):
-    """Critical-state friction implied by a triaxial history through stress-dilatancy (see module doc)."""
-    ea = -h["eps_zz"]
+def critical_friction_from(h: dict, model: str, start_fraction=2.0 / 3.0, axis: str = "z"):
+    """Critical-state friction implied by a triaxial history through stress-dilatancy (see module doc),
+    over the records whose shortening along ``axis`` (x, y or z: column ``eps_<axis><axis>``) is at least
+    ``start_fraction`` of its largest."""
+    ea = -h[f"eps_{axis}{axis}"]
     late = ea >= start_fraction * ea.max()
     beta = h["beta"][late]
     if model == "drucker_prager":

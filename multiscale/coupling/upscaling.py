@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..constitutive import invariants as inv
-from ..dem.measures import plastic_increments  # noqa: F401  (the split used with measurable)
+from ..dem.measures import plastic_increments, plastic_strain_increment  # noqa: F401  (the split used with measurable)
 from ..errors import ParameterError
 
 MODES = ("independent", "stress_dilatancy")
@@ -32,15 +32,12 @@ def measurable(esp: float, es: float, min_fraction: float, alignment: float = 1.
 def plastic_alignment(deps3, dsig33, stress33, K: float, G: float) -> float:
     """Cosine of the angle between the deviator of a probe's plastic strain increment and the deviator of
     the cell stress (principal/cell axes, diagonals only; elastic split as
-    :func:`multiscale.dem.measures.plastic_increments`, K, G in Pa). About 1 for a loading probe
+    :func:`multiscale.dem.measures.plastic_strain_increment`, K, G in Pa). About 1 for a loading probe
     (0.94-0.99 in the DEM band's 217 probes); negative when the probe *unloads* the cell and its
     "plastic" part is reverse flow or the error of the elastic split, whose d eps_v^p / d eps_s^p is no
     dilatancy of the cell's yield surface (the shared outside cell of the DEM band, when the outside
     region rebounds: -0.99, beta 1.44 > eta 0.89). 0 when either deviator vanishes."""
-    de = np.asarray(deps3, float).reshape(3)
-    ds = np.diag(np.asarray(dsig33, float))
-    m = ds.mean()
-    dp = de - (m / (3.0 * K) + (ds - m) / (2.0 * G))
+    dp = plastic_strain_increment(deps3, dsig33, K, G)
     dp = dp - dp.mean()
     s = np.diag(np.asarray(stress33, float))
     s = s - s.mean()

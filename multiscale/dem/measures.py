@@ -110,10 +110,20 @@ def plastic_increments(deps3, dsig33, K: float, G: float):
     numbers and the ratio is noise (see :func:`multiscale.coupling.upscaling.measurable`).
     """
     de = np.asarray(deps3, float)
+    evp, esp = vol_dev(plastic_strain_increment(de, dsig33, K, G))
+    return float(evp), float(esp), float(vol_dev(de)[1])
+
+
+def plastic_strain_increment(deps3, dsig33, K: float, G: float) -> np.ndarray:
+    """The elastic split of a principal strain increment: ``deps3`` (3,) minus the isotropic elastic part
+    of the stress increment ``dsig33`` (3, 3) [Pa], ``dsig_m/(3K)`` per axis plus ``dev(dsig)/(2G)`` (K, G
+    [Pa]; principal/cell axes: only the diagonal is used). Returns the plastic increment (3,), tension
+    positive. The one split behind :func:`plastic_increments` and
+    :func:`multiscale.coupling.upscaling.plastic_alignment`."""
+    de = np.asarray(deps3, float).reshape(3)
     ds = np.diag(np.asarray(dsig33, float))
     m = ds.mean()
-    evp, esp = vol_dev(de - (m / (3.0 * K) + (ds - m) / (2.0 * G)))
-    return float(evp), float(esp), float(vol_dev(de)[1])
+    return de - (m / (3.0 * K) + (ds - m) / (2.0 * G))
 
 
 def dilatancy(deps3, dsig33=None, K: float | None = None, G: float | None = None) -> float:

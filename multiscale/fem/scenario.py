@@ -283,8 +283,8 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False,
 
 def _sweep(root: Table, out: Path, resume, check_only=False) -> dict | None:
     """``[sweep] b = [...]``: one run per value of the follower-face b (true triaxial), in ``out/b_<b>``,
-    then deviatoric- and meridian-plane plots of all paths."""
-    import copy
+    then deviatoric- and meridian-plane plots of all paths (the runs: :func:`multiscale.overrides.sweep`)."""
+    from ..overrides import sweep
     sw = root.table("sweep")
     bs = sw.numbers("b")
     if not bs or any(not 0.0 <= b <= 1.0 for b in bs):
@@ -296,13 +296,10 @@ def _sweep(root: Table, out: Path, resume, check_only=False) -> dict | None:
     if not k:
         raise sw.error("b", "needs a [[traction]] with follow = {b = ...} (the intermediate face)")
     subs = {}
-    for b in bs:
-        data = copy.deepcopy(root.data)
-        del data["sweep"]
-        data["traction"][k[0]]["follow"]["b"] = float(b)
+    for name, data in sweep(root.data, f"traction.{k[0]}.follow.b", [float(b) for b in bs], lambda b: f"b_{b:g}",
+                            drop=("sweep",)):
         sub = Table(data, "", root.source)
         sub.string("kind")
-        name = f"b_{b:g}"
         subs[name] = _run(sub, out / name, None if resume is None else out / name, check_only)
     if check_only:
         return None

@@ -270,31 +270,35 @@ def _consolidate(cell, sigma_axial, sigma_lateral, max_increment, tol, lateral_t
                 f"DEM cell {cell.workdir}: its {'xyz'[i]} wall stress {ws[i]:.6g} Pa is not the specimen's "
                 f"lateral stress {sigma_lateral:.6g} Pa (within {lateral_tol:.0%}); prepare the cell with "
                 f"[dem.cell] confining = {-sigma_lateral:g} (the default) or give a cell prepared so")
-    path = []
-    slope = None
-    for k in range(max_advances + 1):
+    slope, sy = None, None
+
+    def next_increment(k, last):
+        nonlocal slope, sy
+        if last is not None:   # secant slope of the last advance (sigma, eps tension positive: > 0)
+            ds = float(last.record["wall_stress"][1]) - sy
+            if ds / last.deps[1] > 0:
+                slope = ds / last.deps[1]
         sy = float(cell.state["wall_stress"][1])
         if abs(sy / sigma_axial - 1.0) <= tol:
-            return path
+            return None
         if k == max_advances:
-            break
-        # sigma and eps both tension positive: the axial stiffness d sigma_yy / d eps_yy is positive
+            raise DEMError(f"DEM cell {cell.workdir}: the consolidation path did not reach sigma_yy = {sigma_axial:g} Pa "
+                           f"within {tol:.1%} in {max_advances} advances (last {sy:.6g} Pa); raise "
+                           "[dem] consolidation_increment or consolidation_tolerance")
         d = (sigma_axial - sy) / slope if slope else -np.sign(sy - sigma_axial) * max_increment
-        d = float(np.clip(d, -max_increment, max_increment))
-        t0 = time.perf_counter()
-        rec = cell.advance([0.0, d, 0.0], stress_controlled=(True, False, True))
-        sy_new = float(rec["wall_stress"][1])
-        ds = sy_new - sy
-        if ds / d > 0:
-            slope = ds / d
-        path.append({"advance": k + 1, "deps_yy": d, "eps_yy_measured": float(rec["eps"][1]),
-                     "sig_xx": float(rec["stress"][0][0]), "sig_yy": float(rec["stress"][1][1]), "sig_zz": float(rec["stress"][2][2]),
-                     "wall_xx": float(rec["wall_stress"][0]), "wall_yy": float(rec["wall_stress"][1]),
-                     "wall_zz": float(rec["wall_stress"][2]), "eta": float(rec["eta"]),
-                     "solid_fraction": float(rec["solid_fraction"]), "wall_s": time.perf_counter() - t0})
-    raise DEMError(f"DEM cell {cell.workdir}: the consolidation path did not reach sigma_yy = {sigma_axial:g} Pa "
-                   f"within {tol:.1%} in {max_advances} advances (last {float(cell.state['wall_stress'][1]):.6g} Pa); raise "
-                   "[dem] consolidation_increment or consolidation_tolerance")
+        return [0.0, float(np.clip(d, -max_increment, max_increment)), 0.0]
+
+    from ..dem.stress_path import drive_path
+    return [_path_record(p) for p in drive_path(cell, next_increment, (True, False, True))]
+
+
+def _path_record(p) -> dict:
+    rec = p.record
+    return {"advance": p.advance, "deps_yy": p.deps[1], "eps_yy_measured": float(rec["eps"][1]),
+            "sig_xx": float(rec["stress"][0][0]), "sig_yy": float(rec["stress"][1][1]), "sig_zz": float(rec["stress"][2][2]),
+            "wall_xx": float(rec["wall_stress"][0]), "wall_yy": float(rec["wall_stress"][1]),
+            "wall_zz": float(rec["wall_stress"][2]), "eta": float(rec["eta"]),
+            "solid_fraction": float(rec["solid_fraction"]), "wall_s": p.wall_s}
 
 
 def base_cell(src: DEMSource, folder: Path, sigma_axial: float, sigma_lateral: float):
