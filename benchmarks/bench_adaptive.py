@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from multiscale.loadings import biaxial_loading
 from multiscale.output import read_csv, write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,29 +62,7 @@ prepared = "{prepared}"
 initial_probe = [0.0, {probe}, 0.0]
 stress_axes = ["x"]
 workers = {workers}
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "ymin"
-component = "all"
-[[dirichlet]]
-boundary = "ymax"
-component = "x"
-value = {ux}
-[[dirichlet]]
-boundary = "ymax"
-component = "y"
-value = {uy}
-[[traction]]
-boundary = "xmin"
-pressure = 100e3
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[stepping]
-steps = {steps}
-[output]
+{loading}[output]
 xdmf = false
 """
 
@@ -95,8 +74,8 @@ def run(out: Path, name: str, mapping: str, a) -> dict:
     f = out / f"{name}.toml"
     h = 2.0
     f.write_text(SCENARIO.format(w=1.0, h=h, nx=a.nx, ny=2 * a.nx, mapping=mapping, prepared=a.cell,
-                                 workers=a.workers, probe=-a.axial / a.steps, ux=a.shear * h, uy=-a.axial * h,
-                                 steps=a.steps))
+                                 workers=a.workers, probe=-a.axial / a.steps,
+                                 loading=biaxial_loading(-a.axial * h, a.steps, shear=a.shear * h)))
     shutil.rmtree(out / name, ignore_errors=True)      # a fresh run folder (cells are cloned into it)
     t0, c0 = time.perf_counter(), cpu_s()
     p = subprocess.run([sys.executable, "-m", "multiscale", "run", str(f), "--out", str(out / name)],

@@ -25,7 +25,7 @@ import numpy as np
 
 from multiscale.clock import cpu_s
 from multiscale.dem import DEMParams
-from multiscale.output import pyplot, write_csv
+from multiscale.output import long_columns, two_panel_plot, write_csv
 from multiscale.yade import YadeCell, YadeParams
 
 LEVELS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3)
@@ -70,25 +70,16 @@ def main(argv=None):
     a.out.mkdir(parents=True, exist_ok=True)
     names = ("gamma", "tau", "sigma_n", "stress_ratio", "eps_v", "eps_yy", "p", "q", "coordination",
              "solid_fraction", "ufr", "step")
-    cols = {"seed": []} | {k: [] for k in names}
-    for seed, h in curves.items():
-        cols["seed"] += [seed] * len(h["gamma"])
-        for k in names:
-            cols[k] += list(np.asarray(h[k]))
+    cols = long_columns((({"seed": seed}, h) for seed, h in curves.items()), names)
     write_csv(a.out / "yade_simple_shear.csv", cols, [
         "simple shear at constant normal stress, YADE periodic cell (benchmarks/bench_yade_simple_shear.py)",
         f"sigma_n = {a.normal!r} Pa held on yy; SI units; gamma = F_xy; tau = sigma_xy (tension positive "
         "convention, positive for positive gamma); sigma_n = -sigma_yy; eps_v = ln det F (dilation positive)"])
-    plt = pyplot()
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for seed, h in curves.items():
-        ax[0].plot(h["gamma"], h["stress_ratio"], label=f"seed {seed}")
-        ax[1].plot(h["gamma"], 100 * np.asarray(h["eps_v"]), label=f"seed {seed}")
-    ax[0].set(xlabel="shear strain gamma", ylabel="tau / sigma_n", title=f"YADE simple shear, {a.normal / 1e3:g} kPa")
-    ax[1].set(xlabel="shear strain gamma", ylabel="volumetric strain [%] (dilation +)")
-    ax[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(a.out / "yade_simple_shear.png", dpi=120)
+    two_panel_plot(a.out / "yade_simple_shear.png",
+                   ((h["gamma"], h["stress_ratio"], 100 * np.asarray(h["eps_v"]), "-", f"seed {seed}")
+                    for seed, h in curves.items()),
+                   "shear strain gamma", ("tau / sigma_n", "volumetric strain [%] (dilation +)"),
+                   f"YADE simple shear, {a.normal / 1e3:g} kPa")
     print(f"wrote {a.out / 'yade_simple_shear.csv'} and {a.out / 'yade_simple_shear.png'}")
 
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from multiscale.clock import cpu_s
 from multiscale.dem import DEMCell, DEMParams
-from multiscale.output import pyplot, write_csv
+from multiscale.output import long_columns, two_panel_plot, write_csv
 from multiscale.yade import YadeCell, YadeParams
 
 LEVELS = (0.01, 0.02, 0.05, 0.10)
@@ -90,28 +90,17 @@ def main(argv=None):
                           for lv in LEVELS)
               + f", CPU ratio YADE/LIGGGHTS {Y['cpu_s'] / L['cpu_s']:.2f}")
     a.out.mkdir(parents=True, exist_ok=True)
-    cols = {"engine": [], "seed": [], "eps_a": [], "q_over_p": [], "eps_v": []}
-    for (engine, seed), (x, e, v) in curves.items():
-        cols["engine"] += [engine] * len(x)
-        cols["seed"] += [seed] * len(x)
-        cols["eps_a"] += list(x)
-        cols["q_over_p"] += list(e)
-        cols["eps_v"] += list(v)
+    cols = long_columns((({"engine": engine, "seed": seed}, {"eps_a": x, "q_over_p": e, "eps_v": v})
+                         for (engine, seed), (x, e, v) in curves.items()), ("eps_a", "q_over_p", "eps_v"))
     write_csv(a.out / "yade_triaxial.csv", cols, [
         "drained triaxial DNS, LIGGGHTS vs YADE periodic cells from the same packing (benchmarks/bench_yade_triaxial.py)",
         f"N = {a.n}, confining = {a.confining!r} Pa; SI units; eps_a = -eps_zz (compression positive), "
         "eps_v = tr(log strain) (dilation positive), q/p with p compression positive"])
-    plt = pyplot()
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for (engine, seed), (x, e, v) in curves.items():
-        st = "-" if engine == "liggghts" else "--"
-        ax[0].plot(100 * x, e, st, label=f"{engine} seed {seed}")
-        ax[1].plot(100 * x, 100 * v, st, label=f"{engine} seed {seed}")
-    ax[0].set(xlabel="axial strain [%]", ylabel="q/p", title=f"drained triaxial, N = {a.n}, {a.confining / 1e3:g} kPa")
-    ax[1].set(xlabel="axial strain [%]", ylabel="volumetric strain [%] (dilation +)")
-    ax[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(a.out / "yade_triaxial.png", dpi=120)
+    two_panel_plot(a.out / "yade_triaxial.png",
+                   ((100 * x, e, 100 * v, "-" if engine == "liggghts" else "--", f"{engine} seed {seed}")
+                    for (engine, seed), (x, e, v) in curves.items()),
+                   "axial strain [%]", ("q/p", "volumetric strain [%] (dilation +)"),
+                   f"drained triaxial, N = {a.n}, {a.confining / 1e3:g} kPa")
     print(f"wrote {a.out / 'yade_triaxial.csv'} and {a.out / 'yade_triaxial.png'}")
 
 

@@ -139,3 +139,34 @@ def headline(summary: Mapping, width: int = 110) -> list[str]:
         if items:
             lines.append(line)
     return lines
+
+
+def long_columns(curves: Iterable[tuple[Mapping, Mapping]], keys: Sequence[str]) -> dict[str, list]:
+    """Long-format CSV columns of several curves: ``curves`` yields ``(labels, columns)``, ``labels`` the
+    scalar columns naming the curve (repeated on each of its rows), ``columns`` arrays of which ``keys``
+    are written. Returns ``{label..., key...: list}`` for :func:`write_csv`."""
+    out: dict[str, list] = {}
+    for labels, cols in curves:
+        m = len(np.asarray(cols[keys[0]]))
+        for k, v in labels.items():
+            out.setdefault(k, []).extend([v] * m)
+        for k in keys:
+            out.setdefault(k, []).extend(list(np.asarray(cols[k])))
+    return out
+
+
+def two_panel_plot(path: Path, lines: Iterable[tuple], xlabel: str, ylabels: tuple[str, str], title: str) -> Path:
+    """PNG of two panels against one abscissa (a stress ratio and a volumetric strain, say): ``lines``
+    yields ``(x, y_left, y_right, style, label)``; the title goes over the left panel, the legend in it."""
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for x, y0, y1, style, label in lines:
+        ax[0].plot(x, y0, style, label=label)
+        ax[1].plot(x, y1, style, label=label)
+    ax[0].set(xlabel=xlabel, ylabel=ylabels[0], title=title)
+    ax[1].set(xlabel=xlabel, ylabel=ylabels[1])
+    ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

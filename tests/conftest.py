@@ -48,34 +48,6 @@ steps = {steps}
     return text if xdmf else text + "[output]\nxdmf = false\n"
 
 
-def biaxial_loading(top: float, steps: int) -> str:
-    """The TOML tail of a plane-strain fem scenario on a rectangle: isotropic 100 kPa, the base (ymin)
-    fixed, the top (ymax) held in x and moved by ``top`` [m] in y (negative: shortening), 100 kPa on the
-    sides (xmin, xmax), ``steps`` load steps."""
-    return f"""[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "ymin"
-component = "all"
-[[dirichlet]]
-boundary = "ymax"
-component = "x"
-[[dirichlet]]
-boundary = "ymax"
-component = "y"
-value = {top!r}
-[[traction]]
-boundary = "xmin"
-pressure = 100e3
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[stepping]
-steps = {steps}
-"""
-
-
 def run_cli(*args, cwd=None, check=True, timeout=600):
     """Run the console entry point in a subprocess (as a user would), returning CompletedProcess."""
     cmd = [sys.executable, "-m", "multiscale", *map(str, args)]

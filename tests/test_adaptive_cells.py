@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from multiscale.coupling.adaptive import ROUND_OFF, AdaptiveGrouping, cluster
+from multiscale.loadings import biaxial_loading
 from multiscale.output import read_csv
 
 from conftest import ROOT, mpirun_cmd, mpirun_env, run_cli
@@ -189,29 +190,7 @@ allow_dilatancy_above_friction = true
 prepared = "{prepared}"
 initial_probe = [0.0, -1e-3, 0.0]
 stress_axes = ["x"]
-[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "ymin"
-component = "all"
-[[dirichlet]]
-boundary = "ymax"
-component = "x"
-value = 0.004
-[[dirichlet]]
-boundary = "ymax"
-component = "y"
-value = -0.008
-[[traction]]
-boundary = "xmin"
-pressure = 100e3
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[stepping]
-steps = 2
-[output]
+""" + biaxial_loading(-0.008, 2, shear=0.004) + """[output]
 xdmf = false
 """
 

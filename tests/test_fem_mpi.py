@@ -15,7 +15,7 @@ import pytest
 
 pytest.importorskip("dolfinx")
 from multiscale.output import read_csv
-from conftest import biaxial_loading
+from multiscale.loadings import biaxial_loading
 
 ROOT = Path(__file__).resolve().parents[1]
 

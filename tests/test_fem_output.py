@@ -30,7 +30,8 @@ meshio = pytest.importorskip("meshio")
 from multiscale.output import read_csv
 from multiscale.runners import runner
 from multiscale.scenario import load
-from conftest import biaxial_loading, triaxial_box_loading
+from conftest import triaxial_box_loading
+from multiscale.loadings import biaxial_loading
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = {"displacement", "stress", "strain", "plastic_shear_strain", "friction", "dilatancy"}

@@ -66,7 +66,8 @@ from .dilatancy_estimate import (SCALINGS, accept, alignment, compliance_from_pr
                                  path_moduli, unloading_probe)
 from .upscaling import measurable, parameters_from_probe
 
-AXES = {"x": 0, "y": 1, "z": 2}
+#: index of a cell axis by name (the stress_axes keys); fem.mesh.AXES is the string "xyz" of mesh axes
+AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
 
 
 def principal_frame(deps6: np.ndarray):
@@ -415,7 +416,7 @@ class DEMCellLaw:
         axes = self.cfg.stress_axes if stress_axes is None else stress_axes
         ctl = [False, False, False]
         for a in axes:
-            ctl[AXES[a]] = True
+            ctl[AXIS_INDEX[a]] = True
         return tuple(ctl)
 
     def _upscale(self, i, rec):

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-MODES = ("gauss", "element", "region", "adaptive")
+MAPPINGS = ("gauss", "element", "region", "adaptive")
 
 
 def groups(points: np.ndarray, nq: int, mode: str) -> list[np.ndarray]:
@@ -31,4 +31,4 @@ def groups(points: np.ndarray, nq: int, mode: str) -> list[np.ndarray]:
         return list(points.reshape(-1, nq))
     if mode in ("region", "adaptive"):
         return [points] if points.size else []
-    raise ValueError(f"cell mapping must be one of {MODES}, got {mode!r}")
+    raise ValueError(f"cell mapping must be one of {MAPPINGS}, got {mode!r}")

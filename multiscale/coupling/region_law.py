@@ -75,8 +75,8 @@ from ..errors import ScenarioError
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
 from .farm import CellFarm, cost_rows
-from .law import AXES, CellLawConfig, DEMCellLaw, estimator_options, farm_runs_per_update
-from .mapping import MODES as MAPPINGS
+from .law import AXIS_INDEX, CellLawConfig, DEMCellLaw, estimator_options, farm_runs_per_update
+from .mapping import MAPPINGS
 from .mapping import groups as make_groups
 
 
@@ -118,7 +118,7 @@ class DEMRegionLaw:
         self.initial_probe = t.numbers("initial_probe", [0.0, 0.0, -1e-3], length=3)
         axes = t.raw("stress_axes", ["x", "y"], list)
         for a in axes:
-            if a not in AXES:
+            if a not in AXIS_INDEX:
                 raise t.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
         el = model.elastic
         self.cfg = CellLawConfig(model=model_name, mode=self.mode, critical_friction=critical_friction,
@@ -132,7 +132,7 @@ class DEMRegionLaw:
         from ..dem.vtk import GrainOutput
         self.grains = GrainOutput.from_table(t.table("grains", None), (name,))
         t.finish()
-        self.n_cells = None
+        self.n_elements = None   # mesh elements of the region on this rank (bind)
         self.out = None
         self.comm = None
         self.inner = None
@@ -141,14 +141,14 @@ class DEMRegionLaw:
         self.farm = None
         self.resuming = False   # set by the FE scenario on --resume, before initial(): see load()
 
-    def bind(self, n_cells: int, out: Path, comm, point_keys=None):
-        """Called by the FE scenario once the region's owned cells and the output folder are known.
+    def bind(self, n_elements: int, out: Path, comm, point_keys=None):
+        """Called by the FE scenario once the region's owned mesh elements and the output folder are known.
 
         ``point_keys`` (optional, one integer per owned point of the region, unique over all ranks and
         independent of the partition, e.g. the input cell index x points per cell + k): the adaptive
         grouping under MPI then orders the gathered points by it, so that its clusters (and the result)
         do not depend on how the mesh was partitioned. Without it the points are taken rank by rank."""
-        self.n_cells, self.out, self.comm = int(n_cells), Path(out), comm
+        self.n_elements, self.out, self.comm = int(n_elements), Path(out), comm
         self.point_keys = None if point_keys is None else np.asarray(point_keys, np.int64)
 
     # -- the law interface --------------------------------------------------------------------------
@@ -182,7 +182,7 @@ class DEMRegionLaw:
             for d in [root / f"rank{comm.rank}"] + ([root / "shared"] if comm.rank == 0 else []):
                 shutil.rmtree(d, ignore_errors=True)
             comm.barrier()
-        nq = n // self.n_cells if self.n_cells else 1
+        nq = n // self.n_elements if self.n_elements else 1
         # one pool for the cells of every rank (multiscale.coupling.farm): `workers` threads per rank
         self.farm = CellFarm(comm, self.cfg.workers, self.cfg.retries)
         if self.mapping == "adaptive":

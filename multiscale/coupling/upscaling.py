@@ -20,7 +20,7 @@ from ..constitutive import invariants as inv
 from ..dem.measures import plastic_increments, plastic_strain_increment  # noqa: F401  (the split used with measurable)
 from ..errors import ParameterError
 
-MODES = ("independent", "stress_dilatancy")
+COUPLING_MODES = ("independent", "stress_dilatancy")
 
 
 def measurable(esp: float, es: float, min_fraction: float, alignment: float = 1.0) -> bool:
@@ -72,8 +72,8 @@ def parameters_from_probe(model: str, stress, beta, mode: str = "independent", c
     stresses (n, 6) and dilatancies (n,)."""
     stress = np.atleast_2d(np.asarray(stress, float))
     beta = np.atleast_1d(np.asarray(beta, float))
-    if mode not in MODES:
-        raise ParameterError(f"coupling mode must be one of {MODES}, got {mode!r}")
+    if mode not in COUPLING_MODES:
+        raise ParameterError(f"coupling mode must be one of {COUPLING_MODES}, got {mode!r}")
     if mode == "stress_dilatancy" and critical_friction is None:
         raise ParameterError("stress_dilatancy mode needs the critical-state friction")
     if model == "drucker_prager":

@@ -9,8 +9,26 @@ from dataclasses import asdict, dataclass, fields
 from ..scenario import Table
 
 
+class CellParams:
+    """What the parameter sets of a DEM cell share (:class:`DEMParams` of LIGGGHTS,
+    :class:`multiscale.yade.params.YadeParams`): the mean grain diameter [m] and the dict round trip
+    (unknown keys of a stored dict are dropped)."""
+
+    @property
+    def d_mean(self) -> float:
+        return 0.5 * (self.d_min + self.d_max)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
 @dataclass
-class DEMParams:
+class DEMParams(CellParams):
     # grains: diameters uniformly distributed in [d_min, d_max]
     n_particles: int = 300
     d_min: float = 0.8e-3          # m
@@ -50,18 +68,6 @@ class DEMParams:
     binary: str = "liggghts"
     # cell boundary: "walls" (six rigid plane walls) or "periodic" (periodic orthogonal box, fix deform)
     boundary: str = "walls"
-
-    @property
-    def d_mean(self) -> float:
-        return 0.5 * (self.d_min + self.d_max)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "DEMParams":
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
 
     @classmethod
     def from_table(cls, t: Table | None) -> "DEMParams":

@@ -210,25 +210,37 @@ class StepProgress:
         print(msg, file=self.stream or sys.stdout, flush=True)
 
 
-class LiggghtsRunner:
+class BinaryRunner:
+    """What the runners of the DEM engines share (:class:`LiggghtsRunner`, and YADE's
+    :class:`multiscale.yade.runner.YadeRunner`): find the binary, write an input file into its directory.
+    A subclass sets ``binary`` and the class attributes ``program``, ``install_hint`` and ``input_name``."""
+
+    program = "LIGGGHTS"
+    install_hint = INSTALL_HINT
+    input_name = "in.lmp"
+
+    def executable(self) -> str:
+        exe = shutil.which(self.binary)
+        if exe is None:
+            raise DEMError(f"{self.program} binary {self.binary!r} not found; {self.install_hint}")
+        return exe
+
+    def write_input(self, directory: Path, text: str, name: str | None = None) -> Path:
+        """Write ``text`` to ``directory/name`` (default :attr:`input_name`), making the directory."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        path = directory / (name or self.input_name)
+        path.write_text(text)
+        return path
+
+
+class LiggghtsRunner(BinaryRunner):
     """Runs one deck in its own directory: ``in.lmp`` -> ``log.lammps`` (+ ``screen.txt``)."""
 
     def __init__(self, binary: str | os.PathLike = "liggghts", timeout: float = 3600.0):
         self.binary = str(binary)
         self.timeout = float(timeout)
 
-    def executable(self) -> str:
-        exe = shutil.which(self.binary)
-        if exe is None:
-            raise DEMError(f"LIGGGHTS binary {self.binary!r} not found; {INSTALL_HINT}")
-        return exe
-
-    def write_input(self, directory: Path, text: str, name: str = "in.lmp") -> Path:
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        path = directory / name
-        path.write_text(text)
-        return path
 
     def run(self, deck_path: Path, timeout: float | None = None, progress=None) -> tuple[Path, float]:
         """Run the binary on ``deck_path`` inside its directory; returns (log path, wall seconds).

@@ -84,7 +84,7 @@ class XDMFWriter:
         cells_in = compat.original_cell_index(mesh)[:nc]
         parts = comm.gather((nodes_in[used], x[used], cells_in, nodes_in[geo]), root=0)
         self.n_nodes = compat.num_global_nodes(mesh)
-        self.n_cells = compat.num_global_cells(mesh)
+        self.n_elements = compat.num_global_cells(mesh)
         units = [
             "SI units; stresses and strains tension positive (small strain; 3x3 tensors)",
             "displacement [m] at the nodes (3 components; z = 0 in plane strain)",
@@ -103,7 +103,7 @@ class XDMFWriter:
             self._cell_order = np.concatenate([p[2] for p in parts])
             X = np.zeros((self.n_nodes, self.gdim))
             X[self._node_order] = np.concatenate([p[1] for p in parts])
-            T = np.zeros((self.n_cells, nv), np.int64)
+            T = np.zeros((self.n_elements, nv), np.int64)
             T[self._cell_order] = np.concatenate([p[3].reshape(-1, nv) for p in parts])
             if self.cell in _TO_VTK:
                 T = T[:, _TO_VTK[self.cell]]
@@ -164,7 +164,7 @@ class XDMFWriter:
         for j, name in enumerate(names):
             loc = [p[1][j] for p in parts]
             shape = next((a.shape[1:] for a in loc if a.size), loc[0].shape[1:])
-            A = np.zeros((self.n_cells,) + tuple(shape))
+            A = np.zeros((self.n_elements,) + tuple(shape))
             A[self._cell_order] = np.concatenate([a.reshape((-1,) + tuple(shape)) for a in loc])
             g.create_dataset(name, data=A)
         self.h5.flush()
@@ -189,8 +189,8 @@ class XDMFWriter:
         for t, grp in self.steps:
             g = self.h5[grp]
             lines.append(f'<Grid Name="t={t!r}" GridType="Uniform">')
-            lines.append(f'<Topology TopologyType="{XDMF_TOPOLOGY[self.cell]}" NumberOfElements="{self.n_cells}" '
-                         f'NodesPerElement="{nv}">' + item("mesh/topology", f"{self.n_cells} {nv}", "Int") + "</Topology>")
+            lines.append(f'<Topology TopologyType="{XDMF_TOPOLOGY[self.cell]}" NumberOfElements="{self.n_elements}" '
+                         f'NodesPerElement="{nv}">' + item("mesh/topology", f"{self.n_elements} {nv}", "Int") + "</Topology>")
             lines.append(f'<Geometry GeometryType="{geo_type}">'
                          + item("mesh/geometry", f"{self.n_nodes} {self.gdim}") + "</Geometry>")
             lines.append(f'<Time Value="{t!r}"/>')

@@ -101,7 +101,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
         w = sum(s["wall_s"] for law in laws.values() for s in law.steps)
         c = sum(s["cpu_s"] for law in laws.values() for s in law.steps)
         info = dict(res.info, n_cells=sum(nc.values()), cells_per_region=nc,
-                    band_elements=int(laws[1].n_cells), outside_elements=int(laws[0].n_cells),
+                    band_elements=int(laws[1].n_elements), outside_elements=int(laws[0].n_elements),
                     dem_wall_time_s=w, dem_cpu_time_s=c,
                     dem_probes=int(sum(s["probed"] for law in laws.values() for s in law.steps)),
                     unmeasured_probes={REGION_NAMES[t]: int(sum(s.get("unmeasured", 0) for s in laws[t].steps))
@@ -172,7 +172,7 @@ def _add_dem_columns(res, laws):
 
 def _group_elements(law):
     """Region element index served by each cell (-1 for a cell serving more than one element)."""
-    nq = law.n // law.n_cells
+    nq = law.n // law.n_elements
     return [int(g[0] // nq) if np.unique(np.asarray(g) // nq).size == 1 else -1 for g in law.inner.groups]
 
 

@@ -69,8 +69,8 @@ from pathlib import Path
 import numpy as np
 
 from ..clock import children_cpu_s
-from ..coupling.law import AXES
-from ..coupling.mapping import MODES as MAPPINGS
+from ..coupling.law import AXIS_INDEX
+from ..coupling.mapping import MAPPINGS
 from ..coupling.region_law import DEMRegionLaw
 from ..errors import DEMError, ScenarioError
 from ..scenario import Table
@@ -127,7 +127,7 @@ class DEMSource:
             raise t.error("initial_probe", "must not be all zero")
         s.stress_axes = t.raw("stress_axes", ["x"], list)
         for a in s.stress_axes:
-            if a not in AXES:
+            if a not in AXIS_INDEX:
                 raise t.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
         if "y" in s.stress_axes:
             raise t.error("stress_axes", "y is the axial (driven) axis of the specimen: it must stay strain "
@@ -393,7 +393,7 @@ class TimedRegionLaw(DEMRegionLaw):
 
     @property
     def cells_used(self) -> int:
-        """Number of DEM cells this region runs (``n_cells`` is DEMRegionLaw's element count)."""
+        """Number of DEM cells this region runs (``n_elements`` is DEMRegionLaw's element count)."""
         return len(self.inner.cells) if self.inner is not None else 0
 
 

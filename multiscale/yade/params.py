@@ -5,15 +5,15 @@ The grains and the contact law are those of the LIGGGHTS cell (:class:`multiscal
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 
-from ..dem.params import DEMParams
+from ..dem.params import CellParams, DEMParams
 
 _D = DEMParams()
 
 
 @dataclass
-class YadeParams:
+class YadeParams(CellParams):
     # grains: diameters uniformly distributed in [d_min, d_max] (as DEMParams)
     n_particles: int = _D.n_particles
     d_min: float = _D.d_min            # m
@@ -56,18 +56,6 @@ class YadeParams:
     n_records: int = 20                # rows of a motion's series
     timeout: float = _D.timeout        # s, per YADE run
     binary: str = "yade"
-
-    @property
-    def d_mean(self) -> float:
-        return 0.5 * (self.d_min + self.d_max)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "YadeParams":
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
 
     @classmethod
     def from_dem(cls, p: DEMParams, **overrides) -> "YadeParams":

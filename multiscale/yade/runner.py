@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import os
 import resource
-import shutil
 import subprocess
 import time
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ from pathlib import Path
 
 from .. import interrupt
 from ..errors import DEMError
-from ..dem.runner import die_with_parent, log_tail
+from ..dem.runner import BinaryRunner, die_with_parent, log_tail
 
 INSTALL_HINT = ("install it with: apt-get update && DEBIAN_FRONTEND=noninteractive "
                 "apt-get install -y --no-install-recommends yade python3-yade")
@@ -43,24 +42,15 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-class YadeRunner:
+class YadeRunner(BinaryRunner):
     """Runs one YADE script in its directory: ``script.py`` -> ``log.txt`` + ``result.json``."""
+
+    program = "YADE"
+    install_hint = INSTALL_HINT
+    input_name = "script.py"
 
     def __init__(self, binary: str | os.PathLike = "yade", timeout: float = 3600.0, threads: int = 1):
         self.binary, self.timeout, self.threads = str(binary), float(timeout), int(threads)
-
-    def executable(self) -> str:
-        exe = shutil.which(self.binary)
-        if exe is None:
-            raise DEMError(f"YADE binary {self.binary!r} not found; {INSTALL_HINT}")
-        return exe
-
-    def write_input(self, directory: Path, text: str, name: str = "script.py") -> Path:
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        path = directory / name
-        path.write_text(text)
-        return path
 
     def run(self, script: Path, timeout: float | None = None) -> tuple[Path, float, float]:
         """Run YADE on ``script`` inside its directory: ``(log path, wall s, cpu s)``; DEMError on failure."""
