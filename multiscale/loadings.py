@@ -34,3 +34,34 @@ pressure = 100e3
 steps = {steps}
 """
 
+
+def triaxial_box_loading(top: float, steps: int, *, xdmf: bool = True) -> str:
+    """Triaxial compression of the unit box: isotropic 100 kPa, rollers on xmin/ymin/zmin,
+    the top (zmax) moved by ``top`` [m] (negative: shortening), 100 kPa held on xmax and ymax, ``steps``
+    load steps; ``xdmf = False`` writes no XDMF."""
+    text = f"""[initial_stress]
+type = "isotropic"
+pressure = 100e3
+[[dirichlet]]
+boundary = "xmin"
+component = "x"
+[[dirichlet]]
+boundary = "ymin"
+component = "y"
+[[dirichlet]]
+boundary = "zmin"
+component = "z"
+[[dirichlet]]
+boundary = "zmax"
+component = "z"
+value = {top!r}
+[[traction]]
+boundary = "xmax"
+pressure = 100e3
+[[traction]]
+boundary = "ymax"
+pressure = 100e3
+[stepping]
+steps = {steps}
+"""
+    return text if xdmf else text + "[output]\nxdmf = false\n"

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from multiscale.loadings import triaxial_box_loading  # noqa: F401  (the tests import it from here)
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 
@@ -14,38 +16,6 @@ SHARED = ROOT.parent / "shared"
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
-
-
-def triaxial_box_loading(top: float, steps: int, *, xdmf: bool = True) -> str:
-    """The TOML tail of an fem scenario on the unit box: isotropic 100 kPa, rollers on xmin/ymin/zmin,
-    the top (zmax) moved by ``top`` [m] (negative: shortening), 100 kPa held on xmax and ymax, ``steps``
-    load steps; ``xdmf = False`` writes no XDMF."""
-    text = f"""[initial_stress]
-type = "isotropic"
-pressure = 100e3
-[[dirichlet]]
-boundary = "xmin"
-component = "x"
-[[dirichlet]]
-boundary = "ymin"
-component = "y"
-[[dirichlet]]
-boundary = "zmin"
-component = "z"
-[[dirichlet]]
-boundary = "zmax"
-component = "z"
-value = {top!r}
-[[traction]]
-boundary = "xmax"
-pressure = 100e3
-[[traction]]
-boundary = "ymax"
-pressure = 100e3
-[stepping]
-steps = {steps}
-"""
-    return text if xdmf else text + "[output]\nxdmf = false\n"
 
 
 def run_cli(*args, cwd=None, check=True, timeout=600):
