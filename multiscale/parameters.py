@@ -104,6 +104,10 @@ class TableLaw:
             f = np.interp(s, self.x, self.fri)
         return f, d
 
+    def at(self, s):
+        """``(friction, dilatancy)`` at abscissa values ``s`` (of this table's measure)."""
+        return self._at(s)
+
     def abscissa(self, strain, gamma_p):
         if self.measure == "eps_s":
             return inv.deviatoric_strain(strain)

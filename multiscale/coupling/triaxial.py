@@ -74,14 +74,11 @@ TIME_ACCOUNTING = ("wall_time_s / cpu_time_s are summed over the segments of the
 
 
 def elastic_probe(cell, de: float = 1e-5):
-    """Bulk and shear moduli [Pa] of the cell from an uncommitted all-strain-controlled axial probe."""
-    rec = cell.probe([0.0, 0.0, -de], (False, False, False))
-    ds = np.asarray(rec["dsigma"], float)
-    d = float(rec["deps"][2])
-    sxx = 0.5 * (ds[0, 0] + ds[1, 1])
-    K = (ds[2, 2] + 2 * sxx) / (3 * d)
-    G = (ds[2, 2] - sxx) / (2 * d)
-    return K, G
+    """Bulk and shear moduli [Pa] of the cell from an uncommitted all-strain-controlled axial probe
+    (:func:`multiscale.dem.elastic.elastic_moduli` along z)."""
+    from ..dem.elastic import elastic_moduli
+    m = elastic_moduli(cell, "z", de)
+    return m["K"], m["G"]
 
 
 def critical_friction_from(h: dict, model: str, start_fraction=2.0 / 3.0, axis: str = "z"):

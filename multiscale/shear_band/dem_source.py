@@ -188,7 +188,7 @@ def cell_elasticity(cell, de: float = 1e-5) -> dict:
 
     That probe gives the constrained modulus ``M = d sig_yy / d eps_yy`` and the lateral coefficient
     ``lam = d sig_lat / d eps_yy`` (mean of x and z), so ``K = (M + 2 lam)/3``, ``G = (M - lam)/2``
-    (as :func:`multiscale.coupling.triaxial.elastic_probe` does for the section 5.2 cell along z).
+    (:func:`multiscale.dem.elastic.elastic_moduli`, which the section 5.2 cell uses along z).
     Along y because y is the specimen's driven axis and the consolidated packing is anisotropic (x, for
     comparison, gives an M about 12 % lower at 400 grains); compression because that is the loading path; 1e-5 because
     it is elastic: at 400 grains a +1e-5 probe gives the same M within 3 % and a 1e-4 probe one 45 % lower
@@ -196,11 +196,11 @@ def cell_elasticity(cell, de: float = 1e-5) -> dict:
     least certain number (0.02-0.05 measured); a negative nu is refused. Returns
     ``{"E", "nu", "K", "G", "M", "lam", "probe"}``.
     """
-    rec = cell.probe([0.0, -float(de), 0.0], (False, False, False))
-    ds = np.asarray(rec["dsigma"], float)
-    d = float(rec["deps"][1])
-    M = ds[1, 1] / d
-    lam = 0.5 * (ds[0, 0] + ds[2, 2]) / d
+    from ..dem.elastic import elastic_moduli
+    m = elastic_moduli(cell, "y", de)
+    M, lam = m["M"], m["lam"]
+    # = m["K"], m["G"] up to round-off (the last bit); kept in this order so that the band's outputs stay bit
+    # for bit those before issue 18 (the initial probe's dilatancy moved by 3e-16 with m["K"], m["G"])
     K, G = (M + 2.0 * lam) / 3.0, (M - lam) / 2.0
     if not (K > 0 and G > 0):
         raise DEMError(f"DEM cell {cell.workdir}: the elastic probe ({-de:g} along y) gave K = {K:.4g} Pa, "
