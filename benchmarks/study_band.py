@@ -88,9 +88,11 @@ strain reported as shortening.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
