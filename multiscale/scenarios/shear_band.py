@@ -34,7 +34,7 @@ from ..scenario import Table
 from ..shear_band.mesh import BandGeometry, band_mesh, rectangle_mesh
 from ..shear_band.outputs import HISTORY_COMMENTS, plots, write_xdmf
 from ..shear_band.run import CONTROLS, Loading, run_case
-from ..shear_band.tables import DILATANCY_MAPS, MEASURES, DilatancyTable, read_table
+from ..shear_band.tables import DILATANCY_MAPS, MEASURES, psi_table_law, read_table
 
 
 @dataclass
@@ -156,8 +156,8 @@ def _laws(inside, outside, crit, measure, clock, factor_in=1.0):
     """``measure``: (abscissa, dilatancy map) of the tables."""
     ck = (lambda: clock[0])
     m, dmap = measure
-    return {1: DilatancyTable(inside[0], factor_in * inside[1], crit, m, ck, dilatancy_map=dmap),
-            0: DilatancyTable(outside[0], outside[1], crit, m, ck, dilatancy_map=dmap)}
+    return {1: psi_table_law(inside[0], factor_in * inside[1], crit, m, ck, dilatancy_map=dmap),
+            0: psi_table_law(outside[0], outside[1], crit, m, ck, dilatancy_map=dmap)}
 
 
 def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> dict | None:

@@ -69,8 +69,8 @@ from pathlib import Path
 import numpy as np
 
 from ..clock import children_cpu_s
-from ..coupling.law import AXES
-from ..coupling.mapping import MODES as MAPPINGS
+from ..coupling.law import AXIS_INDEX
+from ..coupling.mapping import MAPPINGS
 from ..coupling.region_law import DEMRegionLaw
 from ..errors import DEMError, ScenarioError
 from ..scenario import Table
@@ -127,7 +127,7 @@ class DEMSource:
             raise t.error("initial_probe", "must not be all zero")
         s.stress_axes = t.raw("stress_axes", ["x"], list)
         for a in s.stress_axes:
-            if a not in AXES:
+            if a not in AXIS_INDEX:
                 raise t.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
         if "y" in s.stress_axes:
             raise t.error("stress_axes", "y is the axial (driven) axis of the specimen: it must stay strain "
@@ -188,7 +188,7 @@ def cell_elasticity(cell, de: float = 1e-5) -> dict:
 
     That probe gives the constrained modulus ``M = d sig_yy / d eps_yy`` and the lateral coefficient
     ``lam = d sig_lat / d eps_yy`` (mean of x and z), so ``K = (M + 2 lam)/3``, ``G = (M - lam)/2``
-    (as :func:`multiscale.coupling.triaxial.elastic_probe` does for the section 5.2 cell along z).
+    (:func:`multiscale.dem.elastic.elastic_moduli`, which the section 5.2 cell uses along z).
     Along y because y is the specimen's driven axis and the consolidated packing is anisotropic (x, for
     comparison, gives an M about 12 % lower at 400 grains); compression because that is the loading path; 1e-5 because
     it is elastic: at 400 grains a +1e-5 probe gives the same M within 3 % and a 1e-4 probe one 45 % lower
@@ -196,11 +196,11 @@ def cell_elasticity(cell, de: float = 1e-5) -> dict:
     least certain number (0.02-0.05 measured); a negative nu is refused. Returns
     ``{"E", "nu", "K", "G", "M", "lam", "probe"}``.
     """
-    rec = cell.probe([0.0, -float(de), 0.0], (False, False, False))
-    ds = np.asarray(rec["dsigma"], float)
-    d = float(rec["deps"][1])
-    M = ds[1, 1] / d
-    lam = 0.5 * (ds[0, 0] + ds[2, 2]) / d
+    from ..dem.elastic import elastic_moduli
+    m = elastic_moduli(cell, "y", de)
+    M, lam = m["M"], m["lam"]
+    # = m["K"], m["G"] up to round-off (the last bit); kept in this order so that the band's outputs stay bit
+    # for bit those before issue 18 (the initial probe's dilatancy moved by 3e-16 with m["K"], m["G"])
     K, G = (M + 2.0 * lam) / 3.0, (M - lam) / 2.0
     if not (K > 0 and G > 0):
         raise DEMError(f"DEM cell {cell.workdir}: the elastic probe ({-de:g} along y) gave K = {K:.4g} Pa, "
@@ -270,31 +270,35 @@ def _consolidate(cell, sigma_axial, sigma_lateral, max_increment, tol, lateral_t
                 f"DEM cell {cell.workdir}: its {'xyz'[i]} wall stress {ws[i]:.6g} Pa is not the specimen's "
                 f"lateral stress {sigma_lateral:.6g} Pa (within {lateral_tol:.0%}); prepare the cell with "
                 f"[dem.cell] confining = {-sigma_lateral:g} (the default) or give a cell prepared so")
-    path = []
-    slope = None
-    for k in range(max_advances + 1):
+    slope, sy = None, None
+
+    def next_increment(k, last):
+        nonlocal slope, sy
+        if last is not None:   # secant slope of the last advance (sigma, eps tension positive: > 0)
+            ds = float(last.record["wall_stress"][1]) - sy
+            if ds / last.deps[1] > 0:
+                slope = ds / last.deps[1]
         sy = float(cell.state["wall_stress"][1])
         if abs(sy / sigma_axial - 1.0) <= tol:
-            return path
+            return None
         if k == max_advances:
-            break
-        # sigma and eps both tension positive: the axial stiffness d sigma_yy / d eps_yy is positive
+            raise DEMError(f"DEM cell {cell.workdir}: the consolidation path did not reach sigma_yy = {sigma_axial:g} Pa "
+                           f"within {tol:.1%} in {max_advances} advances (last {sy:.6g} Pa); raise "
+                           "[dem] consolidation_increment or consolidation_tolerance")
         d = (sigma_axial - sy) / slope if slope else -np.sign(sy - sigma_axial) * max_increment
-        d = float(np.clip(d, -max_increment, max_increment))
-        t0 = time.perf_counter()
-        rec = cell.advance([0.0, d, 0.0], stress_controlled=(True, False, True))
-        sy_new = float(rec["wall_stress"][1])
-        ds = sy_new - sy
-        if ds / d > 0:
-            slope = ds / d
-        path.append({"advance": k + 1, "deps_yy": d, "eps_yy_measured": float(rec["eps"][1]),
-                     "sig_xx": float(rec["stress"][0][0]), "sig_yy": float(rec["stress"][1][1]), "sig_zz": float(rec["stress"][2][2]),
-                     "wall_xx": float(rec["wall_stress"][0]), "wall_yy": float(rec["wall_stress"][1]),
-                     "wall_zz": float(rec["wall_stress"][2]), "eta": float(rec["eta"]),
-                     "solid_fraction": float(rec["solid_fraction"]), "wall_s": time.perf_counter() - t0})
-    raise DEMError(f"DEM cell {cell.workdir}: the consolidation path did not reach sigma_yy = {sigma_axial:g} Pa "
-                   f"within {tol:.1%} in {max_advances} advances (last {float(cell.state['wall_stress'][1]):.6g} Pa); raise "
-                   "[dem] consolidation_increment or consolidation_tolerance")
+        return [0.0, float(np.clip(d, -max_increment, max_increment)), 0.0]
+
+    from ..dem.stress_path import drive_path
+    return [_path_record(p) for p in drive_path(cell, next_increment, (True, False, True))]
+
+
+def _path_record(p) -> dict:
+    rec = p.record
+    return {"advance": p.advance, "deps_yy": p.deps[1], "eps_yy_measured": float(rec["eps"][1]),
+            "sig_xx": float(rec["stress"][0][0]), "sig_yy": float(rec["stress"][1][1]), "sig_zz": float(rec["stress"][2][2]),
+            "wall_xx": float(rec["wall_stress"][0]), "wall_yy": float(rec["wall_stress"][1]),
+            "wall_zz": float(rec["wall_stress"][2]), "eta": float(rec["eta"]),
+            "solid_fraction": float(rec["solid_fraction"]), "wall_s": p.wall_s}
 
 
 def base_cell(src: DEMSource, folder: Path, sigma_axial: float, sigma_lateral: float):
@@ -389,7 +393,7 @@ class TimedRegionLaw(DEMRegionLaw):
 
     @property
     def cells_used(self) -> int:
-        """Number of DEM cells this region runs (``n_cells`` is DEMRegionLaw's element count)."""
+        """Number of DEM cells this region runs (``n_elements`` is DEMRegionLaw's element count)."""
         return len(self.inner.cells) if self.inner is not None else 0
 
 
