@@ -157,14 +157,29 @@ def execute(cell, op: str, args):
 
 def refresh(cell):
     """After a cell ran on another rank: its owner's object takes the committed metadata from disk."""
-    from ..dem.cell import DEMCell
-    fresh = DEMCell.load(cell.workdir)
+    fresh = load_cell(cell.workdir)
     cell.meta, cell.params = fresh.meta, fresh.params
 
 
-def _open(workdir: str):
+def load_cell(workdir):
+    """The committed cell of a folder: a :class:`multiscale.yade.YadeCell` when its ``cell.json`` says
+    ``"engine": "yade"``, else a :class:`multiscale.dem.cell.DEMCell` (LIGGGHTS)."""
+    import json
+    from pathlib import Path
+    f = Path(workdir) / "cell.json"
+    try:
+        yade = json.loads(f.read_text()).get("meta", {}).get("engine") == "yade"
+    except (OSError, ValueError):
+        yade = False   # DEMCell.load reports the missing or unreadable folder
+    if yade:
+        from ..yade import YadeCell
+        return YadeCell.load(workdir)
     from ..dem.cell import DEMCell
     return DEMCell.load(workdir)
+
+
+def _open(workdir: str):
+    return load_cell(workdir)
 
 
 def run_jobs(todo, workers: int, retries: int, rank: int) -> dict:

@@ -62,6 +62,7 @@ from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel, to_mandel
 from ..errors import ParameterError
 from .farm import CellFarm, Job, as_path
+from .frame import frame_angle
 from .dilatancy_estimate import (SCALINGS, accept, alignment, compliance_from_probes, estimate, mean_pressure,
                                  path_moduli, unloading_probe)
 from .upscaling import measurable, parameters_from_probe
@@ -132,8 +133,12 @@ class CellLawConfig:
     modulus_uncertainty: float = 0.1        # relative uncertainty of the elastic stiffness (bulk and shear,
                                             # each, either way; docs/coupling.md: measured)
     beta_tolerance: float = 0.05            # largest accepted half range of beta
+    frame_warning_deg: float = 10.0         # warn (once per region) when a principal-axis cell's frame is
+                                            # this far from its increment's principal frame (multiscale.coupling.frame)
 
     def __post_init__(self):
+        if not 0.0 <= self.frame_warning_deg <= 90.0:
+            raise ParameterError(f"frame_warning_deg must be in [0, 90] degrees, got {self.frame_warning_deg!r}")
         if self.dilatancy not in DILATANCY_ESTIMATES:
             raise ParameterError(f"dilatancy must be one of {DILATANCY_ESTIMATES}, got {self.dilatancy!r}")
         if self.moduli not in SCALINGS:
@@ -191,6 +196,9 @@ class CellLog:
     farm_wall_s: float = 0.0        # wall time of the farm's run (the slowest rank)
     slots: int = 1                  # ranks x workers
     ranks_used: int = 1             # ranks that ran at least one cell
+    # per cell (in cell order): the angle [degrees] between the cell's frame and the principal frame of the
+    # increment it was given (multiscale.coupling.frame.frame_angle); a sheared cell takes the whole increment
+    frame_angles: list = field(default_factory=list)
 
     def columns(self) -> dict:
         """Mean probe diagnostics of the step (history columns; nan when nothing was probed)."""
@@ -201,6 +209,7 @@ class CellLog:
         acc = [float(p["measured"]) for p in self.probes]
         out["cell_beta_accepted"] = float(np.mean(acc)) if acc else float("nan")
         out["dem_inadmissible_kept"] = float(sum(bool(p.get("inadmissible_kept")) for p in self.probes))
+        out["cell_frame_angle_max_deg"] = float(max(self.frame_angles)) if self.frame_angles else float("nan")
         out.update(dem_cells=float(self.n_cells), dem_cells_new=float(self.n_new),
                    dem_cells_advanced_only=float(self.n_advanced - self.n_probed),
                    dem_imbalance=float(self.imbalance), dem_makespan_s=float(self.makespan_s),
@@ -278,10 +287,11 @@ class DEMCellLaw:
         n_new = self._regroup(strain) if self.grouping is not None else 0
 
         jobs = []
+        angles = []
         for i, g in enumerate(self.groups):
             d6 = deps[g].mean(axis=0)
-            vals, V = principal_frame(d6)
-            vals = quantize(vals)
+            angles.append(frame_angle(d6))
+            vals = self._cell_increment(d6)
             if np.all(unloading[g]):
                 # elastic unloading: advanced with the points, keeps its parameters, costs no probe
                 jobs.append(self._job(i, "advance", (vals,)))
@@ -326,7 +336,7 @@ class DEMCellLaw:
         self.log = CellLog(n_advanced=len(self.cells), n_probed=len(recs), n_cells=len(self.cells), n_new=n_new,
                            probes=recs,
                            advance_s=float(times[:, 0].sum()), advance_probe_s=float(times[:, 1].sum()),
-                           **self._farm_log())
+                           frame_angles=angles, **self._farm_log())
         self.records.append(recs)
         self.prev_strain = strain.copy()
         self.prev_gamma = np.asarray(gamma_p, float).copy()
@@ -334,6 +344,23 @@ class DEMCellLaw:
         return fr, di
 
     # -- internals ----------------------------------------------------------------------------------
+    #: the cell takes principal values only (LIGGGHTS); a sheared cell's law says False
+    principal_only = True
+
+    def _cell_increment(self, d6):
+        """What the cell is advanced by for the group's mean Mandel increment ``d6``: its principal
+        values (3,) in the matched axes (:func:`principal_frame`), quantized."""
+        vals, _ = principal_frame(d6)
+        return quantize(vals)
+
+    @staticmethod
+    def _estimate(deps, dsigma, K, G, delta, compliance=None):
+        return estimate(deps, dsigma, K, G, delta, compliance=compliance)
+
+    @staticmethod
+    def _alignment(deps, dsigma, stress, K, G, compliance=None):
+        return alignment(deps, dsigma, stress, K, G, compliance)
+
     def _admissible(self, friction: float, dilatancy: float) -> bool:
         """Whether the continuum's return map accepts a cell's parameters: for Drucker-Prager the
         consistency denominator ``3G + K eta beta`` [Pa] (continuum moduli ``cfg.elastic``) must be
@@ -434,11 +461,11 @@ class DEMCellLaw:
             K, G = path_moduli(*cfg.elastic, self.p0, stress0, rec["stress"], scaling)
             if S is not None:
                 K = G = None
-            est = estimate(rec["deps"], rec["dsigma"], K, G, cfg.modulus_uncertainty, compliance=S)
+            est = self._estimate(rec["deps"], rec["dsigma"], K, G, cfg.modulus_uncertainty, compliance=S)
             es = est.esp / est.plastic_fraction if est.plastic_fraction > 0 else 0.0
             rec["plastic_fraction"] = est.plastic_fraction
             rec["beta_half_range"] = est.half_width
-            rec["plastic_alignment"] = alignment(rec["deps"], rec["dsigma"], rec["stress"], K, G, S)
+            rec["plastic_alignment"] = self._alignment(rec["deps"], rec["dsigma"], rec["stress"], K, G, S)
             if rec.get("measured") is False:
                 pass
             elif cfg.acceptance == "bound":
@@ -479,7 +506,7 @@ class DEMCellLaw:
     def load(self, folder: Path):
         """Restore a snapshot written by :meth:`save`: cells go back to their workdirs (an adaptive law
         also gets back its groups, and the cells created after the snapshot are dropped)."""
-        from ..dem.cell import DEMCell
+        from .farm import load_cell
         folder = Path(folder)
         d = np.load(folder / "law.npz")
         self.prev_strain, self.prev_gamma, self.beta = d["prev_strain"], d["prev_gamma"], d["beta"]
@@ -502,7 +529,7 @@ class DEMCellLaw:
                 wd = Path(self.cells[0].workdir).parent / Path(saved).name
             grains = self.cells[i].meta.get("grains") if i < len(self.cells) else None
             shutil.rmtree(wd, ignore_errors=True)
-            cell = DEMCell.load(folder / f"cell{i}").clone(wd)
+            cell = load_cell(folder / f"cell{i}").clone(wd)
             if grains:   # a clone forgets its grain output (multiscale.dem.vtk): the cell it replaces had one
                 cell.update_meta(grains=grains)
             if i < len(self.cells):

@@ -21,6 +21,8 @@
     probe_scale = 1.0
     workers = 2                  # cells run concurrently on each MPI rank (threads; default 1)
     engine = "library"           # or "process": how the decks run (multiscale.dem.engine), run-level
+    cell_engine = "liggghts"     # or "yade": sheared cells given the whole increment (multiscale.coupling.sheared_law)
+    frame_warning_deg = 10.0     # warn once when a principal-axis cell's frame angle exceeds this (degrees)
     [material.band.dem.cell]     # DEMParams of the prepared cell (if it is prepared here)
     n_particles = 300
     [material.band.dem.grains]   # optional: VTK files of these cells' grains in OUT/grains/ (multiscale.dem.vtk)
@@ -75,7 +77,8 @@ from ..errors import ScenarioError
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
 from .farm import CellFarm, cost_rows
-from .law import AXES, CellLawConfig, DEMCellLaw, estimator_options, farm_runs_per_update
+from .law import AXES, CellLawConfig, estimator_options, farm_runs_per_update
+from .sheared_law import CELL_ENGINES, CellEngine
 from .mapping import MODES as MAPPINGS
 from .mapping import groups as make_groups
 
@@ -124,7 +127,11 @@ class DEMRegionLaw:
         self.cfg = CellLawConfig(model=model_name, mode=self.mode, critical_friction=critical_friction,
                                  stress_axes=tuple(axes), probe_scale=t.number("probe_scale", 1.0, positive=True),
                                  elastic=(el.K, el.G), workers=t.integer("workers", 1, lo=1),
+                                 frame_warning_deg=t.number("frame_warning_deg", 10.0, lo=0.0, hi=90.0),
                                  **estimator_options(t))
+        # which cells (issue 16 section 1): the one place that reads the key (multiscale.coupling.sheared_law)
+        self.cells = CellEngine(t.string("cell_engine", "liggghts", choices=CELL_ENGINES))
+        self._frame_warned = False
         from ..dem import engine as dem_engine
         self.engine = dem_engine.read_table(t)   # run-level (multiscale.dem.engine): the last region read sets it
         dem_engine.configure(self.engine)
@@ -153,7 +160,7 @@ class DEMRegionLaw:
 
     # -- the law interface --------------------------------------------------------------------------
     def initial(self, n):
-        from ..dem.cell import DEMCell
+        Cell, DEMCellLaw = self.cells, self.cells.law   # the region's engine (LIGGGHTS or YADE cells)
         if self.out is None:
             raise ScenarioError(f"region {self.name}: DEM law used before bind()")
         comm = self.comm
@@ -161,8 +168,8 @@ class DEMRegionLaw:
         base_dir = root / "base"
         init_file = root / "initial.json"
         if comm.rank == 0:
-            base = (DEMCell.load(self.prepared) if self.prepared is not None
-                    else DEMCell.open(base_dir, self.params, seed=self.seed))
+            base = (Cell.load(self.prepared) if self.prepared is not None
+                    else Cell.open(base_dir, self.params, self.seed))
             base.check_contact_model()   # a prepared folder of another model string: refused before any run
             if self.resuming and init_file.exists():
                 init = tuple(json.loads(init_file.read_text()))
@@ -175,7 +182,7 @@ class DEMRegionLaw:
         else:
             init = None
         base_path, fr0, di0 = comm.bcast(init, root=0)
-        base = DEMCell.load(base_path)
+        base = Cell.load(base_path)
         if self.resuming:
             # the interrupted run's cells (possibly advanced past its last checkpoint, or created after
             # it) go: load() restores the checkpoint's cells into the same folders
@@ -276,9 +283,17 @@ class DEMRegionLaw:
         """One row of OUT/cells/REGION/cells.csv and one progress line (rank 0), counts summed over ranks."""
         log = self.log
         loc = np.zeros(6)
+        ang = np.array(getattr(log, "frame_angles", []) or [], float)
         if log is not None:
             loc[:] = (log.n_cells, log.n_new, log.n_advanced, log.n_probed, log.advance_s, log.advance_probe_s)
         tot = np.asarray(self.comm.allreduce(loc)) if self.comm.size > 1 else loc
+        fmax = float(ang.max()) if ang.size else float("nan")
+        fsum = np.array([ang.sum(), ang.size], float)
+        if self.comm.size > 1:
+            vals = [v for v in self.comm.allgather(fmax) if v == v]   # ranks without cells give nan
+            fmax = max(vals) if vals else float("nan")
+            fsum = np.asarray(self.comm.allreduce(fsum))
+        fmean = float(fsum[0] / fsum[1]) if fsum[1] else float("nan")
         if self.comm.rank != 0:
             return
         k = len(self.cell_log.get("update", [])) + 1
@@ -287,7 +302,7 @@ class DEMRegionLaw:
                "cells_probed": int(tot[3]), "advance_s": float(tot[4]), "advance_probe_s": float(tot[5]),
                "dem_slots": st.n_slots, "dem_ranks_used": len(st.ranks_used()), "dem_imbalance": st.imbalance,
                "dem_planned_imbalance": st.planned_imbalance, "dem_makespan_s": st.makespan_s,
-               "dem_farm_wall_s": st.wall_s}
+               "dem_farm_wall_s": st.wall_s, "frame_angle_max_deg": fmax, "frame_angle_mean_deg": fmean}
         grouping = getattr(self.inner, "grouping", None)
         if grouping is not None:   # adaptive: what the grouping did (the stop rules' holds, the deviation left)
             for key in ("splits_wanted", "held_by_growth", "held_by_budget", "max_deviation"):
@@ -301,8 +316,17 @@ class DEMRegionLaw:
                    " cells_run = advance only + advance and probe; wall seconds of the cell runs, summed over cells;"
                    " the farm (multiscale.coupling.farm): dem_slots = ranks x workers, dem_imbalance = largest"
                    " slot's summed cell seconds / mean slot's (measured; planned: from the estimates),"
-                   " dem_makespan_s = largest slot's seconds, dem_farm_wall_s = wall time of the cell runs"])
+                   " dem_makespan_s = largest slot's seconds, dem_farm_wall_s = wall time of the cell runs;"
+                   " frame_angle_*_deg = largest and mean angle over the cells between a cell's frame and the"
+                   f" principal frame of its increment (multiscale.coupling.frame; cells: {self.cells.name})"])
         self._append_costs(root / "costs.csv", cost_rows(st, k))
+        lim = self.cfg.frame_warning_deg
+        if self.cells.law.principal_only and not self._frame_warned and fmax > lim:
+            self._frame_warned = True   # once per region and run
+            print(f"[dem {self.name}] WARNING update {k}: a cell's frame is {fmax:.1f} degrees from the principal "
+                  f"frame of its strain increment (frame_warning_deg = {lim:g}); principal-axis (LIGGGHTS) cells do not"
+                  " see the rotation: consider cell_engine = \"yade\" for this region (frame_angle_max_deg in"
+                  f" {root / 'cells.csv'})", flush=True)
         print(f"[dem {self.name}] update {k}: cells {row['cells']} (+{row['new_cells']} new), ran {row['cells_run']}"
               f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s, farm {st.wall_s:.2f} s on"
               f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})", flush=True)

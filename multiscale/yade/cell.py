@@ -112,6 +112,25 @@ class YadeCell:
         cell._commit(rundir, rec, "prepare")
         return cell
 
+    @classmethod
+    def open(cls, workdir, params: YadeParams | None = None, *, seed: int = 0) -> "YadeCell":
+        """The cell of ``workdir``: loaded if the folder holds one (its own parameters), else prepared
+        with ``params`` and ``seed``; ``cell.opened`` says which ("loaded", "prepared")."""
+        if cls.holds_cell(workdir):
+            cell, how = cls.load(workdir), "loaded"
+        else:
+            cell, how = cls.prepare(workdir, params, seed=seed), "prepared"
+        cell.opened = how
+        cell.check_contact_model()
+        return cell
+
+    def check_contact_model(self) -> None:
+        """A YADE cell folder (``meta["engine"] == "yade"``): its contact law is always Hertz-Mindlin
+        (:mod:`multiscale.yade.script`); a LIGGGHTS cell folder is refused."""
+        if self.meta.get("engine") != "yade":
+            raise DEMError(f"{self.workdir}: not a YADE cell (engine {self.meta.get('engine')!r}); prepare it with "
+                           "YadeCell.prepare or choose cell_engine = \"liggghts\"")
+
     def clone(self, new_workdir, state: int | None = None) -> "YadeCell":
         """A new cell in ``new_workdir`` holding a copy of the committed state (or of the earlier committed
         state ``state``) only, with ``meta["cloned_from"]``; its next run starts from that state."""
@@ -228,20 +247,24 @@ class YadeCell:
                           "solid_fraction": np.array(ser["solid_fraction"])}}
         return rec
 
+    @staticmethod
+    def _state_dict(k: int, rundir: Path, rec: dict, op: str) -> dict:
+        """What ``states/NNNN.json`` holds for the state ``k`` of the run ``rundir`` with record ``rec``."""
+        return {"index": k, "op": op, "run": rundir.name, "h": rec["h"], "stress": rec["stress"],
+                "stress_raw": rec["stress_raw"], "H": rec["H"], "eps": rec["eps"],
+                "eps_total": rec["eps_total"], "H_total": rec["H_total"],
+                "units": "SI (m, Pa); tension positive; h = cell matrix (columns = base vectors); "
+                         "H = displacement gradient increment from the previous state, eps = sym(H); "
+                         "*_total: from the prepared state",
+                "record": {kk: v for kk, v in rec.items() if kk != "series"}}
+
     def _commit(self, rundir: Path, rec: dict, op: str):
         k = 0 if self.meta["state"] is None else self.meta["state"] + 1
         src = rundir / "out.yade.gz"
         if not src.exists():
             raise DEMError(f"{rundir}: YADE wrote no out.yade.gz; nothing committed")
         shutil.move(str(src), str(self.state_path(k)))
-        _write_json(self.workdir / "states" / f"{k:04d}.json",
-                    {"index": k, "op": op, "run": rundir.name, "h": rec["h"], "stress": rec["stress"],
-                     "stress_raw": rec["stress_raw"], "H": rec["H"], "eps": rec["eps"],
-                     "eps_total": rec["eps_total"], "H_total": rec["H_total"],
-                     "units": "SI (m, Pa); tension positive; h = cell matrix (columns = base vectors); "
-                              "H = displacement gradient increment from the previous state, eps = sym(H); "
-                              "*_total: from the prepared state",
-                     "record": {kk: v for kk, v in rec.items() if kk != "series"}})
+        _write_json(self.workdir / "states" / f"{k:04d}.json", self._state_dict(k, rundir, rec, op))
         self.meta["state"] = k
         _write_json(self.workdir / "cell.json", {"params": self.params.to_dict(), "meta": self.meta})
 
@@ -250,11 +273,11 @@ class YadeCell:
         return [json.loads(f.read_text()) for f in sorted((self.workdir / "states").glob("[0-9][0-9][0-9][0-9].json"))]
 
     # -- increments ----------------------------------------------------------------------------------
-    def _plan(self, H, stress_controlled, rate):
+    def _plan(self, H, stress_controlled, rate, st=None):
         p = self.params
         H = np.asarray(H, float).reshape(3, 3)
         sc = [bool(b) for b in stress_controlled]
-        st = self.state
+        st = self.state if st is None else st
         sig0 = np.array(st["stress"])
         servo = {}
         for i in range(3):
@@ -283,11 +306,15 @@ class YadeCell:
         return {"H": H, "sc": sc, "servo": servo, "rate": rate, "n": n, "L": L, "chunk": chunk,
                 "every": every, "inertial_number": I, "st": st}
 
-    def _increment(self, op: str, H, stress_controlled, rate, save: bool) -> tuple[dict, Path]:
+    def _increment(self, op: str, H, stress_controlled, rate, save: bool, st=None,
+                   state_file: Path | None = None) -> tuple[dict, Path]:
+        """One increment run from the committed state (or from ``st``, the state dict ``states/NNNN.json``
+        would hold, whose saved scene is ``state_file``: an advance not yet committed)."""
         p = self.params
-        s = self._plan(H, stress_controlled, rate)
+        s = self._plan(H, stress_controlled, rate, st)
+        state_file = self.state_path() if state_file is None else Path(state_file)
         res, rundir = self._run(op, {
-            "state": str(self.state_path().resolve()), "L": s["L"], "n": s["n"], "servo": s["servo"],
+            "state": str(state_file.resolve()), "L": s["L"], "n": s["n"], "servo": s["servo"],
             "rmax": p.servo_rate_factor * s["rate"], "relax_chunk": s["chunk"], "relax_chunks": p.relax_chunks,
             "skip_relax": bool(p.skip_relax), "save": save, "every": s["every"]}, kind="increment")
         st = s["st"]
@@ -323,6 +350,26 @@ class YadeCell:
         ignored and measured). Nothing is committed."""
         rec, _ = self._increment("probe", H, stress_controlled, rate, False)
         return rec
+
+    def advance_and_probe(self, H_advance, H_probe, stress_controlled=(False, False, False), *,
+                          rate: float | None = None) -> tuple[dict, dict]:
+        """``advance(H_advance)`` then ``probe(H_probe, stress_controlled)`` from the advanced state:
+        returns ``(advance_record, probe_record)`` (the contract of
+        :meth:`multiscale.dem.cell.DEMCell.advance_and_probe`). Two YADE runs: the probe starts from the
+        advance's saved scene before it is committed, with the servo targets, rate and step count of the
+        state dict the commit will write (the same JSON round trip), so it is the probe that
+        :meth:`probe` would run after :meth:`advance`. The advance commits only after the probe
+        succeeded: on any failure nothing is committed and the call can be retried."""
+        from ..output import _jsonable
+        rec_a, rundir = self._increment("advance", H_advance, (False, False, False), rate, True)
+        if not (rundir / "out.yade.gz").exists():
+            raise DEMError(f"{rundir}: YADE wrote no out.yade.gz; nothing committed")
+        k = 0 if self.meta["state"] is None else self.meta["state"] + 1
+        st_new = json.loads(json.dumps(_jsonable(self._state_dict(k, rundir, rec_a, "advance"))))
+        rec_p, _ = self._increment("probe", H_probe, stress_controlled, rate, False, st=st_new,
+                                   state_file=rundir / "out.yade.gz")
+        self._commit(rundir, rec_a, "advance")
+        return rec_a, rec_p
 
     # -- DNS (not committed) -------------------------------------------------------------------------
     def _dns(self, op: str, L, servo: dict, strain: float, rate: float, n_records: int) -> dict:

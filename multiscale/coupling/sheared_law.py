@@ -1,0 +1,218 @@
+"""A DEM parameter law whose cells take the whole strain increment: YADE's periodic cell (issue 16 §1).
+
+:class:`ShearedCellLaw` is :class:`multiscale.coupling.law.DEMCellLaw` with :class:`multiscale.yade.YadeCell`
+cells; the contract is the same (precondition with the history, probe, upscale; a cell commits only
+after its advance *and* its probe succeeded; one retry from the committed state; save/load). What differs:
+
+* **The increment.** A principal-axis (LIGGGHTS) cell gets the principal values of the group's mean
+  strain increment in its own axes. A sheared cell gets the whole symmetric increment ``deps`` (3x3,
+  global axes) as the displacement gradient ``H = exp(deps) - I`` (:func:`stretch_gradient`): a pure
+  stretch whose logarithmic strain is ``deps`` exactly, so the cell's frame stays the global one and
+  its fabric sees every shear component. **No spin**: the parameter-law hook receives the converged
+  *strains* only (``update(strain, stress, gamma_p, ...)``), not ``grad(du)``, so the rotation of the
+  material is not passed on; in simple shear the cell is strained by the pure-shear part of the
+  increment only (the rigid rotation of a simple shear increment, ``skew(H)``, is left out). This is
+  the same information the continuum's small-strain, rate-independent plasticity uses (it has no
+  objective rate that would need the spin).
+* **The probe.** From the new committed state, the cell is probed by ``probe_scale`` times the same
+  ``H``, every component strain-controlled except the *normal* components of ``stress_axes`` (global
+  axes here), which hold their committed stress (``YadeCell.probe``). E.g. ``stress_axes = ["y"]``
+  probes a simple shear in x-y at constant normal stress.
+* **The upscaling** is frame-free: the probe's full stress (3x3) gives the friction through the
+  invariants (``parameters_from_probe``), and the plastic dilatancy comes from the full strain and stress
+  increments: ``deps^p = deps - (dsig_m/(3K) I + dev(dsig)/(2G))``, ``beta = tr deps^p / eps_s(deps^p)``
+  with ``eps_s = sqrt(2/3)|dev|`` (:func:`tensor_estimate`, the error bar over the modulus
+  uncertainty as :func:`multiscale.coupling.dilatancy_estimate.estimate`). The total beta
+  (``dilatancy = "total"``) is ``tr deps / eps_s(deps)``. ``moduli = "unloading"`` (measured compliance
+  of the normal components) is refused: it is defined in principal axes only.
+
+The frame angle (:mod:`multiscale.coupling.frame`) is recorded for these cells as well, but never warned
+about: a sheared cell takes the increment's principal frame whatever it is.
+
+Units SI, tension positive, strains are logarithmic (a cell increment) / small (the continuum's).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..constitutive.tensors import from_mandel
+from ..errors import ParameterError
+from .dilatancy_estimate import Estimate, path_moduli  # noqa: F401  (path_moduli: the moduli the law scales)
+from .law import DEMCellLaw, quantize
+
+CELL_ENGINES = ("liggghts", "yade")
+SQ23 = np.sqrt(2.0 / 3.0)
+
+
+def _expm_sym(A) -> np.ndarray:
+    """exp of a symmetric 3x3 (by its eigen-decomposition: exact to round-off)."""
+    w, V = np.linalg.eigh(np.asarray(A, float))
+    return (V * np.exp(w)) @ V.T
+
+
+def stretch_gradient(deps6) -> np.ndarray:
+    """The displacement gradient ``H = exp(deps) - I`` (3x3) of a Mandel log-strain increment (6,): the
+    pure stretch (no rotation) whose logarithmic strain is ``deps``. ``expm1`` of the eigenvalues keeps
+    the round-off relative to the increment, not to 1."""
+    e = from_mandel(np.asarray(deps6, float))
+    w, V = np.linalg.eigh(0.5 * (e + e.T))
+    return (V * np.expm1(w)) @ V.T
+
+
+def log_strain(H) -> np.ndarray:
+    """The logarithmic strain (3x3) of the stretch of ``I + H``: ``ln(sqrt(F^T F))`` rotated by the
+    rotation of F into the current frame, i.e. ``ln V`` of ``F = V R``; equals ``deps`` for ``H`` of
+    :func:`stretch_gradient`."""
+    F = np.eye(3) + np.asarray(H, float)
+    w, U = np.linalg.eigh(F @ F.T)           # left Cauchy-Green b = V^2
+    return (U * (0.5 * np.log(w))) @ U.T
+
+
+def _vol_dev(e33) -> tuple[float, float]:
+    e = np.asarray(e33, float)
+    ev = float(np.trace(e))
+    d = e - ev / 3.0 * np.eye(3)
+    return ev, float(SQ23 * np.linalg.norm(d))
+
+
+def elastic_strain(dsig33, K: float, G: float) -> np.ndarray:
+    """Isotropic elastic strain (3x3) of a stress increment (3x3) [Pa]: ``dsig_m/(3K) I + dev(dsig)/(2G)``."""
+    ds = np.asarray(dsig33, float)
+    ds = 0.5 * (ds + ds.T)
+    m = np.trace(ds) / 3.0
+    return m / (3.0 * K) * np.eye(3) + (ds - m * np.eye(3)) / (2.0 * G)
+
+
+def total_beta(deps33) -> float:
+    """``tr deps / eps_s(deps)`` of a full strain increment (nan without shear), dilation positive."""
+    ev, es = _vol_dev(deps33)
+    return ev / es if es > 0 else float("nan")
+
+
+def tensor_estimate(deps33, dsig33, K, G, delta: float, compliance=None) -> Estimate:
+    """Plastic beta of a probe with full (3x3) strain and stress increments (module docstring), and its
+    range over the box of K, G each off by up to ``1 + delta`` either way (a 3 x 3 grid, as
+    :func:`multiscale.coupling.dilatancy_estimate.estimate`). ``compliance`` must be None."""
+    if compliance is not None:
+        raise ParameterError("a sheared cell's probe has no principal-axis compliance (moduli = 'unloading')")
+    if delta < 0:
+        raise ValueError(f"modulus uncertainty must be >= 0, got {delta}")
+    de = np.asarray(deps33, float)
+    de = 0.5 * (de + de.T)
+    ee = elastic_strain(dsig33, K, G)
+    ee_v = np.trace(ee) / 3.0 * np.eye(3)
+    ee_d = ee - ee_v
+
+    def split(fk=1.0, fg=1.0):
+        return _vol_dev(de - (ee_v / fk + ee_d / fg))
+
+    evp, esp = split()
+    es = _vol_dev(de)[1]
+    vals = []
+    fs = (1.0 / (1.0 + delta), 1.0, 1.0 + delta)
+    for fk in fs:
+        for fg in fs:
+            ev_i, es_i = split(fk, fg)
+            vals.append(ev_i / es_i if es_i > 1e-12 * max(es, 1e-300) else np.nan)
+    vals = np.array(vals)
+    lo, hi = (-np.inf, np.inf) if np.any(~np.isfinite(vals)) else (float(vals.min()), float(vals.max()))
+    ev_e, es_e = _vol_dev(ee)
+    lin = float(delta * (abs(ev_e) + abs(evp / esp) * es_e) / esp) if esp > 0 else float("inf")
+    return Estimate(beta=float(evp / esp) if esp > 0 else float("nan"), lo=lo, hi=hi,
+                    plastic_fraction=float(esp / es) if es > 0 else 0.0, linear_half_width=lin, evp=evp, esp=esp)
+
+
+def tensor_alignment(deps33, dsig33, stress33, K, G, compliance=None) -> float:
+    """Cosine between the deviators (3x3, Frobenius) of the plastic strain increment and of the stress."""
+    dp = np.asarray(deps33, float) - elastic_strain(dsig33, K, G)
+    dp = 0.5 * (dp + dp.T)
+    dp = dp - np.trace(dp) / 3.0 * np.eye(3)
+    s = np.asarray(stress33, float)
+    s = 0.5 * (s + s.T)
+    s = s - np.trace(s) / 3.0 * np.eye(3)
+    n = np.linalg.norm(dp) * np.linalg.norm(s)
+    return float(np.sum(dp * s) / n) if n > 0 else 0.0
+
+
+class ShearedCellLaw(DEMCellLaw):
+    """:class:`DEMCellLaw` on :class:`multiscale.yade.YadeCell` cells given the whole increment (module
+    docstring). Same constructor; ``cfg.stress_axes`` are global axes."""
+
+    principal_only = False
+
+    def __init__(self, cfg, cells, groups, n_points: int, **kw):
+        if cfg.plastic() and cfg.moduli == "unloading":
+            raise ParameterError("moduli = \"unloading\" measures a principal-axis compliance: not available "
+                                 "with cell_engine = \"yade\" (use \"fixed\" or \"hertz\")")
+        super().__init__(cfg, cells, groups, n_points, **kw)
+
+    def _cell_increment(self, d6):
+        """The whole increment as a displacement gradient (:func:`stretch_gradient`), quantized at 1e-12
+        of its largest entry (as the principal values of a LIGGGHTS cell, for the same reason)."""
+        return quantize(stretch_gradient(d6))
+
+    _estimate = staticmethod(tensor_estimate)
+    _alignment = staticmethod(tensor_alignment)
+
+    def initial_from_probe(self, deps_principal, stress_axes=None):
+        """Initial parameters from a probe of every cell: ``deps_principal`` (3,) log strains along x, y, z
+        (a 3x3 displacement gradient is taken as is)."""
+        d = np.asarray(deps_principal, float)
+        H = np.diag(np.expm1(d)) if d.shape == (3,) else d.reshape(3, 3)
+        return super().initial_from_probe(H, stress_axes)
+
+    def _upscale(self, i, rec):
+        # the YADE record's strain increment is sym(H) (3x3); its total beta in full tensors
+        rec["deps"] = np.asarray(rec["eps"], float)
+        rec["beta"] = total_beta(rec["deps"])
+        out = super()._upscale(i, rec)
+        # the cell's last probe (without its series): imposed and measured H, held components, stresses
+        self.last_probes[i] = {k: v for k, v in rec.items() if k != "series"}
+        return out
+
+    @property
+    def last_probes(self) -> dict:
+        """``{cell index: record of its last probe}`` (``YadeCell.probe``'s record, no series)."""
+        if not hasattr(self, "_last_probes"):
+            self._last_probes = {}
+        return self._last_probes
+
+
+def elastic_moduli(cell, de: float = 1e-5) -> tuple[float, float]:
+    """Bulk and shear moduli [Pa] of a YADE cell from two uncommitted all-strain-controlled probes: an
+    isotropic compression ``-de`` (K = dp / d eps_v) and a pure shear ``eps_xy = de`` (G = dsig_xy / (2 de))."""
+    r_iso = cell.probe(np.diag(np.expm1([-de] * 3)))
+    r_sh = cell.probe(stretch_gradient([0, 0, 0, 0, 0, np.sqrt(2.0) * de]))
+    K = float(np.trace(r_iso["dsigma"]) / 3.0 / np.trace(r_iso["eps"]))
+    G = float(r_sh["dsigma"][0, 1] / (2.0 * r_sh["eps"][0, 1]))
+    return K, G
+
+
+class CellEngine:
+    """Which cells a DEM region runs (``cell_engine`` of ``[material.REGION.dem]``): ``"liggghts"`` (the
+    default, principal-axis :class:`multiscale.dem.cell.DEMCell`, exact for coaxial loading) or ``"yade"``
+    (:class:`multiscale.yade.YadeCell` with :class:`ShearedCellLaw`). ``params`` are DEMParams; a YADE
+    cell gets every shared field (:meth:`multiscale.yade.YadeParams.from_dem`)."""
+
+    def __init__(self, name: str = "liggghts"):
+        if name not in CELL_ENGINES:
+            raise ParameterError(f"cell_engine must be one of {CELL_ENGINES}, got {name!r}")
+        self.name = name
+
+    @property
+    def law(self):
+        return ShearedCellLaw if self.name == "yade" else DEMCellLaw
+
+    def load(self, workdir):
+        if self.name == "yade":
+            from ..yade import YadeCell
+            return YadeCell.load(workdir)
+        from ..dem.cell import DEMCell
+        return DEMCell.load(workdir)
+
+    def open(self, workdir, params, seed: int):
+        if self.name == "yade":
+            from ..yade import YadeCell, YadeParams
+            return YadeCell.open(workdir, YadeParams.from_dem(params), seed=seed)
+        from ..dem.cell import DEMCell
+        return DEMCell.open(workdir, params, seed=seed)
