@@ -56,7 +56,7 @@ def main(argv=None):
             cell = YadeCell.prepare(d, YadeParams.from_dem(DEMParams(n_particles=a.n, confining=a.normal),
                                                           prep_shear_servo=a.shear_servo), seed=seed)
         h = cell.simple_shear(a.gamma, normal_stress=a.normal, n_records=a.records)
-        cpu = cell.cpu_time + cpu_s() - c0
+        cpu = cpu_s() - c0   # includes the waited-for YADE children (multiscale.clock.cpu_s)
         g, r, v = np.asarray(h["gamma"]), np.asarray(h["stress_ratio"]), np.asarray(h["eps_v"])
         curves[seed] = h
         k = int(np.argmax(r))

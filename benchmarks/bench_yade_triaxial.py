@@ -66,7 +66,7 @@ def main(argv=None):
                 cell = YadeCell.prepare(work / f"yade_{seed}", YadeParams.from_dem(dem), seed=seed)
                 prep = cell.state["record"]
                 h = cell.triaxial(a.strain, confining=a.confining, n_records=a.records)
-                cpu = cell.cpu_time + (cpu_s() - c0)
+                cpu = cpu_s() - c0   # includes the waited-for YADE children (multiscale.clock.cpu_s)
                 eps_a, eta, ev = np.asarray(h["eps_a"]), np.asarray(h["eta"]), np.asarray(h["eps_v"])
             wall = time.perf_counter() - w0
             curves[(engine, seed)] = (eps_a, eta, ev)

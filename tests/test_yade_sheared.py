@@ -85,6 +85,22 @@ def test_law_imposes_the_whole_increment_and_probe_holds_its_stresses(cell):
     assert np.isfinite(d[0])
 
 
+def test_law_with_the_spin_imposes_the_displacement_gradient(cell):
+    # a simple-shear step with dilation: grad du = [[0, dg, 0], [0, dyy, 0], [0, 0, 0]]; deps = sym, W = skew
+    dg, dyy = 2e-3, 1e-4
+    Hss = np.array([[0.0, dg, 0.0], [0.0, dyy, 0.0], [0.0, 0.0, 0.0]])
+    W = 0.5 * (Hss - Hss.T)
+    law = ShearedCellLaw(CellLawConfig(model="drucker_prager", elastic=(K0, G0), stress_axes=("y",)), [cell],
+                         [np.arange(2)], 2, initial=(0.5, 0.0), spin=lambda: np.stack([W, W]))
+    d6 = to_mandel(0.5 * (Hss + Hss.T))
+    law.update(np.stack([d6, d6]), np.tile([-1e5, -1e5, -1e5, 0, 0, 0], (2, 1)), np.array([1e-4, 1e-4]),
+               np.array([0.5, 0.5]), np.array([0.0, 0.0]))
+    # the committed cell matrix went to (I + grad du) h: round-off as above (asserted 1e-12)
+    assert np.abs(np.array(cell.state["H"]) - Hss).max() < 1e-12
+    rec = law.last_probes[0]     # the probe: xy by the same simple shear, yy held (its H_yy measured)
+    assert abs(rec["H"][0, 1] - dg) <= dg * abs(rec["H"][1, 1] - dyy) + 1e-12 and abs(rec["H"][1, 0]) < 1e-12
+
+
 def test_failed_probe_commits_nothing_and_retry_from_the_committed_state(cell):
     h0, dig = cell.h, cell.digest()
     with pytest.raises(DEMError, match="too large"):

@@ -291,7 +291,7 @@ class DEMCellLaw:
         for i, g in enumerate(self.groups):
             d6 = deps[g].mean(axis=0)
             angles.append(frame_angle(d6))
-            vals = self._cell_increment(d6)
+            vals = self._cell_increment(d6, g)
             if np.all(unloading[g]):
                 # elastic unloading: advanced with the points, keeps its parameters, costs no probe
                 jobs.append(self._job(i, "advance", (vals,)))
@@ -347,9 +347,9 @@ class DEMCellLaw:
     #: the cell takes principal values only (LIGGGHTS); a sheared cell's law says False
     principal_only = True
 
-    def _cell_increment(self, d6):
-        """What the cell is advanced by for the group's mean Mandel increment ``d6``: its principal
-        values (3,) in the matched axes (:func:`principal_frame`), quantized."""
+    def _cell_increment(self, d6, points):
+        """What the cell is advanced by for the mean Mandel increment ``d6`` of its ``points``: its
+        principal values (3,) in the matched axes (:func:`principal_frame`), quantized."""
         vals, _ = principal_frame(d6)
         return quantize(vals)
 

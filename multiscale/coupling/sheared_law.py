@@ -140,16 +140,29 @@ class ShearedCellLaw(DEMCellLaw):
 
     principal_only = False
 
-    def __init__(self, cfg, cells, groups, n_points: int, **kw):
+    def __init__(self, cfg, cells, groups, n_points: int, *, spin=None, **kw):
         if cfg.plastic() and cfg.moduli == "unloading":
             raise ParameterError("moduli = \"unloading\" measures a principal-axis compliance: not available "
                                  "with cell_engine = \"yade\" (use \"fixed\" or \"hertz\")")
         super().__init__(cfg, cells, groups, n_points, **kw)
+        self.spin = spin
 
-    def _cell_increment(self, d6):
-        """The whole increment as a displacement gradient (:func:`stretch_gradient`), quantized at 1e-12
-        of its largest entry (as the principal values of a LIGGGHTS cell, for the same reason)."""
-        return quantize(stretch_gradient(d6))
+    def update(self, strain, stress, gamma_p, friction, dilatancy):
+        # the points' spin increments of this step, if a driver knows them (else: none, module docstring)
+        self._spin_now = None if self.spin is None else np.asarray(self.spin(), float).reshape(-1, 3, 3)
+        return super().update(strain, stress, gamma_p, friction, dilatancy)
+
+    def _cell_increment(self, d6, points):
+        """The whole increment as a displacement gradient, quantized at 1e-12 of its largest entry (as the
+        principal values of a LIGGGHTS cell, for the same reason): the stretch :func:`stretch_gradient`,
+        or, when the law was given ``spin`` (a callable returning the points' spin increments
+        ``skew(grad du)`` (n, 3, 3) of the step), ``H = deps + W`` with the group's mean spin ``W``: the
+        small-strain displacement gradient, e.g. exactly ``[[0, dgamma], [0, deps_yy]]`` in simple shear."""
+        W = getattr(self, "_spin_now", None)
+        if W is None:
+            return quantize(stretch_gradient(d6))
+        e = from_mandel(np.asarray(d6, float))
+        return quantize(0.5 * (e + e.T) + W[np.asarray(points)].mean(axis=0))
 
     _estimate = staticmethod(tensor_estimate)
     _alignment = staticmethod(tensor_alignment)

@@ -9,7 +9,7 @@ Path (small strain, tension positive, SI): shear in the x-y plane with y the nor
 consistent tangent). The point's strain increments go to a :class:`multiscale.coupling.sheared_law.ShearedCellLaw`,
 whose cell is probed by the same increment with ``yy`` held (``stress_axes = ("y",)``): the probe of a
 simple shear at constant normal stress. The cell gets the pure-shear part only (no spin; see that
-module). Measures (section 5.2): ``tau / sigma_n`` with ``tau = sigma_xy``, ``sigma_n = -sigma_yy``;
+module) unless ``spin`` is asked for. Measures (section 5.2): ``tau / sigma_n`` with ``tau = sigma_xy``, ``sigma_n = -sigma_yy``;
 the volume change ``eps_v = tr eps`` (= ``eps_yy``, dilation positive); the CPU seconds.
 """
 from __future__ import annotations
@@ -80,6 +80,14 @@ class SimpleShearPoint:
         self.eps, self.sig, self.gamma_p, self.deps_guess = self._trial
         self._trial = None
 
+    def spin(self) -> np.ndarray:
+        """The spin increment (1, 3, 3) of the last committed step, ``skew(grad du)``: simple shear's
+        ``grad du = dgamma e_x (x) e_y`` plus the normal strain, so ``W_xy = -W_yx = deps_xy``."""
+        W = np.zeros((1, 3, 3))
+        W[0, 0, 1] = self.deps_guess[0, XY] / SQ2
+        W[0, 1, 0] = -W[0, 0, 1]
+        return W
+
     def save(self) -> dict:
         return {"eps": self.eps, "sig": self.sig, "gamma_p": self.gamma_p, "deps_guess": self.deps_guess}
 
@@ -98,11 +106,14 @@ def shear_columns(eps6, sig6) -> dict:
 
 def run_element_test(base_cell, out: Path, model_name: str, K: float, G: float, normal_stress: float,
                      gamma: float, steps: int, *, mode: str = "independent", cfg_kw: dict | None = None,
-                     resume: bool = False, progress: bool = True, stop_after: int | None = None):
+                     resume: bool = False, progress: bool = True, stop_after: int | None = None,
+                     spin: bool = False):
     """The multiscale element of the simple-shear test: one point, one YADE cell (a clone of
     ``base_cell`` in ``out/cell``), ``steps`` equal steps to ``gamma``; initial parameters from a
     probe of the first step's increment. Checkpointed (``resume``: continue, :func:`run_steps`;
-    ``stop_after``: stop as if killed after that step).
+    ``stop_after``: stop as if killed after that step). ``spin``: the cell gets the point's spin as well,
+    i.e. the simple-shear displacement gradient ``[[0, dgamma], [0, deps_yy]]`` of each step (else the
+    stretch only, as a continuum region's cells).
     Returns ``(history columns, law)``; the history has the :func:`shear_columns` too."""
     from ..constitutive.elasticity import Elasticity
     from ..material_point import MODELS, dp_equivalent
@@ -122,11 +133,13 @@ def run_element_test(base_cell, out: Path, model_name: str, K: float, G: float, 
     model = MODELS[model_name](el.E, el.nu, allow_dilatancy_above_friction=True)
     cfg = CellLawConfig(model=model_name, mode=mode, elastic=(K, G), stress_axes=("y",), **(cfg_kw or {}))
     point = SimpleShearPoint(model, normal_stress, gamma, steps)
-    law = ShearedCellLaw(cfg, [cell], [np.arange(1)], 1)
+    law = ShearedCellLaw(cfg, [cell], [np.arange(1)], 1, spin=point.spin if spin else None)
     if not cont:
         d6 = np.zeros(6)
         d6[XY] = SQ2 * 0.5 * gamma / steps
-        law.initial_from_probe(stretch_gradient(d6))
+        H0 = np.zeros((3, 3))
+        H0[0, 1] = gamma / steps            # the first step's simple shear, or its stretch
+        law.initial_from_probe(H0 if spin else stretch_gradient(d6))
 
     def row(k, st, fr, di):
         mu, beta = dp_equivalent(model_name, fr, di)
