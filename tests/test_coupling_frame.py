@@ -109,6 +109,7 @@ def test_no_warning_at_or_below_threshold_nor_for_sheared_cells(tmp_path, capsys
     ({"frame_warning_deg": 91.0}, r"\[material\.band\.dem\] frame_warning_deg"),
     ({"frame_warning_deg": "ten"}, r"frame_warning_deg"),
     ({"cell_engine": "lammps"}, r"\[material\.band\.dem\] cell_engine"),
+    ({"cell_engine": "yade", "grains": {"cells": ["band:0"]}}, r"grains.*LIGGGHTS cells only"),
 ])
 def test_bad_keys_are_refused_with_their_name(tmp_path, keys, match):
     from multiscale.errors import ScenarioError

@@ -138,6 +138,8 @@ class DEMRegionLaw:
         self.params = DEMParams.from_table(t.table("cell", None))
         from ..dem.vtk import GrainOutput
         self.grains = GrainOutput.from_table(t.table("grains", None), (name,))
+        if self.grains is not None and self.cells.name == "yade":
+            raise t.error("grains", "grain VTK output is written for LIGGGHTS cells only (cell_engine = \"yade\")")
         t.finish()
         self.n_cells = None
         self.out = None

@@ -147,6 +147,8 @@ def run_element_test(base_cell, out: Path, model_name: str, K: float, G: float, 
         r.update({key: float(v[0]) for key, v in shear_columns(st.eps, st.sig).items()})
         for i, c in enumerate(("xx", "yy", "zz")):
             r[f"sig_{c}"] = float(st.sig[0, i])
+            r[f"eps_{c}"] = float(st.eps[0, i])
+        r["stress_ratio"] = float(inv.stress_ratio(st.sig)[0])   # -I2/I1, as the other histories
         return r
 
     h = run_steps(point, law, steps, out, row, label="element", resume=cont, progress=progress, stop_after=stop_after,
