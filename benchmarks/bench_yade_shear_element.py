@@ -18,7 +18,7 @@ copied (``--cell``). Its elastic moduli K, G come from two uncommitted 1e-5 prob
 Measures (section 5.2): tau/sigma_n and the volume change at a few shear strains, their mean absolute
 differences over the path, and the CPU seconds (this process and its YADE children,
 :func:`multiscale.clock.cpu_s`). Writes
-``yade_shear_element[_spin].csv`` (both curves on the element's steps) and ``.png`` into ``--out``.
+``yade_shear_element[_mn][_spin].csv`` (both curves on the element's steps) and ``.png`` into ``--out``.
 
     python benchmarks/bench_yade_shear_element.py --n 300 --seed 1 --gamma 0.2 --steps 20 --out docs/figures
 
@@ -97,7 +97,7 @@ def main(argv=None):
 
     # multiscale element
     w0, c0 = time.perf_counter(), cpu_s()
-    el = work / ("element_spin" if a.spin else "element")
+    el = work / ("element" + ("_mn" if a.model == "matsuoka_nakai" else "") + ("_spin" if a.spin else ""))
     h, law = run_element_test(base, el, a.model, K, G, a.normal, a.gamma, a.steps, mode=a.mode,
                               cfg_kw={"dilatancy": a.dilatancy}, resume=el.exists(), spin=a.spin)
     cpu_el = cpu_s() - c0
@@ -123,7 +123,7 @@ def main(argv=None):
     cols = {"gamma": g_e, "tau_over_sigma_n_dns": rd_on_e, "tau_over_sigma_n_element": r_e,
             "eps_v_dns": vd_on_e, "eps_v_element": v_e, "mu_element": np.asarray(h["mu"]),
             "beta_element": np.asarray(h["beta"])}
-    stem = "yade_shear_element" + ("_spin" if a.spin else "")
+    stem = "yade_shear_element" + ("_mn" if a.model == "matsuoka_nakai" else "") + ("_spin" if a.spin else "")
     write_csv(a.out / f"{stem}.csv", cols, [
         "simple-shear element test (benchmarks/bench_yade_shear_element.py): YADE DNS against one multiscale "
         f"point ({a.model}, {a.mode}, dilatancy {a.dilatancy}) driven by one YADE cell "

@@ -7,7 +7,10 @@ state at every point. For every cell:
 1. *precondition*: the cell is advanced with the mean converged strain increment of the points it serves,
    expressed in the principal axes of that increment (the cell sees principal strains; LIGGGHTS 3.8.0 has
    no working sheared periodic box, see docs). The principal axes are ordered to match the global
-   x, y, z as closely as possible, so a coaxial test keeps its axes;
+   x, y, z as closely as possible, so a coaxial test keeps its axes. The angle between the cell's axes and
+   that principal frame is recorded per cell (``CellLog.frame_angles``, :mod:`multiscale.coupling.frame`;
+   a region warns above ``frame_warning_deg``); :mod:`multiscale.coupling.sheared_law` gives YADE cells
+   the whole increment instead;
 2. *probe*: from the new committed state, the strain-controlled axes follow the probe increment (by
    default the same increment, times ``probe_scale``) while the stress-controlled axes hold the cell's
    committed stress. Advance and probe run in one LIGGGHTS process
