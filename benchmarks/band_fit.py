@@ -133,25 +133,17 @@ def fit_and_check(dns: dict, E: float, nu: float, K: float, G: float, folder: Pa
     mean stress, the elastic compaction (K of the cell's small-strain probe) and hence the lateral strain
     differ and the point's eps_s lags the DNS's (by 0.01 at 6 %), delaying its softening."""
     from multiscale.constitutive.drucker_prager import DruckerPrager
-    from multiscale.constitutive import invariants as inv
-    from multiscale.material_point import MaterialPoint
+    from multiscale.material_point import drive
     from multiscale.output import write_csv
     law, fit = fit_dp_hardening(dns, K, G)
-    # in sample: the fitted law, one material point on the DNS's path (return map of the FE's DP model);
-    # material-point axes: x lateral (held), z axial, y the zero-strain axis (the band's z)
+    # in sample: the fitted law, one material point on the DNS's path (return map of the FE's DP model),
+    # from the DNS's initial (consolidated) stress; material-point axes: x lateral (held), z axial, y the
+    # zero-strain axis (the band's z)
     ea = -np.asarray(dns["eps_yy"])
     steps = len(ea) - 1
-    mp = MaterialPoint(DruckerPrager(E, nu), "plane_strain", -float(dns["sig_xx"][0]), -float(ea[-1]), steps)
-    mp.sig[0, :3] = [dns["sig_xx"][0], dns["sig_zz"][0], dns["sig_yy"][0]]
-    fr, di = law.initial(1)
-    rows = [(0.0, float(inv.stress_ratio(mp.sig)[0]), 0.0, float(mp.sig[0, 1]))]
-    for k in range(1, steps + 1):
-        mp.step(k, fr, di)
-        mp.commit()
-        fr, di = law.update(mp.eps, mp.sig, mp.gamma_p, fr, di)
-        rows.append((-float(mp.eps[0, 2]), float(inv.stress_ratio(mp.sig)[0]),
-                     float(inv.deviatoric_strain(mp.eps)[0]), float(mp.sig[0, 1])))
-    ea_mp, sr, es_mp, s_out = (np.array(c) for c in zip(*rows))
+    h = drive(DruckerPrager(E, nu), law, "plane_strain", -float(dns["sig_xx"][0]), -float(ea[-1]), steps,
+              initial_stress=[dns["sig_xx"][0], dns["sig_zz"][0], dns["sig_yy"][0]])
+    ea_mp, sr, es_mp, s_out = -h["eps_zz"], h["stress_ratio"], h["eps_s"], h["sig_yy"]
     sr_fit = np.interp(ea, ea_mp, sr)
     diff = np.abs(sr_fit - dns["stress_ratio"])
     # the table alone, at the DNS's own deviatoric strains (no continuum: what the fit itself misses)

@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from multiscale.coupling.upscaling import psi_from_ratio  # noqa: E402
+from multiscale.constitutive.matsuoka_nakai import psi_from_ratio  # noqa: E402
 from multiscale.lab import calibrate as cal  # noqa: E402
 from multiscale.lab import dilatancy as dil  # noqa: E402
 from multiscale.lab import laws as sd  # noqa: E402

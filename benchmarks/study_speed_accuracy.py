@@ -167,9 +167,8 @@ def run_one(name: str, out: Path) -> dict:
     from multiscale.constitutive.drucker_prager import DruckerPrager
     from multiscale.constitutive.elasticity import Elasticity
     from multiscale.coupling.law import CellLawConfig, DEMCellLaw
-    from multiscale.coupling.run import run_steps
     from multiscale.coupling.steppers import triaxial_brick
-    from multiscale.coupling.triaxial import _history_row, compare, critical_friction_from
+    from multiscale.coupling.triaxial import compare, critical_friction_from, run_coupled
     fam, o = _options(name)
     conf = o["confining"]
     _, ref_meta, dns = reference(out, conf)          # the DNS this variant is compared with
@@ -207,8 +206,7 @@ def run_one(name: str, out: Path) -> dict:
                             probe_scale=o["probe_scale"], workers=2 if n_cells > 1 else 1)
         law = DEMCellLaw(cfg, cells, groups, stepper.n_points)
         law.initial_from_probe([0.0, 0.0, -AXIAL / o["steps"]])
-    h = run_steps(stepper, law, o["steps"], d, lambda k, st, fr, di: _history_row(k, st, fr, di, "drucker_prager"),
-                  label=name, progress=False)
+    h = run_coupled(stepper, law, o["steps"], d, "drucker_prager", label=name, progress=False, comments=())
     wall, cpu = time.perf_counter() - t0, _cpu() - c0
     e_sr, e_ev = compare(h, dns)
     rec = {"name": name, "family": fam, **o, "wall_s": wall, "cpu_s": cpu, "stress_ratio_error": e_sr,

@@ -11,22 +11,16 @@ parameter law (semi-implicit scheme of Andrade & Tu 2009, the one a DEM cell dri
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from . import parameters as par
 from .constitutive import invariants as inv
-from .constitutive.drucker_prager import DruckerPrager
 from .constitutive.matsuoka_nakai import MatsuokaNakai
-from .errors import ConvergenceError, ScenarioError
-from .output import HISTORY_HEADER, pyplot, write_csv, write_summary
-from .scenario import Table
+from .errors import ConvergenceError
+from .materials import dp_equivalent
 
 PATHS = ("triaxial_compression", "triaxial_extension", "true_triaxial", "plane_strain", "isotropic")
-MODELS = {"drucker_prager": DruckerPrager, "matsuoka_nakai": MatsuokaNakai}
 XX, YY, ZZ = 0, 1, 2
 
 
@@ -66,25 +60,20 @@ def path_control(path: str, confining: float, eps_zz: float, b: float | None = N
     return Control(Se, Ss, r)
 
 
-def dp_equivalent(model_name, friction, dilatancy):
-    """(mu, beta) on the compression meridian: identity for DP, 6 sin/(3 - sin) for MN angles."""
-    if model_name == "matsuoka_nakai":
-        return inv.eta_from_phi(friction), inv.eta_from_phi(dilatancy)
-    return np.asarray(friction, float), np.asarray(dilatancy, float)
-
-
 class MaterialPoint:
     """One homogeneous material point stepping along a path; the state the coupled loop checkpoints.
 
     ``step(k, friction, dilatancy)`` solves load step k (1-based) with frozen parameters and returns the
     converged ``(strain, stress, gamma_p)`` as (1, 6), (1, 6), (1,) arrays without committing it;
     ``commit()`` makes it the new state. ``save()``/``load()`` give a dict of arrays (npz-friendly).
+    ``initial_stress``: the stress at the start, (6,) Mandel or the (3,) normal stresses xx, yy, zz
+    [Pa, tension positive]; default the isotropic ``-confining``.
     """
 
     n_points = 1
 
     def __init__(self, model, path: str, confining: float, axial_strain: float, steps: int,
-                 b: float | None = None, tol: float = 1e-12, maxit: int = 30):
+                 b: float | None = None, tol: float = 1e-12, maxit: int = 30, initial_stress=None):
         if path not in PATHS:
             raise ValueError(f"unknown path {path!r}; one of {PATHS}")
         if path == "true_triaxial" and (b is None or not 0.0 <= b <= 1.0):
@@ -94,7 +83,13 @@ class MaterialPoint:
         self.model_name = "matsuoka_nakai" if isinstance(model, MatsuokaNakai) else "drucker_prager"
         self.eps = np.zeros((1, 6))
         self.sig = np.zeros((1, 6))
-        self.sig[0, :3] = -confining
+        if initial_stress is None:
+            self.sig[0, :3] = -confining
+        else:
+            s0 = np.asarray(initial_stress, float).reshape(-1)
+            if s0.size not in (3, 6) or not np.all(np.isfinite(s0)):
+                raise ValueError(f"initial_stress must be 3 normal stresses or a (6,) Mandel stress [Pa], got {s0}")
+            self.sig[0, :s0.size] = s0
         self.gamma_p = np.zeros(1)
         self.deps_guess = np.zeros((1, 6))
         self.iterations = 0
@@ -134,14 +129,15 @@ class MaterialPoint:
 
 
 def drive(model, law, path: str, confining: float, axial_strain: float, steps: int, b: float | None = None,
-          tol: float = 1e-12, maxit: int = 30, progress=None):
-    """Run a homogeneous path from the isotropic state ``-confining`` to ``eps_zz = axial_strain``.
+          tol: float = 1e-12, maxit: int = 30, progress=None, initial_stress=None):
+    """Run a homogeneous path from the isotropic state ``-confining`` (or ``initial_stress``, see
+    :class:`MaterialPoint`) to ``eps_zz = axial_strain``; the strains are counted from that state.
 
     ``model``: a :class:`PlasticityModel`; ``law``: a parameter law (:mod:`multiscale.parameters`);
     ``progress``: an optional :class:`multiscale.progress.ProgressLine` told of every step.
     Returns a dict of numpy columns (the history.csv columns, plus ``gamma_p`` and ``newton_iterations``).
     """
-    mp = MaterialPoint(model, path, confining, axial_strain, steps, b, tol, maxit)
+    mp = MaterialPoint(model, path, confining, axial_strain, steps, b, tol, maxit, initial_stress)
     fr, di = law.initial(1)
     rows = {k: [] for k in ("step", "eps", "sig", "fr", "di", "gamma_p", "its")}
 
@@ -191,144 +187,3 @@ def history_columns(rows, model_name):
     out["gamma_p"] = np.array(rows["gamma_p"])
     out["newton_iterations"] = np.array(rows["its"])
     return out
-
-
-# -- scenario reading ----------------------------------------------------------------------------
-
-def _angle(model_name, v):
-    """Scenario values: MN angles in degrees -> radians; DP values unchanged."""
-    return np.radians(v) if model_name == "matsuoka_nakai" else v
-
-
-def build_model(mat: Table):
-    """The plasticity model of a ``[material]`` table (keys: model, E, nu, allow_dilatancy_above_friction)."""
-    name = mat.string("model", choices=sorted(MODELS))
-    E = mat.number("E", positive=True)
-    nu = mat.number("nu", check=lambda v: None if -1 < v < 0.5 else "must lie in (-1, 0.5)")
-    allow = mat.boolean("allow_dilatancy_above_friction", False)
-    return name, MODELS[name](E, nu, allow_dilatancy_above_friction=allow)
-
-
-def build_law(mat: Table, name: str, base: Path):
-    """The parameter law of a ``[material]`` table.
-
-    * ``friction``, ``dilatancy``: constants (DP eta, beta; MN phi, psi in degrees);
-    * ``critical_friction``: turns on stress-dilatancy (friction from dilatancy, eq. 2.9 / 2.14);
-    * ``[material.table]`` with ``measure`` ("eps_s", "gamma_p" or "axial"), ``x``, ``dilatancy`` and
-      optionally ``friction`` lists, or ``file`` naming a CSV with those columns: evolving parameters.
-    """
-    crit = mat.number("critical_friction", None, nonnegative=True)
-    crit = None if crit is None else _angle(name, crit)
-    tab = mat.table("table", None)
-    if tab is not None:
-        measure = tab.string("measure", "eps_s", choices=par.Table.MEASURES)
-        f = tab.path_value("file", base, None)
-        if f is not None:
-            from .output import read_csv
-            try:
-                cols = read_csv(f)
-            except UnicodeDecodeError as e:
-                raise tab.error("file", f"{f} is not a text file (byte {e.start} is not UTF-8); give a CSV "
-                                        "with the columns x, dilatancy (and friction)") from None
-            except (ValueError, IndexError, OSError) as e:
-                raise tab.error("file", f"cannot read {f} as a CSV: {e}") from None
-            for key in ("x", "dilatancy"):
-                if key not in cols:
-                    raise tab.error("file", f"{f} has no column {key!r} (columns: {', '.join(cols)})")
-            x, dil, fri = cols["x"], cols["dilatancy"], cols.get("friction")
-        else:
-            x = tab.numbers("x")
-            dil = tab.numbers("dilatancy", length=len(x))
-            fri = tab.numbers("friction", None, length=len(x))
-        tab.finish()
-        if fri is None and crit is None:
-            raise mat.error("critical_friction", "a table without a friction column needs critical_friction "
-                                                 "(stress-dilatancy)")
-        try:
-            return par.Table(x, _angle(name, np.asarray(dil, float)),
-                             None if fri is None else _angle(name, np.asarray(fri, float)),
-                             model=name, critical_friction=crit, measure=measure)
-        except ValueError as e:
-            raise mat.error("table", str(e)) from None
-    dil = _angle(name, mat.number("dilatancy"))
-    if crit is not None:
-        if mat.has("friction"):
-            raise mat.error("friction", "give either friction or critical_friction (stress-dilatancy), not both")
-        return par.StressDilatancy(par.Constant(0.0, dil), name, crit)
-    return par.Constant(_angle(name, mat.number("friction", nonnegative=True)), dil)
-
-
-def build_material(mat: Table, base: Path, where: str):
-    """``(model name, model, law)`` of a ``[material]`` table, the law's initial parameters checked
-    against the model (``where`` prefixes the error message). The table is finished."""
-    name, model = build_model(mat)
-    law = build_law(mat, name, base)
-    try:
-        model.check_parameters(*law.initial(1))
-    except ValueError as e:
-        raise ScenarioError(f"{where}: {e}") from None
-    mat.finish()
-    return name, model, law
-
-
-def read_loading(load: Table):
-    path = load.string("path", choices=PATHS)
-    confining = load.number("confining", positive=True)
-    axial = load.number("axial_strain")
-    steps = load.steps("steps")
-    b = load.number("b", None, lo=0.0, hi=1.0)
-    if path == "true_triaxial" and b is None:
-        raise load.error("b", "missing (required for path = 'true_triaxial')")
-    if path == "triaxial_compression" and axial >= 0:
-        raise load.error("axial_strain", f"must be negative for triaxial compression (tension positive), got {axial}")
-    if path == "triaxial_extension" and axial <= 0:
-        raise load.error("axial_strain", f"must be positive for triaxial extension (tension positive), got {axial}")
-    return path, confining, axial, steps, b
-
-
-def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> dict | None:
-    """Kind ``material_point``: writes history.csv, summary.json and stress_strain.png to ``out``.
-    ``check_only``: read and validate the scenario, then return None (nothing run or written)."""
-    from .progress import ProgressLine
-    base = Path(root.source).parent
-    mat = root.table("material")
-    load = root.table("loading")
-    name, model, law = build_material(mat, base, f"{root.source}: [material]")
-    path, confining, axial, steps, b = read_loading(load)
-    load.finish()
-    root.raw("title", None)
-    root.finish()
-    if check_only:
-        return None
-    t0 = time.perf_counter()
-    h = drive(model, law, path, confining, axial, steps, b, progress=ProgressLine(steps, "material_point"))
-    wall = time.perf_counter() - t0
-    out = Path(out)
-    write_csv(out / "history.csv", h, HISTORY_HEADER + [f"material-point {path}, model {name}"])
-    summary = {
-        "kind": "material_point", "model": name, "path": path, "steps": steps,
-        "peak_stress_ratio": float(h["stress_ratio"].max()),
-        "final_stress_ratio": float(h["stress_ratio"][-1]),
-        "final_eps_v": float(h["eps_v"][-1]),
-        "max_newton_iterations": int(h["newton_iterations"].max()),
-        "wall_time_s": wall,
-    }
-    write_summary(out / "summary.json", summary)
-    plot_history(h, out / "stress_strain.png", f"{name}, {path}")
-    return summary
-
-
-def plot_history(h, png: Path, title: str):
-    plt = pyplot()
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    ea = -100 * h["eps_zz"]
-    ax[0].plot(ea, h["stress_ratio"])
-    ax[0].set_xlabel("axial strain -eps_zz [%]")
-    ax[0].set_ylabel("stress ratio -I2/I1")
-    ax[1].plot(ea, 100 * h["eps_v"])
-    ax[1].set_xlabel("axial strain -eps_zz [%]")
-    ax[1].set_ylabel("volumetric strain eps_v [%] (dilation +)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
-    plt.close(fig)

@@ -1,4 +1,4 @@
-"""Which module runs which scenario ``kind``.
+"""Which module runs which scenario ``kind`` (one module per kind in :mod:`multiscale.scenarios`).
 
 Each entry is ``"module:function"``; the function has the signature
 ``run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_only: bool = False) -> dict``
@@ -16,11 +16,11 @@ from __future__ import annotations
 import importlib
 
 KINDS = {
-    "material_point": "multiscale.material_point:run_scenario",
-    "lab_prediction": "multiscale.lab.scenario:run_scenario",
-    "fem": "multiscale.fem.scenario:run_scenario",
-    "dem_triaxial": "multiscale.dem.scenario:run_scenario",
-    "dem_multiscale_triaxial": "multiscale.coupling.triaxial:run_scenario",
+    "material_point": "multiscale.scenarios.material_point:run_scenario",
+    "lab_prediction": "multiscale.scenarios.lab_prediction:run_scenario",
+    "fem": "multiscale.scenarios.fem:run_scenario",
+    "dem_triaxial": "multiscale.scenarios.dem_triaxial:run_scenario",
+    "dem_multiscale_triaxial": "multiscale.scenarios.dem_multiscale_triaxial:run_scenario",
     "shear_band": "multiscale.shear_band.scenario:run_scenario",
 }
 

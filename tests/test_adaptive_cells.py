@@ -147,13 +147,15 @@ def test_cluster_partitions_and_fits():
 
 def test_tolerance_key_is_checked():
     from multiscale.constitutive.drucker_prager import DruckerPrager
-    from multiscale.coupling.region_law import DEFAULT_TOLERANCE, DEMRegionLaw
+    from multiscale.coupling.config import DEFAULT_TOLERANCE, read_coupling
+    from multiscale.coupling.region_law import DEMRegionLaw
     from multiscale.errors import ScenarioError
     from multiscale.scenario import Table
     model = DruckerPrager(5.6e6, 0.11)
 
     def law(**keys):
-        return DEMRegionLaw("band", "drucker_prager", model, Table(keys, "material.band.dem"), Path("."))
+        cfg = read_coupling(Table(keys, "material.band.dem"), "fem", Path("."), regions=("band",))
+        return DEMRegionLaw("band", "drucker_prager", model, cfg)
 
     assert law(mapping="adaptive", tolerance=0.2).tolerance == 0.2
     assert law(mapping="adaptive").tolerance == DEFAULT_TOLERANCE

@@ -34,7 +34,7 @@ def reduced(tmp_path):
 def test_reduced_biaxial_dem_resumes_exactly(tmp_path):
     if shutil.which("liggghts") is None:
         pytest.skip("liggghts binary not installed")
-    from multiscale.fem.scenario import StoppedAfter
+    from multiscale.scenarios.fem import StoppedAfter
     from multiscale.runners import runner
     from multiscale.scenario import load
     f = reduced(tmp_path)

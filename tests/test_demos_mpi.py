@@ -162,7 +162,7 @@ import sys
 from mpi4py import MPI
 import multiscale.parallel
 from multiscale import cli
-import multiscale.fem.scenario as S
+import multiscale.scenarios.fem as S
 from multiscale.errors import ScenarioError
 multiscale.parallel.AGREE_S = 2.0
 what, bad = sys.argv[1], int(sys.argv[2])

@@ -212,10 +212,11 @@ def test_costs_csv_is_appended_and_cut_back_to_a_resumed_checkpoint(tmp_path):
     from pathlib import Path
     from multiscale.constitutive.drucker_prager import DruckerPrager
     from multiscale.coupling.farm import FarmStats, cost_rows
+    from multiscale.coupling.config import read_coupling
     from multiscale.coupling.region_law import DEMRegionLaw
     from multiscale.scenario import Table
-    law = DEMRegionLaw("band", "drucker_prager", DruckerPrager(5.6e6, 0.11), Table({}, "material.band.dem"),
-                       Path("."))
+    law = DEMRegionLaw("band", "drucker_prager", DruckerPrager(5.6e6, 0.11),
+                       read_coupling(Table({}, "material.band.dem"), "fem", Path(".")))
     f = tmp_path / "costs.csv"
     for k in (1, 2, 3):
         st = FarmStats(n_slots=2, jobs=[{"owner": 0, "index": i, "rank": i % 2, "slot": i % 2,

@@ -10,7 +10,8 @@ import pytest
 pytest.importorskip("dolfinx")
 
 from multiscale.errors import ScenarioError
-from multiscale.material_point import build_law, build_model, drive
+from multiscale.material_point import drive
+from multiscale.materials import build_law, build_model
 from multiscale.output import read_csv
 from multiscale.runners import runner
 from multiscale.scenario import Table, load

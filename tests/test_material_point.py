@@ -160,3 +160,24 @@ def test_stress_dilatancy_law_gives_friction_from_dilatancy():
                                         critical_friction=1.0), "drucker_prager", 1.0)
     h = drive(DruckerPrager(E, NU), law, "triaxial_compression", P0, -0.03, 60)
     assert np.allclose(h["mu"] - h["beta"], 1.0, atol=1e-14)
+
+
+def test_drive_from_an_initial_stress_plane_strain_closed_form():
+    """``initial_stress``: a plane-strain path from an anisotropic state (x held at -confining, y zero
+    strain, z shortened) in the elastic range: sigma = sigma_0 + the plane-strain closed form,
+    d sig_zz = E d eps_zz / (1 - nu^2), d sig_yy = nu d sig_zz, d sig_xx = 0, d eps_xx = -nu d eps_zz / (1 - nu)
+    (Hooke with d eps_yy = 0, d sig_xx = 0); 1e-9 relative: the Newton's tolerance is 1e-12 of the stress."""
+    s0 = np.array([-105e3, -150e3, -210e3])
+    h = drive(DruckerPrager(E, NU), par.Constant(2.0, 0.0), "plane_strain", 105e3, -2e-4, 10, initial_stress=s0)
+    de = h["eps_zz"]
+    dsz = E * de / (1 - NU ** 2)
+    assert np.allclose(h["sig_zz"], s0[2] + dsz, rtol=1e-9)
+    assert np.allclose(h["sig_yy"], s0[1] + NU * dsz, rtol=1e-9)
+    assert np.allclose(h["sig_xx"], s0[0], rtol=1e-12)
+    assert np.allclose(h["eps_xx"], -NU / (1 - NU) * de, rtol=1e-9, atol=1e-18)
+    assert h["gamma_p"].max() == 0.0                      # elastic throughout (friction 2 >> the ratio)
+    assert np.abs(h["eps_yy"]).max() < 1e-15                 # the zero-strain axis
+    # the default is the isotropic -confining; a stress of the wrong size is refused
+    assert drive(DruckerPrager(E, NU), par.Constant(2.0, 0.0), "plane_strain", 105e3, -2e-4, 2)["sig_yy"][0] == -105e3
+    with pytest.raises(ValueError, match="initial_stress"):
+        MaterialPoint(DruckerPrager(E, NU), "plane_strain", 105e3, -2e-4, 2, initial_stress=[1.0, 2.0])

@@ -306,7 +306,7 @@ def test_fem_dem_adaptive_stopped_and_resumed_equals_uninterrupted(coupling_cell
     """Adaptive cells (tolerance 0) on the heterogeneous 4-triangle specimen, 3 steps; stopped after the
     checkpoint of step 1 and resumed: the history, the cell log (cells created by splits after the
     resume included) and the cells' final committed states equal the uninterrupted run's."""
-    from multiscale.fem.scenario import StoppedAfter
+    from multiscale.scenarios.fem import StoppedAfter
     from multiscale.runners import runner
     from multiscale.scenario import load
     from test_adaptive_cells import HETEROGENEOUS

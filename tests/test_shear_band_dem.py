@@ -240,8 +240,8 @@ def test_shipped_demo_reads():
     mode, geom, refs, mat, inside, outside, measure, load_, imp, xdmf, png, dem = S._read(
         load(ROOT / "demos" / "shear_band_dem.toml"))
     assert mode == "band" and refs == [1] and geom.nx * geom.ny == 20
-    assert dem.inside == "element" and dem.outside == "region" and dem.stress_axes == ["x"]
-    assert dem.cell["confining"] == -load_.sigma_lateral == 105e3
+    assert dem.inside == "element" and dem.outside == "region" and dem.stress_axes == ("x",)
+    assert dem.params().confining == -load_.sigma_lateral == 105e3
     assert inside is not None        # the tables reference curve
 
 
@@ -316,9 +316,9 @@ def test_dilatancy_above_friction_keeps_the_previous_parameters(capsys):
 
 def test_adaptive_tolerance_reaches_the_region_law():
     """``[dem] tolerance`` is the adaptive mapping's single knob: it must be what the band's
-    DEMRegionLaw table carries (and no other region's)."""
+    DEMRegionLaw config carries (and no other region's)."""
     from multiscale.scenario import Table
     from multiscale.shear_band.dem_source import DEMSource
     src = DEMSource.from_table(Table({"inside": "adaptive", "tolerance": 0.2}, "dem"), ".", SL)
-    assert src.region_table(1, ".").data["tolerance"] == 0.2
-    assert "tolerance" not in src.region_table(0, ".").data
+    assert src.region_config(1, ".").tolerance == 0.2 and src.region_config(1, ".").mapping == "adaptive"
+    assert src.region_config(0, ".").tolerance is None

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from multiscale.constitutive import invariants as inv
-from multiscale.coupling.upscaling import parameters_from_probe, psi_from_ratio
+from multiscale.constitutive.matsuoka_nakai import psi_from_ratio
+from multiscale.coupling.upscaling import parameters_from_probe
 from multiscale.errors import ParameterError
 
 TXC = np.array([[-100e3, -100e3, -350e3, 0, 0, 0]])  # sigma1/sigma3 = 3.5

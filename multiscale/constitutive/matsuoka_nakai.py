@@ -369,6 +369,27 @@ def plastic_dilatancy_ratio(stress, psi):
     return MatsuokaNakai(1.0, 0.0).plastic_dilatancy_ratio(stress, psi)
 
 
+def psi_from_ratio(stress, ratio, tol=1e-10):
+    """Matsuoka-Nakai dilatancy angle psi [rad] whose flow rule has the plastic dilatancy ratio
+    ``ratio`` (d eps_v^p / d eps_s^p) at ``stress`` (n, 6); bisection on (-pi/2, pi/2), clipped."""
+    stress = np.atleast_2d(np.asarray(stress, float))
+    ratio = np.broadcast_to(np.asarray(ratio, float), (stress.shape[0],))
+    lo = np.full(ratio.shape, -np.pi / 2 + 1e-3)
+    hi = np.full(ratio.shape, np.pi / 2 - 1e-3)
+    f_lo = plastic_dilatancy_ratio(stress, lo) - ratio
+    f_hi = plastic_dilatancy_ratio(stress, hi) - ratio
+    incr = np.mean(f_hi - f_lo) > 0          # the ratio increases with psi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        f = plastic_dilatancy_ratio(stress, mid) - ratio
+        up = (f < 0) if incr else (f > 0)
+        lo = np.where(up, mid, lo)
+        hi = np.where(up, hi, mid)
+        if np.max(hi - lo) < tol:
+            break
+    return 0.5 * (lo + hi)
+
+
 # ------------------------------------------------------------------------------------------------
 # Component-major kernels of the return map. Arrays are (3, k) for principal vectors and (3, 3, k)
 # for 3x3 matrices, so that numpy runs long contiguous inner loops over the points instead of

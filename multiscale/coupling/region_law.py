@@ -75,8 +75,8 @@ from ..errors import ScenarioError
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
 from .farm import CellFarm, cost_rows
-from .law import AXES, CellLawConfig, DEMCellLaw, estimator_options, farm_runs_per_update
-from .mapping import MODES as MAPPINGS
+from .config import DEFAULT_TOLERANCE  # noqa: F401  (its home is coupling.config; the adaptive mapping's default)
+from .law import CellLawConfig, DEMCellLaw, farm_runs_per_update
 from .mapping import groups as make_groups
 
 
@@ -84,7 +84,6 @@ COSTS_HEADER = ("DEM cell runs of region {region}, one row per cell and update: 
                 "points, index = the cell's number on that rank, rank/slot = where it ran (slot = rank x workers + "
                 "thread), estimate_s = the scheduler's estimate (the cell's last measured run; first update: "
                 "grain count), cost_s = measured wall seconds of the run")
-DEFAULT_TOLERANCE = 0.05   # adaptive: <= 1.2 % error at 0.32-0.41 of the gauss cell runs (benchmarks/bench_adaptive.py)
 
 
 class DEMRegionLaw:
@@ -93,45 +92,27 @@ class DEMRegionLaw:
     is_dem = True
     collective = True   # initial() and update() must be called on every MPI rank
 
-    def __init__(self, name: str, model_name: str, model, table, base: Path, critical_friction=None):
-        from ..dem.params import DEMParams
-        t = table
+    def __init__(self, name: str, model_name: str, model, config, critical_friction=None):
+        """``config``: the region's :class:`multiscale.coupling.config.DEMCoupling` (its ``mapping``,
+        cell keys and estimator); ``critical_friction``: eta_cv (DP) or phi_cv [rad] (MN), needed by
+        ``mode = "stress_dilatancy"``."""
+        c = self.config = config
         self.name, self.model_name, self.model = name, model_name, model
-        self.mapping = t.string("mapping", "element", choices=MAPPINGS)
-        self.max_cells = self.split_growth = None
-        if self.mapping == "adaptive":
-            self.tolerance = t.number("tolerance", DEFAULT_TOLERANCE, nonnegative=True)
-            # the stop rules of the grouping (multiscale.coupling.adaptive, "Stopping the splits"); off by default
-            self.max_cells = t.integer("max_cells", None, lo=1)
-            self.split_growth = t.number("split_growth", None, nonnegative=True)
-        else:
-            for key in ("tolerance", "max_cells", "split_growth"):
-                if t.has(key):
-                    raise t.error(key, f"only used with mapping = \"adaptive\" (mapping is {self.mapping!r})")
-            self.tolerance = None
-        self.mode = t.string("mode", "independent", choices=("independent", "stress_dilatancy"))
+        self.mapping = c.mapping
+        self.tolerance, self.max_cells, self.split_growth = c.tolerance, c.max_cells, c.split_growth
+        self.mode = c.mode
         if self.mode == "stress_dilatancy" and critical_friction is None:
-            raise t.error("mode", "stress_dilatancy needs critical_friction in the material table")
+            raise c.error("mode", "stress_dilatancy needs critical_friction in the material table")
         self.critical = critical_friction
-        self.prepared = t.path_value("prepared", base, None)
-        self.seed = t.integer("seed", 0, lo=0)
-        self.initial_probe = t.numbers("initial_probe", [0.0, 0.0, -1e-3], length=3)
-        axes = t.raw("stress_axes", ["x", "y"], list)
-        for a in axes:
-            if a not in AXES:
-                raise t.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
+        self.prepared, self.seed, self.initial_probe = c.prepared, c.seed, list(c.initial_probe)
         el = model.elastic
         self.cfg = CellLawConfig(model=model_name, mode=self.mode, critical_friction=critical_friction,
-                                 stress_axes=tuple(axes), probe_scale=t.number("probe_scale", 1.0, positive=True),
-                                 elastic=(el.K, el.G), workers=t.integer("workers", 1, lo=1),
-                                 **estimator_options(t))
+                                 elastic=(el.K, el.G), **c.cell_law_options())
         from ..dem import engine as dem_engine
-        self.engine = dem_engine.read_table(t)   # run-level (multiscale.dem.engine): the last region read sets it
+        self.engine = c.engine   # run-level (multiscale.dem.engine): the last region read sets it
         dem_engine.configure(self.engine)
-        self.params = DEMParams.from_table(t.table("cell", None))
-        from ..dem.vtk import GrainOutput
-        self.grains = GrainOutput.from_table(t.table("grains", None), (name,))
-        t.finish()
+        self.params = c.params
+        self.grains = c.grains
         self.n_cells = None
         self.out = None
         self.comm = None
@@ -140,6 +121,20 @@ class DEMRegionLaw:
         self.cell_log: dict[str, list] = {}
         self.farm = None
         self.resuming = False   # set by the FE scenario on --resume, before initial(): see load()
+
+    @classmethod
+    def from_material(cls, mat, region: str, model_name: str, model, base: Path) -> "DEMRegionLaw":
+        """The law of a ``[material.REGION]`` table with a ``dem`` sub-table (kind ``fem``; registered in
+        :data:`multiscale.materials.LAWS`): ``critical_friction`` (MN in degrees) and the
+        ``[material.REGION.dem]`` keys (:func:`multiscale.coupling.config.read_coupling`, kind ``fem``)."""
+        from .config import read_coupling
+        crit = mat.number("critical_friction", None, nonnegative=True)
+        if crit is not None and model_name == "matsuoka_nakai":
+            crit = float(np.radians(crit))
+        t = mat.table("dem")
+        cfg = read_coupling(t, "fem", base, regions=(region,))
+        t.finish()
+        return cls(region, model_name, model, cfg, crit)
 
     def bind(self, n_cells: int, out: Path, comm, point_keys=None):
         """Called by the FE scenario once the region's owned cells and the output folder are known.

@@ -10,13 +10,15 @@ Two modes (paper section 4):
   or eq. 2.14 (MN, ``tan phi = tan phi_cv + tan psi``).
 
 For Matsuoka-Nakai the dilatancy angle is the psi whose flow rule reproduces the measured ratio at the
-cell stress (:func:`psi_from_ratio`); on the compression meridian that is ``sin psi = 3 beta / (6 + beta)``.
+cell stress (:func:`multiscale.constitutive.matsuoka_nakai.psi_from_ratio`, beside the flow rule); on the
+compression meridian that is ``sin psi = 3 beta / (6 + beta)``.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..constitutive import invariants as inv
+from ..constitutive.matsuoka_nakai import psi_from_ratio
 from ..dem.measures import plastic_increments  # noqa: F401  (the split used with measurable)
 from ..errors import ParameterError
 
@@ -46,28 +48,6 @@ def plastic_alignment(deps3, dsig33, stress33, K: float, G: float) -> float:
     s = s - s.mean()
     n = np.linalg.norm(dp) * np.linalg.norm(s)
     return float(np.dot(dp, s) / n) if n > 0 else 0.0
-
-
-def psi_from_ratio(stress, ratio, tol=1e-10):
-    """Matsuoka-Nakai dilatancy angle psi [rad] whose flow rule has the plastic dilatancy ratio
-    ``ratio`` (d eps_v^p / d eps_s^p) at ``stress`` (n, 6); bisection on (-pi/2, pi/2), clipped."""
-    from ..constitutive.matsuoka_nakai import plastic_dilatancy_ratio
-    stress = np.atleast_2d(np.asarray(stress, float))
-    ratio = np.broadcast_to(np.asarray(ratio, float), (stress.shape[0],))
-    lo = np.full(ratio.shape, -np.pi / 2 + 1e-3)
-    hi = np.full(ratio.shape, np.pi / 2 - 1e-3)
-    f_lo = plastic_dilatancy_ratio(stress, lo) - ratio
-    f_hi = plastic_dilatancy_ratio(stress, hi) - ratio
-    incr = np.mean(f_hi - f_lo) > 0          # the ratio increases with psi
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        f = plastic_dilatancy_ratio(stress, mid) - ratio
-        up = (f < 0) if incr else (f > 0)
-        lo = np.where(up, mid, lo)
-        hi = np.where(up, hi, mid)
-        if np.max(hi - lo) < tol:
-            break
-    return 0.5 * (lo + hi)
 
 
 def parameters_from_probe(model: str, stress, beta, mode: str = "independent", critical_friction=None):

@@ -92,7 +92,7 @@ def biaxial_weak_square(n: int = 8, top: float = -0.02, law_weak=None, law_sand=
 def element_drive(model, law, path: str, confining: float, axial_strain: float, steps: int,
                   b: float | None = None, newton: NewtonOptions | None = None, **kw) -> dict:
     """Same arguments and columns as :func:`multiscale.material_point.drive`, on an FE specimen."""
-    from ..material_point import dp_equivalent
+    from ..materials import dp_equivalent
     from ..constitutive.matsuoka_nakai import MatsuokaNakai
     name = "matsuoka_nakai" if isinstance(model, MatsuokaNakai) else "drucker_prager"
     pb = specimen(model, law, path, confining, axial_strain, b, **kw)

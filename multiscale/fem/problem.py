@@ -260,6 +260,16 @@ class MechanicsProblem:
     def checkpoint(self) -> dict:
         return {"u": self.u.x.array.copy(), "t": self.t, "q": self.qmap.checkpoint()}
 
+    @property
+    def num_global_dofs(self) -> int:
+        """Displacement dofs over all ranks (components counted)."""
+        return self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs
+
+    @property
+    def local_u_shape(self) -> tuple:
+        """Shape of this rank's displacement array (owned and ghost dofs), as a checkpoint holds it."""
+        return self.u.x.array.shape
+
     def restore(self, ck: dict):
         self.u.x.array[:] = ck["u"]
         self.qmap.restore(ck["q"])

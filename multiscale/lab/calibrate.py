@@ -32,7 +32,7 @@ import numpy as np
 from ..constitutive import invariants as inv
 from ..errors import ParameterError
 from . import dilatancy as dil
-from ..coupling.upscaling import psi_from_ratio
+from ..constitutive.matsuoka_nakai import psi_from_ratio
 from .data import LabTest, read_test
 
 DEFAULTS = dict(q_fraction=0.5, cv_fraction=2.0 / 3.0, limit=None, smooth=2, min_plastic=0.2)

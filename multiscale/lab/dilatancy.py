@@ -32,7 +32,7 @@ import numpy as np
 from ..constitutive.elasticity import Elasticity
 from ..constitutive import invariants as inv
 from ..errors import ParameterError
-from ..coupling.upscaling import psi_from_ratio
+from ..constitutive.matsuoka_nakai import psi_from_ratio
 from .data import LabTest
 
 

@@ -2,7 +2,7 @@
 
 Pure numpy, no I/O. Angles in **radians**; ``psi`` is the Matsuoka-Nakai dilatancy angle whose flow rule
 gives the measured plastic dilatancy ratio ``r = d eps_v^p / d eps_s^p`` (dilation positive,
-:func:`multiscale.coupling.upscaling.psi_from_ratio`; in triaxial compression ``r = 6 sin psi/(3 - sin psi)``,
+:func:`multiscale.constitutive.matsuoka_nakai.psi_from_ratio`; in triaxial compression ``r = 6 sin psi/(3 - sin psi)``,
 in extension ``6 sin psi/(3 + sin psi)``). The friction angle ``phi`` is the Matsuoka-Nakai one, which
 equals the Mohr-Coulomb angle in triaxial compression and extension: ``sigma1/sigma3 = (1 + sin phi)/(1 - sin phi)``.
 

@@ -63,14 +63,13 @@ strains; friction/dilatancy are the Drucker-Prager ``eta`` and ``beta``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..clock import children_cpu_s
-from ..coupling.law import AXES
-from ..coupling.mapping import MODES as MAPPINGS
+from ..coupling.config import DEMCoupling, read_coupling
 from ..coupling.region_law import DEMRegionLaw
 from ..errors import DEMError, ScenarioError
 from ..scenario import Table
@@ -78,71 +77,29 @@ from ..scenario import Table
 REGION_NAMES = {1: "band", 0: "outside"}
 
 
-@dataclass
+@dataclass(frozen=True)
 class DEMSource:
-    """The ``[dem]`` table of a shear_band scenario (see the module docstring)."""
+    """The ``[dem]`` table of a shear_band scenario (see the module docstring): the DEM coupling keys
+    (``coupling``, the one reader :func:`multiscale.coupling.config.read_coupling` with the shear band's
+    defaults: mappings ``inside``/``outside``, ``initial_probe`` along y, ``stress_axes = ["x"]``, the
+    cell's ``confining = -sigma_lateral``) and this kind's own: the consolidation and the continuum's
+    elasticity."""
 
-    inside: str = "element"
-    outside: str = "region"
-    mode: str = "independent"
-    seed: int = 0
-    prepared: Path | None = None
+    coupling: DEMCoupling
     consolidate: bool = True
     consolidation_increment: float = 2.5e-3
     consolidation_tolerance: float = 0.005
-    initial_probe: list = field(default_factory=lambda: [0.0, -1e-3, 0.0])
-    stress_axes: list = field(default_factory=lambda: ["x"])
-    probe_scale: float = 1.0
-    workers: int = 1
-    engine: str = "library"     # multiscale.dem.engine: "library" or "process"
-    min_plastic_fraction: float = 0.1
-    estimator: dict = field(default_factory=dict)   # dilatancy estimator keys (coupling.law.estimator_options)
-    tolerance: float = 0.05         # adaptive mappings only (multiscale.coupling.adaptive)
     E: float | None = None          # None: from the consolidated cell (cell_elasticity)
     nu: float | None = None
     elastic_probe: float = 1e-5
-    cell: dict = field(default_factory=dict)      # raw [dem.cell] table (DEMParams keys)
-    grains: object = None           # [dem.grains]: multiscale.dem.vtk.GrainOutput (cells "band:K", "outside:0")
-    source: str = "scenario"
 
     @classmethod
     def from_table(cls, t: Table, base: Path, sigma_lateral: float) -> "DEMSource":
-        from ..dem.params import DEMParams
-        s = cls(source=t.source)
-        s.inside = t.string("inside", "element", choices=MAPPINGS)
-        s.outside = t.string("outside", "region", choices=MAPPINGS)
-        s.mode = t.string("mode", "independent", choices=("independent", "stress_dilatancy"))
-        s.seed = t.integer("seed", 0, lo=0)
-        s.prepared = t.path_value("prepared", base, None)
-        if s.prepared is not None and not (s.prepared / "cell.json").exists():
-            raise t.error("prepared", f"{s.prepared} is not a DEM cell directory (no cell.json)")
-        if s.prepared is not None:
-            from ..dem.cell import DEMCell
-            DEMCell.load(s.prepared).check_contact_model()   # refused at reading, before any run
-        s.consolidate = t.boolean("consolidate", True)
-        s.consolidation_increment = t.number("consolidation_increment", 2.5e-3, positive=True, hi=0.05)
-        s.consolidation_tolerance = t.number("consolidation_tolerance", 0.005, positive=True, hi=0.2)
-        s.initial_probe = t.numbers("initial_probe", [0.0, -1e-3, 0.0], length=3)
-        if not any(s.initial_probe):
-            raise t.error("initial_probe", "must not be all zero")
-        s.stress_axes = t.raw("stress_axes", ["x"], list)
-        for a in s.stress_axes:
-            if a not in AXES:
-                raise t.error("stress_axes", f"axes are 'x', 'y', 'z', got {a!r}")
-        if "y" in s.stress_axes:
-            raise t.error("stress_axes", "y is the axial (driven) axis of the specimen: it must stay strain "
-                                         "controlled; hold 'x' (the lateral faces' pressure)")
-        s.probe_scale = t.number("probe_scale", 1.0, positive=True)
-        s.workers = t.integer("workers", 1, lo=1)
-        from ..dem import engine as dem_engine
-        s.engine = dem_engine.read_table(t)   # "library" (default) or "process": multiscale.dem.engine
-        from ..coupling.law import estimator_options
-        s.estimator = estimator_options(t)     # dilatancy, moduli, acceptance, ... (coupling.dilatancy_estimate)
-        s.min_plastic_fraction = s.estimator["min_plastic_fraction"]
-        if t.has("tolerance") and "adaptive" not in (s.inside, s.outside):
-            raise t.error("tolerance", f'only used with an "adaptive" mapping (inside = {s.inside!r}, '
-                                       f'outside = {s.outside!r})')
-        s.tolerance = t.number("tolerance", 0.05, nonnegative=True)
+        c = read_coupling(t, "shear_band", Path(base), regions=tuple(REGION_NAMES.values()),
+                          cell_defaults={"confining": -float(sigma_lateral)})
+        kw = {"consolidate": t.boolean("consolidate", True),
+              "consolidation_increment": t.number("consolidation_increment", 2.5e-3, positive=True, hi=0.05),
+              "consolidation_tolerance": t.number("consolidation_tolerance", 0.005, positive=True, hi=0.2)}
         for key, hi in (("E", None), ("nu", 0.499)):
             v = t.raw(key, "cell")
             if v == "cell":
@@ -151,35 +108,30 @@ class DEMSource:
                 raise t.error(key, f'must be "cell" (from the consolidated cell) or a number, got {v!r}')
             else:
                 v = t.number(key, positive=(key == "E"), nonnegative=(key == "nu"), hi=hi)
-            setattr(s, key, v)
-        s.elastic_probe = t.number("elastic_probe", 1e-5, positive=True, hi=1e-3)
-        from ..dem.vtk import GrainOutput
-        s.grains = GrainOutput.from_table(t.table("grains", None), tuple(REGION_NAMES.values()))
-        ct = t.table("cell", None)
-        s.cell = dict(ct.data) if ct is not None else {}
-        s.cell.setdefault("confining", -float(sigma_lateral))
-        DEMParams.from_table(Table(s.cell, f"{t.path}.cell", t.source))   # validate now, before any work
+            kw[key] = v
+        kw["elastic_probe"] = t.number("elastic_probe", 1e-5, positive=True, hi=1e-3)
         t.finish()
-        return s
+        return cls(coupling=c, **kw)
+
+    # the coupling keys the shear band's scenario and base cell read
+    inside = property(lambda self: self.coupling.mapping_of("inside"))
+    outside = property(lambda self: self.coupling.mapping_of("outside"))
+    mode = property(lambda self: self.coupling.mode)
+    seed = property(lambda self: self.coupling.seed)
+    prepared = property(lambda self: self.coupling.prepared)
+    stress_axes = property(lambda self: self.coupling.stress_axes)
+    grains = property(lambda self: self.coupling.grains)
 
     def params(self):
-        from ..dem.params import DEMParams
-        return DEMParams.from_table(Table(dict(self.cell), "dem.cell", self.source))
+        """The DEMParams of the base cell (``[dem.cell]``, confining defaulting to -sigma_lateral)."""
+        return self.coupling.params
 
-    def region_table(self, tag: int, base_cell: Path) -> Table:
-        """The ``[material.REGION.dem]`` table that :class:`DEMRegionLaw` reads, for region ``tag``."""
-        data = {"mapping": self.inside if tag == 1 else self.outside, "mode": self.mode,
-                "prepared": str(Path(base_cell).resolve()), "seed": self.seed,
-                "initial_probe": list(self.initial_probe), "stress_axes": list(self.stress_axes),
-                "probe_scale": self.probe_scale, "workers": self.workers, "engine": self.engine,
-                **{k: v for k, v in self.estimator.items() if v is not None},
-                "min_plastic_fraction": self.min_plastic_fraction}
-        if data["mapping"] == "adaptive":
-            data["tolerance"] = self.tolerance
+    def region_config(self, tag: int, base_cell: Path) -> DEMCoupling:
+        """The :class:`DEMCoupling` of region ``tag`` for :class:`DEMRegionLaw`: its mapping, the
+        consolidated ``base_cell`` as the prepared cell, the grains of its cells."""
         g = self.grains.for_region(REGION_NAMES[tag]) if self.grains is not None else None
-        if g is not None:
-            data["grains"] = {"cells": list(g.cells), "every": g.every, "contacts": g.contacts}
-        return Table(data, f"dem ({REGION_NAMES[tag]})", self.source)
+        return self.coupling.for_region("inside" if tag == 1 else "outside", prepared=Path(base_cell).resolve(),
+                                        grains=g)
 
 
 def cell_elasticity(cell, de: float = 1e-5) -> dict:
@@ -399,8 +351,7 @@ def make_laws(src: DEMSource, tags_owned: np.ndarray, model, model_name: str, ba
     the cells live under ``out/cells/{band,outside}/``."""
     laws = {}
     for tag in (1, 0):
-        t = src.region_table(tag, base)
-        law = TimedRegionLaw(REGION_NAMES[tag], model_name, model, t, Path("."), critical_friction)
+        law = TimedRegionLaw(REGION_NAMES[tag], model_name, model, src.region_config(tag, base), critical_friction)
         law.bind(int(np.sum(np.asarray(tags_owned) == tag)), out, comm)
         laws[tag] = law
     return laws

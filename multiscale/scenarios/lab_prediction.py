@@ -46,10 +46,10 @@ from ..constitutive import invariants as inv
 from ..errors import ScenarioError
 from ..output import pyplot, write_summary
 from ..scenario import MAX_STEPS, Table
-from . import calibrate as cal
-from . import laws as sd
-from . import predict as pr
-from .data import LabDataError, read_test
+from ..lab import calibrate as cal
+from ..lab import laws as sd
+from ..lab import predict as pr
+from ..lab.data import LabDataError, read_test
 
 MN, DP = "matsuoka_nakai", "drucker_prager"
 
@@ -141,7 +141,6 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
     except LabDataError as e:
         raise ScenarioError(f"{root.source}: {e}") from None
     E, nu = calib["E"], calib["nu"]
-    phi_cv = math.radians(calib["phi_cv_deg"])
 
     results = {}
     curves = {}
@@ -153,51 +152,89 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
     progress = ProgressLine((4 + len(extra)) * len(loaded), "lab_prediction", min_interval=0.0,
                             unit="prediction")
     for cfg, test in loaded:
-        lab = cfg["label"]
-        hl = cfg["homogeneous_limit"]
-        folder = out / _folder(lab)
-        steps = max(50, int(math.ceil(test.axial[-1] / step)))
-        # this test's own critical-state friction, by the calibration's late-test procedure
-        win = cal.cv_window(test, settings["cv_fraction"], hl)
-        own_eta, dd = cal.critical_friction(test, DP, E, nu, win, settings["smooth"], settings["min_plastic"])
-        own_phi, dm = cal.critical_friction(test, MN, E, nu, win, settings["smooth"], settings["min_plastic"])
-        runs = {}
-        for key, model, cf in ((MN, MN, None), (DP, DP, None), (DP + "_own_eta_cv", DP, own_eta),
-                               (MN + "_own_phi_cv", MN, math.degrees(own_phi))):
-            h, comp, s = pr.predict(test, calib, model, critical_friction=cf, steps=steps,
-                                    homogeneous_limit=hl)
-            s = pr.write_prediction(folder / key, h, comp, s, key)
-            runs[key] = s
-            curves[(lab, key)] = comp
-            progress.step(len(curves), f"{lab}: {key}, rms stress ratio error {s['rms_stress_ratio_error']:.3f}")
+        results[cfg["label"]] = _predict_test(cfg, test, calib, settings, extra, step, out, curves, progress)
+    triax = _triaxiality(loaded, results, calib, calib_cfg)
+    progress.close()
+    png = out / "lab_prediction.png"
+    plot_combined(png, loaded, results, curves, calib, extra)
+    wall = time.perf_counter() - t0
+    summary = {
+        "kind": "lab_prediction",
+        "calibration_test": str(calib_cfg["test"]),
+        "E": E, "nu": nu, "phi_cv_deg": calib["phi_cv_deg"], "eta_cv": calib["eta_cv"],
+        "calibration": calib,
+        "dilatancy_laws": laws,
+        "tests": results,
+        "triaxiality": triax,
+        "figure": png.name,
+        "wall_time_s": wall,
+    }
+    for lab in results:
+        key = _folder(lab)
+        summary[f"rms_stress_ratio_error_mn_{key}"] = results[lab]["matsuoka_nakai"]["rms_stress_ratio_error"]
+        summary[f"rms_stress_ratio_error_dp_{key}"] = \
+            results[lab]["drucker_prager_calibration_eta_cv"]["rms_stress_ratio_error"]
         for law in extra:
-            key = f"{MN}_{law}"
-            h, comp, s = pr.predict(test, calib, MN, steps=steps, homogeneous_limit=hl, law=law,
-                                    void_ratio=cfg["void_ratio"])
-            s = pr.write_prediction(folder / key, h, comp, s, key)
-            runs[key] = s
-            curves[(lab, key)] = comp
-            progress.step(len(curves), f"{lab}: {key}, rms stress ratio error {s['rms_stress_ratio_error']:.3f}")
-        meridian = "extension" if test.is_extension else "compression"
-        results[lab] = {
-            "file": str(cfg["file"]), "path": test.path_kind, "confining_Pa": test.confining,
-            "points": len(test),
-            "own_critical_state": {
-                "window_axial_strain": [float(test.axial[win].min()), float(test.axial[win].max())],
-                "eta_cv": own_eta,
-                "phi_from_eta_cv_deg": math.degrees(float(inv.phi_from_eta(own_eta, meridian))),
-                "phi_cv_deg": math.degrees(own_phi),
-            },
-            "matsuoka_nakai": _brief(runs[MN]),
-            "drucker_prager_calibration_eta_cv": _brief(runs[DP]),
-            "drucker_prager_own_eta_cv": _brief(runs[DP + "_own_eta_cv"]),
-            "matsuoka_nakai_own_phi_cv": _brief(runs[MN + "_own_phi_cv"]),
-            "dilatancy_laws": {"paper": _brief(runs[MN]),
-                               **{law: _brief(runs[f"{MN}_{law}"]) for law in extra}},
-        }
+            summary[f"rms_stress_ratio_error_mn_{law}_{key}"] = \
+                results[lab]["dilatancy_laws"][law]["rms_stress_ratio_error"]
+    write_summary(out / "summary.json", summary)
+    return summary
 
-    # the triaxiality point: DP friction fitted to compression vs extension
-    # (the calibration test counts too, under its file name, when it is not among [[tests]])
+
+def _predict_test(cfg: dict, test, calib: dict, settings: dict, extra: list, step: float, out: Path,
+                  curves: dict, progress) -> dict:
+    """The predictions of one ``[[tests]]`` entry (both models with the calibration's and the test's own
+    critical state, and the extra dilatancy laws), written under ``out/LABEL``; returns its summary entry
+    and adds its comparison curves to ``curves``."""
+    E, nu = calib["E"], calib["nu"]
+    lab = cfg["label"]
+    hl = cfg["homogeneous_limit"]
+    folder = out / _folder(lab)
+    steps = max(50, int(math.ceil(test.axial[-1] / step)))
+    # this test's own critical-state friction, by the calibration's late-test procedure
+    win = cal.cv_window(test, settings["cv_fraction"], hl)
+    own_eta, dd = cal.critical_friction(test, DP, E, nu, win, settings["smooth"], settings["min_plastic"])
+    own_phi, dm = cal.critical_friction(test, MN, E, nu, win, settings["smooth"], settings["min_plastic"])
+    runs = {}
+    for key, model, cf in ((MN, MN, None), (DP, DP, None), (DP + "_own_eta_cv", DP, own_eta),
+                           (MN + "_own_phi_cv", MN, math.degrees(own_phi))):
+        h, comp, s = pr.predict(test, calib, model, critical_friction=cf, steps=steps,
+                                homogeneous_limit=hl)
+        s = pr.write_prediction(folder / key, h, comp, s, key)
+        runs[key] = s
+        curves[(lab, key)] = comp
+        progress.step(len(curves), f"{lab}: {key}, rms stress ratio error {s['rms_stress_ratio_error']:.3f}")
+    for law in extra:
+        key = f"{MN}_{law}"
+        h, comp, s = pr.predict(test, calib, MN, steps=steps, homogeneous_limit=hl, law=law,
+                                void_ratio=cfg["void_ratio"])
+        s = pr.write_prediction(folder / key, h, comp, s, key)
+        runs[key] = s
+        curves[(lab, key)] = comp
+        progress.step(len(curves), f"{lab}: {key}, rms stress ratio error {s['rms_stress_ratio_error']:.3f}")
+    meridian = "extension" if test.is_extension else "compression"
+    return {
+        "file": str(cfg["file"]), "path": test.path_kind, "confining_Pa": test.confining,
+        "points": len(test),
+        "own_critical_state": {
+            "window_axial_strain": [float(test.axial[win].min()), float(test.axial[win].max())],
+            "eta_cv": own_eta,
+            "phi_from_eta_cv_deg": math.degrees(float(inv.phi_from_eta(own_eta, meridian))),
+            "phi_cv_deg": math.degrees(own_phi),
+        },
+        "matsuoka_nakai": _brief(runs[MN]),
+        "drucker_prager_calibration_eta_cv": _brief(runs[DP]),
+        "drucker_prager_own_eta_cv": _brief(runs[DP + "_own_eta_cv"]),
+        "matsuoka_nakai_own_phi_cv": _brief(runs[MN + "_own_phi_cv"]),
+        "dilatancy_laws": {"paper": _brief(runs[MN]),
+                           **{law: _brief(runs[f"{MN}_{law}"]) for law in extra}},
+    }
+
+
+def _triaxiality(loaded, results: dict, calib: dict, calib_cfg: dict) -> dict:
+    """The triaxiality point: DP friction fitted to compression vs extension (the calibration test counts
+    too, under its file name, when it is not among [[tests]]); {} without both kinds of test."""
+    phi_cv = math.radians(calib["phi_cv_deg"])
     fits = {lab: (t.is_extension, results[lab]["own_critical_state"]["eta_cv"],
                   results[lab]["own_critical_state"]["phi_cv_deg"]) for (c, t), lab in zip(loaded, results)}
     if not any(Path(c["file"]).resolve() == Path(calib_cfg["test"]).resolve() for c, _ in loaded):
@@ -237,32 +274,7 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
                           results[lab]["matsuoka_nakai_own_phi_cv"]["rms_stress_ratio_error"]}
                 for lab in ext_labels},
         }
-
-    progress.close()
-    png = out / "lab_prediction.png"
-    plot_combined(png, loaded, results, curves, calib, extra)
-    wall = time.perf_counter() - t0
-    summary = {
-        "kind": "lab_prediction",
-        "calibration_test": str(calib_cfg["test"]),
-        "E": E, "nu": nu, "phi_cv_deg": calib["phi_cv_deg"], "eta_cv": calib["eta_cv"],
-        "calibration": calib,
-        "dilatancy_laws": laws,
-        "tests": results,
-        "triaxiality": triax,
-        "figure": png.name,
-        "wall_time_s": wall,
-    }
-    for lab in results:
-        key = _folder(lab)
-        summary[f"rms_stress_ratio_error_mn_{key}"] = results[lab]["matsuoka_nakai"]["rms_stress_ratio_error"]
-        summary[f"rms_stress_ratio_error_dp_{key}"] = \
-            results[lab]["drucker_prager_calibration_eta_cv"]["rms_stress_ratio_error"]
-        for law in extra:
-            summary[f"rms_stress_ratio_error_mn_{law}_{key}"] = \
-                results[lab]["dilatancy_laws"][law]["rms_stress_ratio_error"]
-    write_summary(out / "summary.json", summary)
-    return summary
+    return triax
 
 
 def _brief(s: dict) -> dict:

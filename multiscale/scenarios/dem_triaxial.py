@@ -32,9 +32,9 @@ import numpy as np
 from ..clock import Clock
 from ..output import pyplot, write_summary
 from ..scenario import MAX_STEPS, Table
-from . import engine
-from .cell import DEMCell
-from .params import DEMParams
+from ..dem import engine
+from ..dem.cell import DEMCell
+from ..dem.params import DEMParams
 
 
 def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_only=False) -> dict | None:
@@ -49,7 +49,7 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     confining = tri.number("confining", params.confining, positive=True)
     n_records = tri.integer("n_records", 100, lo=2, hi=MAX_STEPS)
     tri.finish()
-    from .vtk import GrainOutput
+    from ..dem.vtk import GrainOutput
     grains = GrainOutput.from_table(root.table("grains", None), ("cell",))
     root.raw("title", None)
     root.finish()

@@ -18,11 +18,11 @@
 from __future__ import annotations
 
 import dataclasses
-
 import json
 import shutil
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from mpi4py import MPI
@@ -37,7 +37,7 @@ COMPONENTS = {"x": 0, "y": 1, "z": 2}
 
 
 def _history(t: Table, key: str, ramp: bool, default=...):
-    from .problem import History
+    from ..fem.problem import History
     if not t.has(key):
         if default is ...:
             t.raw(key)  # raises "missing"
@@ -57,7 +57,7 @@ def _history(t: Table, key: str, ramp: bool, default=...):
 
 
 def build_mesh(root: Table, comm):
-    from . import mesh as M
+    from ..fem import mesh as M
     base = Path(root.source).parent
     m = root.table("mesh")
     typ = m.string("type", choices=("box", "rectangle", "file"))
@@ -89,50 +89,57 @@ def build_mesh(root: Table, comm):
     return mesh, ctags, ftags, degree, qdeg
 
 
-def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_degree: int | None = None,
-                  bind: bool = True):
-    """[regions] and [material]: a list of quadrature.Region plus model names per region.
-
-    A material with a ``dem`` table is driven by DEM cells (:mod:`multiscale.coupling.region_law`);
-    its cells live under ``out/cells/REGION/``."""
-    from ..material_point import build_material, build_model
-    from . import compat
-    from . import mesh as M
-    from .quadrature import Region
-    base = Path(root.source).parent
+def region_cells(root: Table, mesh, ctags) -> dict:
+    """``[regions]``: {name: this rank's owned cells}; one region ``"all"`` without the table. Earlier
+    regions win where boxes overlap; cells in no region are an error."""
+    from ..fem import compat
+    from ..fem import mesh as M
     nloc = compat.num_owned_cells(mesh)
-    mat = root.table("material")
     regs = root.table("regions", None)
     specs = {}
     if regs is None:
         specs["all"] = np.arange(nloc)
-    else:
-        for name in list(regs.data):
-            r = regs.table(name)
-            if r.has("box"):
-                b = r.raw("box", kind=list)
-                if len(b) != 2 or not all(isinstance(x, list) and len(x) == compat.gdim(mesh) for x in b):
-                    raise r.error("box", f"must be [[lower...], [upper...]] with {compat.gdim(mesh)} coordinates")
-                cells = M.cells_in_box(mesh, b[0], b[1])
-            elif r.has("tag"):
-                tag = r.integer("tag")
-                if ctags is None:
-                    raise r.error("tag", "the mesh has no cell tags (use box = ... or a tagged mesh file)")
-                cells = np.nonzero(ctags == tag)[0]
-            else:
-                raise r.error("box", "missing: give box = [[lo], [hi]] or tag = N")
-            r.finish()
-            specs[name] = cells[cells < nloc]
-        # earlier regions win where boxes overlap; cells in no region are an error
-        owner = np.full(nloc, -1)
-        for k, (name, cells) in enumerate(specs.items()):
-            free = cells[owner[cells] < 0]
-            owner[free] = k
-            specs[name] = free
-        missing = mesh.comm.allreduce(int(np.sum(owner < 0)))
-        if missing:
-            raise regs.error(next(iter(specs)), f"{missing} cells lie in no region; add a region covering them")
-        regs.finish()
+        return specs
+    for name in list(regs.data):
+        r = regs.table(name)
+        if r.has("box"):
+            b = r.raw("box", kind=list)
+            if len(b) != 2 or not all(isinstance(x, list) and len(x) == compat.gdim(mesh) for x in b):
+                raise r.error("box", f"must be [[lower...], [upper...]] with {compat.gdim(mesh)} coordinates")
+            cells = M.cells_in_box(mesh, b[0], b[1])
+        elif r.has("tag"):
+            tag = r.integer("tag")
+            if ctags is None:
+                raise r.error("tag", "the mesh has no cell tags (use box = ... or a tagged mesh file)")
+            cells = np.nonzero(ctags == tag)[0]
+        else:
+            raise r.error("box", "missing: give box = [[lo], [hi]] or tag = N")
+        r.finish()
+        specs[name] = cells[cells < nloc]
+    owner = np.full(nloc, -1)
+    for k, (name, cells) in enumerate(specs.items()):
+        free = cells[owner[cells] < 0]
+        owner[free] = k
+        specs[name] = free
+    missing = mesh.comm.allreduce(int(np.sum(owner < 0)))
+    if missing:
+        raise regs.error(next(iter(specs)), f"{missing} cells lie in no region; add a region covering them")
+    regs.finish()
+    return specs
+
+
+def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_degree: int | None = None,
+                  bind: bool = True):
+    """[regions] and [material]: a list of quadrature.Region plus model names per region.
+
+    A material with a sub-table of :data:`multiscale.materials.LAWS` (``dem``: DEM cells,
+    :mod:`multiscale.coupling.region_law`) takes that law; DEM cells live under ``out/cells/REGION/``."""
+    from ..fem import compat
+    from ..fem.quadrature import Region
+    from ..materials import LAWS, build_material, build_model, registered_law
+    base = Path(root.source).parent
+    mat = root.table("material")
+    specs = region_cells(root, mesh, ctags)
     single = mat.has("model")
     regions, names, dem_laws = [], {}, []
     for name, cells in specs.items():
@@ -142,20 +149,12 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_
             if not mat.has(name):
                 raise mat.error(name, f"missing: region {name!r} needs a [material.{name}] table")
             t = mat.table(name)
-        if t.has("dem"):
+        law = None
+        if any(t.has(key) for key in LAWS):
             mname, model = build_model(t)
-            from ..coupling.region_law import DEMRegionLaw
-            crit = t.number("critical_friction", None, nonnegative=True)
-            if crit is not None and mname == "matsuoka_nakai":
-                crit = float(np.radians(crit))
-            law = DEMRegionLaw(name, mname, model, t.table("dem"), base, crit)
-            engines = {lw.engine: lw.name for lw, _, _ in dem_laws}
-            if engines and law.engine not in engines:
-                # the engine is run-level (multiscale.dem.engine): one for every region
-                other = next(iter(engines.items()))
-                raise t.error("dem", f"engine is {law.engine!r} here but {other[0]!r} in region {other[1]!r} "
-                                     f"(a key not given means \"library\"); the engine is one per run: set the same "
-                                     f"engine in every [material.REGION.dem] table")
+            law = registered_law(t, name, mname, model, base)
+        if getattr(law, "is_dem", False):
+            _check_engine(t, law, dem_laws)
             # partition-independent point keys (input cell index x points per cell + k) for the
             # adaptive grouping under MPI; the points per cell from the mesh's quadrature rule
             nq = len(compat.quadrature_rule(mesh, quadrature_degree)[1]) if quadrature_degree else None
@@ -163,8 +162,10 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_
             keys = (orig[:, None] * nq + np.arange(nq)[None, :]).reshape(-1) if nq else None
             dem_laws.append((law, len(cells), keys))
             t.finish()
-        else:
+        elif law is None:
             mname, model, law = build_material(t, base, t.where("friction"))
+        else:
+            t.finish()
         regions.append(Region(name, np.asarray(cells, np.int64), model, law))
         names[name] = mname
     if not single:
@@ -176,10 +177,20 @@ def build_regions(root: Table, mesh, ctags, out: Path | None = None, quadrature_
     return regions, names
 
 
+def _check_engine(t: Table, law, dem_laws):
+    """The engine is run-level (multiscale.dem.engine): one for every region."""
+    engines = {lw.engine: lw.name for lw, _, _ in dem_laws}
+    if engines and law.engine not in engines:
+        other = next(iter(engines.items()))
+        raise t.error("dem", f"engine is {law.engine!r} here but {other[0]!r} in region {other[1]!r} "
+                             f"(a key not given means \"library\"); the engine is one per run: set the same "
+                             f"engine in every [material.REGION.dem] table")
+
+
 def build_loads(root: Table, mesh, ftags):
-    from . import compat
-    from . import mesh as M
-    from .problem import Dirichlet, History, Traction
+    from ..fem import compat
+    from ..fem import mesh as M
+    from ..fem.problem import Dirichlet, History, Traction
     gd = compat.gdim(mesh)
     valid = M.boundary_names(mesh)
 
@@ -311,7 +322,7 @@ def _sweep(root: Table, out: Path, resume, check_only=False) -> dict | None:
                "peak_stress_ratio": {n: s["peak_stress_ratio"] for n, s in subs.items()}}
     if rank == 0:
         if plot:
-            from .plots import true_triaxial_plots
+            from ..fem.plots import true_triaxial_plots
             summary["plots"] = true_triaxial_plots(out, list(subs), bs)
         write_summary(out / "summary.json", summary)
     MPI.COMM_WORLD.barrier()
@@ -326,34 +337,10 @@ class _NotProbed:
         return np.zeros(n), np.zeros(n)
 
 
-def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> dict | None:
-    from . import compat
-    from .newton import LoadStepper, NewtonOptions, StepperOptions
-    from .output import XDMFWriter, angle_units, history_row
-    from .problem import MechanicsProblem
-    from ..material_point import dp_equivalent
-    comm = MPI.COMM_WORLD
-    rank = comm.rank
-    out = Path(out)
-    t_start = time.perf_counter()
-    title = root.raw("title", None)
-    root.raw("description", None)
-
-    mesh, ctags, ftags, degree, qdeg = build_mesh(root, comm)
-    from .problem import default_quadrature_degree
-    regions, model_names = build_regions(root, mesh, ctags, out,
-                                         qdeg or default_quadrature_degree(compat.cell_name(mesh), degree),
-                                         bind=not check_only)
-    if check_only:
-        # a check runs no DEM cell: the forms are built with the parameters unknown (zero) in DEM regions
-        regions = [dataclasses.replace(r, law=_NotProbed()) if getattr(r.law, "is_dem", False) else r
-                   for r in regions]
-    dem_laws = [r.law for r in regions if getattr(r.law, "is_dem", False)]
-    if resume is not None:
-        resume = resume if _has_checkpoint(out, comm) else None   # nothing committed yet: start afresh
-    for law in dem_laws:
-        law.resuming = resume is not None
-    dirichlet, tractions, body, follow = build_loads(root, mesh, ftags)
+def _read_options(root: Table, gdim: int):
+    """``[stepping]``, ``[solver]``, ``[output]``: (steps, Newton options, stepper options, linear solver,
+    output settings {xdmf, every, axis, verbose, localize})."""
+    from ..fem.newton import NewtonOptions, StepperOptions
     st = root.table("stepping")
     steps = st.steps("steps")
     nopt = NewtonOptions(rtol=st.number("rtol", 1e-10, positive=True),
@@ -368,68 +355,95 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         linear = so.string("linear", "direct", choices=("direct", "cg", "gmres"))
         so.finish()
     oo = root.table("output", None)
-    xdmf, every, axis = True, 1, compat.gdim(mesh) - 1
-    verbose = False
-    localize = False
+    o = {"xdmf": True, "every": 1, "axis": gdim - 1, "verbose": False, "localize": False}
     if oo is not None:
-        xdmf = oo.boolean("xdmf", True)
-        localize = oo.boolean("localization", False)
-        every = oo.integer("every", 1, lo=1)
-        axis = COMPONENTS[oo.string("axis", "xyz"[axis], choices=list("xyz"[:compat.gdim(mesh)]))]
-        verbose = oo.boolean("verbose", False)
-    if oo is not None:
+        o["xdmf"] = oo.boolean("xdmf", True)
+        o["localize"] = oo.boolean("localization", False)
+        o["every"] = oo.integer("every", 1, lo=1)
+        o["axis"] = COMPONENTS[oo.string("axis", "xyz"[o["axis"]], choices=list("xyz"[:gdim]))]
+        o["verbose"] = oo.boolean("verbose", False)
         oo.finish()
+    return steps, nopt, sopt, linear, o
+
+
+def _setup(root: Table, out: Path, resume, check_only: bool):
+    """Read the scenario and build the problem; None under ``check_only`` (then nothing is bound)."""
+    from ..fem import compat
+    from ..fem.problem import MechanicsProblem, default_quadrature_degree
+    comm = MPI.COMM_WORLD
+    r = SimpleNamespace(title=root.raw("title", None))
+    root.raw("description", None)
+    mesh, ctags, ftags, r.degree, qdeg = build_mesh(root, comm)
+    r.mesh = mesh
+    regions, r.model_names = build_regions(root, mesh, ctags, out,
+                                           qdeg or default_quadrature_degree(compat.cell_name(mesh), r.degree),
+                                           bind=not check_only)
+    if check_only:
+        # a check runs no DEM cell: the forms are built with the parameters unknown (zero) in DEM regions
+        regions = [dataclasses.replace(g, law=_NotProbed()) if getattr(g.law, "is_dem", False) else g
+                   for g in regions]
+    r.regions = regions
+    r.dem_laws = [g.law for g in regions if getattr(g.law, "is_dem", False)]
+    if resume is not None:
+        resume = resume if _has_checkpoint(out, comm) else None   # nothing committed yet: start afresh
+    r.resume = resume
+    for law in r.dem_laws:
+        law.resuming = resume is not None
+    r.dirichlet, tractions, body, follow = build_loads(root, mesh, ftags)
+    r.steps, r.nopt, r.sopt, r.linear, r.o = _read_options(root, compat.gdim(mesh))
     try:
-        pb = MechanicsProblem(mesh, regions, degree=degree, quadrature_degree=qdeg, dirichlet=dirichlet,
-                              tractions=tractions, body_force=body, facet_tags=ftags, linear_solver=linear,
-                              follow=follow, axis=axis)
+        r.pb = MechanicsProblem(mesh, regions, degree=r.degree, quadrature_degree=qdeg, dirichlet=r.dirichlet,
+                                tractions=tractions, body_force=body, facet_tags=ftags, linear_solver=r.linear,
+                                follow=follow, axis=r.o["axis"])
     except ValueError as e:
         raise ScenarioError(f"{root.source}: {e}") from None
-    init = initial_stress(root, pb.qmap, compat.gdim(mesh))
+    r.init = initial_stress(root, r.pb.qmap, compat.gdim(mesh))
     root.finish()
     if check_only:
         return None
+    kinds = set(r.model_names.values())
+    r.mname = kinds.pop() if len(kinds) == 1 else "mixed"
+    return r
 
-    kinds = set(model_names.values())
-    mname = kinds.pop() if len(kinds) == 1 else "mixed"
+
+def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> dict | None:
+    from ..fem.newton import LoadStepper
+    from ..fem.output import XDMFWriter, history_row
+    from ..materials import dp_equivalent
+    from ..progress import ProgressLine
+    comm = MPI.COMM_WORLD
+    rank = comm.rank
+    out = Path(out)
+    r = _setup(root, out, resume, check_only)
+    if r is None:
+        return None
+    pb, o, steps, dem_laws = r.pb, r.o, r.steps, r.dem_laws
+    every, axis, verbose = o["every"], o["axis"], o["verbose"]
 
     def dp_eq(fr, di):
-        return dp_equivalent(mname, fr, di) if mname != "mixed" else (fr, di)
+        return dp_equivalent(r.mname, fr, di) if r.mname != "mixed" else (fr, di)
 
     def log(msg):
         if rank == 0:
             print(msg, flush=True)
 
-    stepper = LoadStepper(pb, nopt, sopt, log=log if verbose else None)
+    stepper = LoadStepper(pb, r.nopt, r.sopt, log=log if verbose else None)
     rows = []
     ck_path = out / f"checkpoint_{comm.size}ranks_rank{rank}.npz"
     out.mkdir(parents=True, exist_ok=True) if rank == 0 else None
     comm.barrier()
     clock = Clock()
-    if resume is not None:
+    if r.resume is not None:
         rows = _load_checkpoint(pb, stepper, ck_path, out, dem_laws, clock)
         log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step})")
     interrupt.committed("fem", stepper.step)
-    loc_units = ({"acoustic_det_min": "-, min over the element's Gauss points of min_n det A(n)/det A_el (H = 0; "
-                                      "1 elastic, <= 0 a band can form)",
-                  "band_inclination_deg": "degrees from +x of the band at that point (NaN: elastic)"}
-                 if localize else None)
-    writer = (XDMFWriter(pb, out / "results.xdmf", model_names, resume_t=pb.t if resume is not None else None,
-                         extra_units=loc_units)
-              if xdmf else None)
-    coords = pb.qmap.coordinates() if localize else None
-
-    def localization():
-        """(extra XDMF cell fields, history columns) of the acoustic tensor at every point, or ({}, {})."""
-        if not localize:
-            return {}, {}
-        from . import localization_field as LF
-        det, incl = LF.point_localization(pb.qmap)
-        return LF.cell_fields(pb.qmap, det, incl), LF.global_summary(pb.qmap, det, incl, coords)
-
+    writer = (XDMFWriter(pb, out / "results.xdmf", r.model_names, resume_t=pb.t if r.resume is not None else None,
+                         extra_units=LOCALIZATION_UNITS if o["localize"] else None)
+              if o["xdmf"] else None)
+    localization = _localization(pb, o["localize"])
     if not rows:
         ex, cols0 = localization()
-        rows.append({**history_row(pb, 0, 0.0, 0, axis, model_names, dp_eq), **cols0})
+        rows.append({**history_row(pb, 0, 0.0, 0, axis, r.model_names, dp_eq), **cols0})
         if writer is not None:
             writer.write(pb.t, ex)
     elif writer is not None:
@@ -437,7 +451,7 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
 
     def on_step(step, t, res):
         ex, lcols = localization()
-        rows.append({**history_row(pb, step, t, res.iterations, axis, model_names, dp_eq), **lcols})
+        rows.append({**history_row(pb, step, t, res.iterations, axis, r.model_names, dp_eq), **lcols})
         if writer is not None and (step % every == 0 or t >= 1.0 - 1e-12):   # and always the final state
             writer.write(t, ex)
         if step % every == 0 or t >= 1.0 - 1e-12:
@@ -451,7 +465,6 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         else:   # the load step reached (cut-back sub-steps share it), with the time left
             progress.step(min(steps, int(t * steps + 1e-9)), text)
 
-    from ..progress import ProgressLine
     progress = ProgressLine(steps, "fem", enabled=not verbose)
     stepper.on_step = on_step
     stopped = None
@@ -465,21 +478,40 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         progress.close()
         if writer is not None:
             writer.close()
-    summary = _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, model_names, mname, init,
-                       linear, degree, localize, xdmf, dem_laws, title, stopped)
+    summary = _outputs(out, root, pb, stepper, clock, rows, r.mesh, r.regions, r.dirichlet, r.model_names, r.mname,
+                       r.init, r.linear, r.degree, o["localize"], o["xdmf"], dem_laws, r.title, stopped)
     if stopped is not None:
         raise ConvergenceError(f"{stopped}\n(the {len(rows) - 1} committed load step(s) are written to {out}: "
                                "history.csv, history.png, summary.json with \"completed\": false)") from None
     return summary
 
 
+LOCALIZATION_UNITS = {"acoustic_det_min": "-, min over the element's Gauss points of min_n det A(n)/det A_el (H = 0; "
+                                          "1 elastic, <= 0 a band can form)",
+                      "band_inclination_deg": "degrees from +x of the band at that point (NaN: elastic)"}
+
+
+def _localization(pb, localize: bool):
+    """A function giving (extra XDMF cell fields, history columns) of the acoustic tensor at every point,
+    or ({}, {}) without ``[output] localization``."""
+    coords = pb.qmap.coordinates() if localize else None
+
+    def localization():
+        if not localize:
+            return {}, {}
+        from ..fem import localization_field as LF
+        det, incl = LF.point_localization(pb.qmap)
+        return LF.cell_fields(pb.qmap, det, incl), LF.global_summary(pb.qmap, det, incl, coords)
+    return localization
+
+
 def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, model_names, mname, init, linear,
              degree, localize, xdmf, dem_laws, title, stopped) -> dict:
     """history.csv + history.png, the band report, summary.json of the committed steps ``rows``;
     ``stopped``: the error that ended the stepping early (None: the run finished)."""
-    from . import compat
-    from .output import angle_units
-    from .plots import history_plot
+    from ..fem import compat
+    from ..fem.output import angle_units
+    from ..fem.plots import history_plot
     comm = MPI.COMM_WORLD
     rank = comm.rank
     cost = clock.totals()
@@ -497,7 +529,7 @@ def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, mode
     summary = {
         "kind": "fem", "model": mname, "cells": compat.num_global_cells(mesh),
         "gauss_points": npts, "degree": degree, "quadrature_degree": pb.qdeg,
-        "dofs": pb.V.dofmap.index_map.size_global * pb.V.dofmap.index_map_bs, "mpi_ranks": comm.size,
+        "dofs": pb.num_global_dofs, "mpi_ranks": comm.size,
         "steps": stepper.step, "cutbacks": stepper.cutbacks, "newton_iterations": stepper.iterations,
         "final_t": pb.t, "final_stress_ratio": cols["stress_ratio"][-1],
         "peak_stress_ratio": float(np.max(cols["stress_ratio"])), "final_eps_v": cols["eps_v"][-1],
@@ -514,7 +546,7 @@ def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, mode
     if localize:
         summary["localization_onset"] = localization_onset(cols)
         if rank == 0 and xdmf and compat.gdim(mesh) == 2 and driven:
-            from .band_report import band_report
+            from ..fem.band_report import band_report
             el = regions[0].model.elastic
             rep = band_report(out, (el.E, el.nu), driven[0])
             summary["band"] = {"inclination_deg": rep["band_increment_since_reference"]["inclination_deg"],
@@ -598,7 +630,7 @@ def _load_checkpoint(pb, stepper, path, out, dem_laws=(), clock=None):
                             f"({sorted(files)} on rank {pb.comm.rank}); start afresh in a new --out")
     d = np.load(files[max(common)])
     q = {k[2:]: d[k] for k in d.files if k.startswith("q_")}
-    if d["u"].shape != pb.u.x.array.shape or q["stress"].shape != pb.qmap.committed["stress"].shape:
+    if d["u"].shape != pb.local_u_shape or q["stress"].shape != pb.qmap.committed["stress"].shape:
         raise ScenarioError(f"--resume {out}: the checkpoint does not match this mesh")
     pb.restore({"u": d["u"], "t": float(d["t"]), "q": q})
     stepper.step, stepper.dt = int(d["step"]), float(d["dt"])
