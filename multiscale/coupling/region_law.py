@@ -75,7 +75,6 @@ from ..errors import ScenarioError
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
 from .farm import CellFarm, cost_rows
-from .config import DEFAULT_TOLERANCE  # noqa: F401  (its home is coupling.config; the adaptive mapping's default)
 from .law import CellLawConfig, DEMCellLaw, farm_runs_per_update
 from .mapping import groups as make_groups
 
