@@ -32,7 +32,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from multiscale.coupling.upscaling import psi_from_ratio  # noqa: E402
+from multiscale.constitutive.matsuoka_nakai import psi_from_ratio  # noqa: E402
 from multiscale.lab import calibrate as cal  # noqa: E402
 from multiscale.lab import dilatancy as dil  # noqa: E402
 from multiscale.lab import laws as sd  # noqa: E402

@@ -32,8 +32,8 @@ import numpy as np
 from ..constitutive.elasticity import Elasticity
 from ..constitutive import invariants as inv
 from ..errors import ParameterError
+from ..constitutive.matsuoka_nakai import psi_from_ratio
 from ..parameters import TableLaw
-from ..coupling.upscaling import psi_from_ratio
 from .data import LabTest
 
 

@@ -1,1 +1,4 @@
-"""Scenario kinds: one module per kind reads its TOML, runs it and writes its outputs (``runners.KINDS``)."""
+"""The scenario kinds, one module per kind (:data:`multiscale.runners.KINDS`): each reads its TOML
+(:class:`multiscale.scenario.Table`), runs the libraries below it (``fem``, ``dem``, ``coupling``,
+``lab``, :mod:`multiscale.material_point`) and writes its outputs. Nothing below imports this package.
+"""
