@@ -70,9 +70,10 @@ def _region(tmp_path, **keys):
     from multiscale.constitutive.drucker_prager import DruckerPrager
     from multiscale.coupling.farm import CellFarm
     from multiscale.coupling.region_law import DEMRegionLaw
+    from multiscale.coupling.config import read_coupling
     from multiscale.scenario import Table
-    law = DEMRegionLaw("band", "drucker_prager", DruckerPrager(5.6e6, 0.11), Table(keys, "material.band.dem"),
-                       Path("."))
+    law = DEMRegionLaw("band", "drucker_prager", DruckerPrager(5.6e6, 0.11),
+                       read_coupling(Table(keys, "material.band.dem"), "fem", Path("."), regions=("band",)))
     law.bind(1, tmp_path, MPI.COMM_SELF)
     law.farm = CellFarm(None, 1, 1)
     return law

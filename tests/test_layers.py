@@ -23,10 +23,12 @@ import pytest
 PKG = Path(__file__).resolve().parent.parent / "multiscale"
 DOLFINX = {"dolfinx", "ufl", "basix"}
 # attributes only dolfinx objects have here: a module using them works on dolfinx objects
-DOLFINX_API = {"dofmap", "index_map", "index_map_bs", "geometry", "topology", "function_space", "_dof36"}
-# restructure-b (issue 18 section 1) moves these into multiscale/fem (fem/probes.py, fem/newton.py); drop the
-# exception after merging it
-KNOWN_DOLFINX = {"multiscale.shear_band.run", "multiscale.shear_band.scenario", "multiscale.shear_band.mesh"}
+DOLFINX_API = {"dofmap", "index_map", "index_map_bs", "function_space", "_dof36"}
+# attributes of a dolfinx mesh's geometry/topology (a plain ``.geometry``, e.g. the band's BandGeometry, is not)
+DOLFINX_CHAINED = {"geometry": {"x", "dofmap", "cmap", "cmaps", "input_global_indices"},
+                   "topology": {"dim", "connectivity", "create_connectivity", "create_entities", "cell_type",
+                                "index_map"}}
+KNOWN_DOLFINX: set = set()   # modules outside multiscale/fem allowed to use dolfinx: none (issue 18 section 1)
 FEM_MUST_NOT_IMPORT = ("coupling", "shear_band", "lab", "material_point", "scenarios")
 
 
@@ -68,6 +70,8 @@ def parse_imports(path: Path, name: str, known: set) -> tuple[set, set, set]:
                 api.add(node.attr)
             elif node.attr == "array" and isinstance(node.value, ast.Attribute) and node.value.attr == "x":
                 api.add("x.array")
+            elif isinstance(node.value, ast.Attribute) and node.attr in DOLFINX_CHAINED.get(node.value.attr, ()):
+                api.add(f"{node.value.attr}.{node.attr}")
     return inner, outer, api
 
 

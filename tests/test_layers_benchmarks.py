@@ -21,8 +21,6 @@ BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 #: (script, private name) -> why it is still there
 KNOWN = {
-    ("study_speed_accuracy.py", "_history_row"):
-        "the coupled single-mode run (run_one copies triaxial.run_mode): issue 18 section 4, helper restructure-a",
     ("stability_suite.py", "_increment_setup"): "DEMCell internals (the servo velocity cap probe): the engine issue "
                                                 "splits DEMCell, issue 18 leaves it to that one",
     ("stability_suite.py", "_increment_blocks"): "as _increment_setup",

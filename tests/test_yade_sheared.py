@@ -120,10 +120,11 @@ def test_region_with_cell_engine_yade(prepared, tmp_path, capsys):
     from multiscale.output import read_csv
     from multiscale.scenario import Table
     from multiscale.yade import YadeCell
+    from multiscale.coupling.config import read_coupling
     law = DEMRegionLaw("band", "drucker_prager", DruckerPrager(5.6e6, 0.11),
-                       Table({"cell_engine": "yade", "mapping": "region", "prepared": str(prepared),
-                              "stress_axes": ["y"], "initial_probe": [0.0, -2e-4, 0.0]}, "material.band.dem"),
-                       Path("."))
+                       read_coupling(Table({"cell_engine": "yade", "mapping": "region", "prepared": str(prepared),
+                                            "stress_axes": ["y"], "initial_probe": [0.0, -2e-4, 0.0]},
+                                           "material.band.dem"), "fem", Path(".")))
     law.bind(1, tmp_path, MPI.COMM_SELF)
     fr, di = law.initial(2)
     assert isinstance(law.inner, ShearedCellLaw) and isinstance(law.inner.cells[0], YadeCell)

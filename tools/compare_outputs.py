@@ -18,6 +18,9 @@ recording covers the DEM runner, cells, coupling and farm too.
 * every number of ``summary.json``, recursively, with the same rule (times skipped);
 * every dataset of every ``.h5`` file (fields), to ``1e-12``.
 
+A column or key only in AFTER is a new output: listed ("added"), not counted as a difference; one only in
+BEFORE, or a changed value, is a difference.
+
 It prints one line per demo and a verdict, and exits 1 on any difference. Units: whatever the files hold
 (SI, tension positive); the comparison is relative and unit-free.
 """
@@ -39,6 +42,7 @@ DEM_DEMOS = None          # filled from the reductions table: names whose third 
 # measured times and what follows from them (costs relative to a DNS, memory), and placement (slots, ranks)
 TIMING = re.compile(r"(wall|_s$|^s$|seconds|cpu|imbalance|ranks_used|slots?$|elapsed|time_s|date|host|version"
                     r"|started|finished_at|rss|memory|cost_relative)", re.IGNORECASE)
+ADDED: list[str] = []      # new columns and keys (new outputs, not changes): listed, not counted
 ROOTS: list[str] = []      # the two recordings' folders: replaced by <OUT> in text before comparing
 
 
@@ -101,15 +105,18 @@ def _close(x: np.ndarray, y: np.ndarray, exact: bool) -> float:
 def _csv_diffs(a: Path, b: Path, exact: bool) -> list[str]:
     ha, ra = _read_csv(a)
     hb, rb = _read_csv(b)
-    if ha != hb:
-        return [f"columns differ: {sorted(set(ha) ^ set(hb))}"]
+    if set(ha) - set(hb):
+        return [f"columns gone: {sorted(set(ha) - set(hb))}"]
+    for k in sorted(set(hb) - set(ha)):
+        ADDED.append(f"{a.name}: new column {k}")
     if len(ra) != len(rb):
         return [f"{len(ra)} rows against {len(rb)}"]
     out = []
     for j, k in enumerate(ha):
         if TIMING.search(k):
             continue
-        ca, cb = [r[j] if j < len(r) else "" for r in ra], [r[j] if j < len(r) else "" for r in rb]
+        jb = hb.index(k)
+        ca, cb = [r[j] if j < len(r) else "" for r in ra], [r[jb] if jb < len(r) else "" for r in rb]
         xa, xb = _numbers(ca), _numbers(cb)
         if xa is None or xb is None:
             if [_text(x) for x in ca] != [_text(x) for x in cb]:
@@ -127,8 +134,11 @@ def _json_diffs(x, y, exact: bool, where: str = "") -> list[str]:
         for k in sorted(set(x) | set(y)):
             if TIMING.search(k):
                 continue
-            if k not in x or k not in y:
-                out.append(f"{where}{k}: only in {'after' if k in y else 'before'}")
+            if k not in y:
+                out.append(f"{where}{k}: gone")
+                continue
+            if k not in x:
+                ADDED.append(f"new key {where}{k}")
                 continue
             out += _json_diffs(x[k], y[k], exact, f"{where}{k}.")
         return out
@@ -194,9 +204,13 @@ def compare(before: Path, after: Path) -> int:
                 d = _json_diffs(json.loads((a / rel).read_text()), json.loads((b / rel).read_text()), exact)
             diffs += [f"{rel}: {x}" for x in d]
         print(f"{name} ({'bit for bit' if exact else f'rtol {RTOL:g}'}, {len(fa & fb)} files): "
-              + ("equal" if not diffs else f"{len(diffs)} differences"))
+              + ("equal" if not diffs else f"{len(diffs)} differences")
+              + (f" (new outputs: {len(ADDED)})" if ADDED else ""))
         for d in diffs[:20]:
             print("    " + d)
+        for d in ADDED[:10]:
+            print("    added: " + d)
+        ADDED.clear()
         failed += bool(diffs)
     print("verdict:", "EQUAL" if not failed else f"{failed} demo(s) differ")
     return 1 if failed else 0

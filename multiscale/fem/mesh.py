@@ -68,6 +68,12 @@ def cells_in_box(mesh, lower, upper) -> np.ndarray:
     return cells[ok]
 
 
+def local_cell_count(mesh) -> int:
+    """Local cells (owned and ghost) of ``mesh``."""
+    im = mesh.topology.index_map(compat.tdim(mesh))
+    return int(im.size_local + im.num_ghosts)
+
+
 def read_mesh(comm, path: Path, cell_tag_name: str = "cell_tags", facet_tag_name: str = "facet_tags"):
     """Read a mesh file: ``.xdmf`` through dolfinx.io (with optional meshtags of the given names), anything
     else through meshio (rank 0 reads; gmsh physical groups become cell tags).

@@ -119,10 +119,9 @@ def rectangle_mesh(comm, width, height, nx, ny, box=None):
     """Homogeneous ``nx x ny`` quadrilateral mesh; tags 1 for cells whose midpoint lies in ``box``
     ([[x0, y0], [x1, y1]], the imperfection), else 0."""
     from ..fem import compat
-    from ..fem.mesh import cells_in_box, rectangle
+    from ..fem.mesh import cells_in_box, local_cell_count, rectangle
     mesh = rectangle(comm, [0.0, 0.0], [width, height], [nx, ny], "quadrilateral")
-    im = mesh.topology.index_map(2)
-    tags = np.zeros(im.size_local + im.num_ghosts, np.int64)
+    tags = np.zeros(local_cell_count(mesh), np.int64)
     if box is not None:
         tags[cells_in_box(mesh, box[0], box[1])] = BAND
     return mesh, tags
