@@ -184,12 +184,18 @@ def test_petsc_error_in_the_linear_solve_is_a_failed_iteration():
         def __getattr__(self, name):
             return getattr(self._ksp, name)
 
-    pb.ksp = FailingKSP(pb.ksp)
+    failing = pb.ksp = FailingKSP(pb.ksp)
     pb.set_time(0.5)
     from multiscale.fem.newton import newton_step
     r = newton_step(pb, NewtonOptions())
     assert not r.converged
-    assert "failed inside PETSc (error 76)" in r.reason and pb.ksp.resets == 1
+    assert "failed inside PETSc (error 76)" in r.reason
+    # the failed solver is replaced by a fresh one of the same kind (problem.rebuild_solver), with which
+    # the same step converges (after a real MUMPS failure, KSPReset left a solver whose every later solve
+    # failed with error 56: seen on the biaxial DEM scene past its limit point, docs/biaxial.md)
+    assert pb.ksp is not failing and failing.resets == 0
+    r = newton_step(pb, NewtonOptions())
+    assert r.converged, r.reason
 
 
 def _step_increments(pb, stepper_like):
@@ -292,3 +298,53 @@ def test_line_search_and_elastic_fallback_reach_the_plain_newton_equilibrium():
     before = q.tangent_q.x.array.copy()
     fb[0].assemble_jacobian(elastic=True)
     assert np.array_equal(q.tangent_q.x.array, before)
+
+
+def test_elastic_fallback_on_a_failed_consistent_solve_reaches_the_plain_equilibrium():
+    """``ElasticFallback(on_singular=True)`` (the fem kind's ``[solver] elastic_fallback``): when the
+    solve with the consistent tangent fails (as MUMPS does on the singular tangent past a limit point),
+    the step goes on at once with the elastic stiffness and converges to the same equilibrium as plain
+    Newton (a second method: the step's equilibrium is unique here; 1e-7 relative as the test above,
+    both to |R| <= 1e-10 |R_0|); without ``on_singular`` the same failure fails the step. The failure is
+    made by the KSP raising PETSc error 76 (as MUMPS does) on every solve with the consistent tangent from
+    the step's second iteration on, so the problem's own failure handling runs (the real solver otherwise)."""
+    from multiscale.fem.newton import ElasticFallback, newton_step
+
+    def run(opts, fail):
+        from petsc4py import PETSc
+        pb = biaxial()
+        calls = {"consistent": 0}
+        assemble = pb.assemble_jacobian
+        state = {"elastic": False}
+
+        def assemble_jacobian(elastic=False):
+            state["elastic"] = elastic
+            return assemble(elastic=elastic)
+
+        class RefusingKSP:     # the real KSP, refusing consistent-tangent solves as MUMPS does (error 76)
+            def __init__(self, ksp):
+                self._ksp = ksp
+
+            def solve(self, b, x):
+                if not state["elastic"]:
+                    calls["consistent"] += 1
+                    if fail and calls["consistent"] >= 2:
+                        raise PETSc.Error(76)
+                return self._ksp.solve(b, x)
+
+            def __getattr__(self, name):
+                return getattr(self._ksp, name)
+        pb.assemble_jacobian = assemble_jacobian
+        pb.ksp = RefusingKSP(pb.ksp)
+        pb.set_time(0.5)
+        return pb, newton_step(pb, opts)
+
+    ref_pb, ref = run(NewtonOptions(), fail=False)
+    assert ref.converged and not ref.fallback and ref.iterations >= 3     # plastic: several iterations
+    pb, r = run(NewtonOptions(elastic_fallback=ElasticFallback(after=15, max_iterations=3000, on_singular=True)),
+                fail=True)
+    assert r.converged and r.fallback, r.reason
+    u, u_ref = pb.u.x.array, ref_pb.u.x.array
+    assert np.abs(u - u_ref).max() <= 1e-7 * np.abs(u_ref).max()
+    _, off = run(NewtonOptions(elastic_fallback=ElasticFallback(after=15, max_iterations=3000)), fail=True)
+    assert not off.converged and "error 76" in off.reason

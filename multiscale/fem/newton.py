@@ -37,9 +37,16 @@ class ElasticFallback:
     """Initial-stiffness iterations of :func:`newton_step`: after ``after`` consistent-tangent iterations
     without convergence (past the loss of ellipticity the consistent tangent is indefinite), the iteration
     goes on with the elastic stiffness of every region (linearly convergent but robust), up to
-    ``max_iterations`` iterations in all (counted from the start of the step)."""
+    ``max_iterations`` iterations in all (counted from the start of the step).
+
+    ``on_singular``: also switch at once when the linear solve with the consistent tangent fails (a
+    singular or indefinite tangent: past a limit point of a perfectly plastic band a mechanism forms, and
+    the direct solver finds a zero pivot); the residual equation is the same, so a converged step is an
+    equilibrium of the same problem. False (the shear band's setting): such a failure fails the iteration
+    and the stepper cuts back."""
     after: int = 15
     max_iterations: int = 120
+    on_singular: bool = False
 
 
 @dataclass(frozen=True)
@@ -121,6 +128,7 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
     res.append(r)
     fb = opts.elastic_fallback
     maxit = max(opts.max_iterations, fb.max_iterations) if fb is not None else opts.max_iterations
+    elastic_from = fb.after if fb is not None else None    # the iteration the elastic stiffness starts at
     for it in range(maxit + 1):
         if not math.isfinite(r):
             return NewtonResult(False, it, res, "non-finite residual")
@@ -128,15 +136,25 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
         if log:
             log(f"    newton {it:2d}: |R| = {r:.3e}  (|R|/|R0| = {r / r0 if r0 > 0 else 0.0:.3e})")
         if r <= tol:
-            return NewtonResult(True, it, res, "converged", fallback=fb is not None and it > fb.after)
+            return NewtonResult(True, it, res, "converged", fallback=elastic_from is not None and it > elastic_from)
         if it == maxit:
             break
         if r > opts.divergence * max(r0, 1e-300):
             return NewtonResult(False, it, res, "diverging")
+        elastic = elastic_from is not None and it >= elastic_from
         try:
-            r, full, err = _correct(problem, opts, r, elastic=fb is not None and it >= fb.after)
+            r, full, err = _correct(problem, opts, r, elastic=elastic)
         except LinearSolveFailure as e:
-            return NewtonResult(False, it, res, str(e))
+            if elastic or fb is None or not fb.on_singular:
+                return NewtonResult(False, it, res, str(e))
+            if log:
+                log(f"    newton {it:2d}: the consistent tangent failed ({e}); elastic stiffness from here")
+            elastic_from = it
+            try:
+                problem.assemble_residual()   # the failed solve consumed the residual vector (ksp_solve)
+                r, full, err = _correct(problem, opts, r, elastic=True)
+            except LinearSolveFailure as e2:
+                return NewtonResult(False, it, res, str(e2))
         if err:
             return NewtonResult(False, it + 1, res, f"return map: {err}")
         res.append(r)

@@ -310,11 +310,12 @@ class MechanicsProblem:
     def ksp_solve(self, b, x):
         """``ksp.solve`` with PETSc errors (e.g. a MUMPS factorisation failing on a singular or
         indefinite tangent, PETSc error 76) reported as :class:`LinearSolveFailure`, so that Newton
-        treats them as a failed iteration and the stepper cuts back instead of crashing."""
+        treats them as a failed iteration and the stepper cuts back instead of crashing. The solver is
+        rebuilt after a failure (:meth:`rebuild_solver`)."""
         try:
             self.ksp.solve(b, x)
         except PETSc.Error as e:
-            self.ksp.reset()
+            self.rebuild_solver()
             if b is self.b:
                 # KSPSolve locks its right-hand side read-only and a PETSc error unwinds without the
                 # unlock (PETSc 3.22: the next assembly into it fails with "Object is in wrong state");
@@ -349,6 +350,7 @@ class MechanicsProblem:
             reason = min(reason, self.ksp.getConvergedReason())
         self.timers["solve"] += time.perf_counter() - t0
         if reason < 0:
+            self.rebuild_solver()
             hint = (" (CG needs a symmetric tangent, i.e. friction = dilatancy; use [solver] linear = "
                     "'gmres' or 'direct')" if self.linear_solver == "cg" else "")
             raise LinearSolveFailure(f"linear solver {self.linear_solver} failed (PETSc reason {reason}){hint}")
@@ -377,6 +379,19 @@ class MechanicsProblem:
         ksp.setFromOptions()
         self.ksp = ksp
         self.linear_solver = kind
+        self._solver_rtol = rtol
+
+    def rebuild_solver(self):
+        """A fresh KSP of the same kind in place of the current one: after a failed factorisation the
+        PC holds a failed factor (the next solve, even with another matrix, fails with PETSc error 76),
+        and ``KSPReset`` leaves a KSP whose next solve fails with error 56 (measured on the biaxial DEM
+        scene past its limit point, PETSc 3.18): every cut-back step then failed too."""
+        old = self.ksp
+        self._setup_solver(self.linear_solver, self._solver_rtol)
+        try:
+            old.destroy()
+        except Exception:   # a proxy (tests) or an already destroyed KSP
+            pass
 
     def _rigid_modes(self):
         V = self.V

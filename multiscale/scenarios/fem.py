@@ -11,7 +11,8 @@
                       or follow = {b, minor} (pressure of a true-triaxial intermediate face)
     [body_force]      value = [bx, by(, bz)] [N/m^3]
     [stepping]        steps, min_step, max_iterations, rtol, cutback, grow
-    [solver]          linear = "direct" | "cg" | "gmres"
+    [solver]          linear = "direct" | "cg" | "gmres"; line_search, elastic_fallback (false; with
+                      fallback_after, fallback_max_iterations): options of the one Newton
     [output]          xdmf, every, axis, localization (acoustic tensor at every Gauss point: XDMF fields
                       acoustic_det_min, band_inclination_deg per element; history columns; summary onset)
 """
@@ -333,6 +334,25 @@ class _NotProbed:
         return np.zeros(n), np.zeros(n)
 
 
+def _newton_options(so: Table, nopt):
+    """``[solver]`` ``line_search`` (false) and ``elastic_fallback`` (false; ``fallback_after`` 15,
+    ``fallback_max_iterations`` 120): the options of the one Newton (:class:`multiscale.fem.newton.
+    NewtonOptions`). With the fallback, a failed solve with the consistent tangent (singular past a limit
+    point) switches to the elastic stiffness at once (``ElasticFallback.on_singular``)."""
+    import dataclasses
+    from ..fem.newton import ElasticFallback
+    ls = so.boolean("line_search", False)
+    fb = None
+    if so.boolean("elastic_fallback", False):
+        fb = ElasticFallback(after=so.integer("fallback_after", 15, lo=0),
+                             max_iterations=so.integer("fallback_max_iterations", 120, lo=1), on_singular=True)
+    else:
+        for key in ("fallback_after", "fallback_max_iterations"):
+            if so.has(key):
+                raise so.error(key, "only used with elastic_fallback = true")
+    return dataclasses.replace(nopt, line_search=ls, elastic_fallback=fb)
+
+
 def _read_options(root: Table, gdim: int):
     """``[stepping]``, ``[solver]``, ``[output]``: (steps, Newton options, stepper options, linear solver,
     output settings {xdmf, every, axis, verbose, localize})."""
@@ -349,6 +369,7 @@ def _read_options(root: Table, gdim: int):
     linear = "direct"
     if so is not None:
         linear = so.string("linear", "direct", choices=("direct", "cg", "gmres"))
+        nopt = _newton_options(so, nopt)
         so.finish()
     oo = root.table("output", None)
     o = {"xdmf": True, "every": 1, "axis": gdim - 1, "verbose": False, "localize": False}
@@ -527,6 +548,7 @@ def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, mode
         "gauss_points": npts, "degree": degree, "quadrature_degree": pb.qdeg,
         "dofs": pb.num_global_dofs, "mpi_ranks": comm.size,
         "steps": stepper.step, "cutbacks": stepper.cutbacks, "newton_iterations": stepper.iterations,
+        "elastic_fallback_steps": stepper.fallbacks,
         "final_t": pb.t, "final_stress_ratio": cols["stress_ratio"][-1],
         "peak_stress_ratio": float(np.max(cols["stress_ratio"])), "final_eps_v": cols["eps_v"][-1],
         "initial_stress": init, "linear_solver": linear, "wall_time_s": cost["wall_s"],
