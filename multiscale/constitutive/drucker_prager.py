@@ -97,6 +97,9 @@ class _Work:
                 None if self.coef is None else self.coef[:, :k])
 
 
+# Numeric kernel, longer than 80 lines on purpose: one pass over a block of points with preallocated work
+# arrays and in-place writes into the caller's views (the return map of every Gauss point each Newton
+# iteration; split into functions it would allocate temporaries per call; timed by bench_return_maps.py).
 def _dp_block(K, G, S, sn, de, eta, beta, A, work, o_stress, o_deps_p, o_dgam, o_plastic, o_apex, o_C):
     """Drucker-Prager return of one block of points (arrays (k, 6) and (k,)), written into the o_* views.
 

@@ -266,6 +266,9 @@ class MatsuokaNakai(PlasticityModel):
             iters = max(iters, r.iterations)
         return StressUpdate(stress, Ct, deps_p, dgamma, plastic, apex, iters)
 
+    # Numeric kernel, longer than 80 lines on purpose: the vectorised spectral return of one block of
+    # points (trial state, local Newton on the principal values, consistent tangent) shares its arrays
+    # between the stages; splitting it would pass a dozen (k, 3) / (k, 3, 3) arrays between functions.
     def _integrate_block(self, stress_n, deps, phi, psi, tangent, Ct=None) -> StressUpdate:
         el = self.elastic
         K, G, lam = el.K, el.G, el.lame
@@ -425,6 +428,8 @@ def _rho(delta, alpha, b, c0, rho=None):
     return rho
 
 
+# Numeric kernel, longer than 80 lines on purpose: closed-form (Cardano) eigenvalues and eigenvectors of
+# many symmetric 3x3 tensors at once, with the repeated-eigenvalue branches inline (vectorised masks).
 def _eig_sym(sT):
     """Eigen-decomposition of symmetric tensors given as Mandel components (6, k).
 
