@@ -189,6 +189,9 @@ def compare(before: Path, after: Path) -> int:
             failed += 1
             continue
         exact = name in dem
+        # the recordings' folders as written into the files (a demo folder may be a link to another recording)
+        ROOTS[:] = sorted({str(before), str(after), str(a.resolve().parent), str(b.resolve().parent)}, key=len,
+                          reverse=True)
         fa = {str(f.relative_to(a)) for f in a.rglob("*") if f.suffix in (".csv", ".json", ".h5")
               and "checkpoint" not in str(f.relative_to(a)) and f.name != "run.json"}
         fb = {str(f.relative_to(b)) for f in b.rglob("*") if f.suffix in (".csv", ".json", ".h5")

@@ -65,18 +65,7 @@ def band_report(out: Path, elastic: tuple[float, float], driven: tuple[str, int,
     rep: dict = {"conventions": "SI units; tension-positive stresses and strains inside; angles in degrees from +x "
                                 "(band inclinations in [0, 180), a band rising to the right < 90; 'folded' in [0, 90]); "
                                 "eps_s = sqrt(2/3)|dev eps| per element; forces per unit thickness [N/m]"}
-    # onset: history columns of the localization
-    onset = None
-    if "acoustic_det_min" in h:
-        d = np.asarray(h["acoustic_det_min"], float)
-        k = np.nonzero(d <= 0.0)[0]
-        if k.size:
-            i = int(k[0])
-            onset = {"step": int(h["step"][i]), "t": float(h["t"][i]), "axial_strain": float(h["axial_strain"][i]),
-                     "where_m": [float(h["det_min_x"][i]), float(h["det_min_y"][i])],
-                     "band_inclination_deg": float(h["det_min_band_inclination_deg"][i]),
-                     "localized_points": int(h["localized_points"][i])}
-    rep["onset"] = onset
+    onset = rep["onset"] = _onset(h)
     # band from the final accumulated eps_s, and from its increment since the onset (or the peak)
     es_end = _eps_s(strain[-1])
     b_end = find_band(xy, es_end, width, nx)
@@ -99,24 +88,10 @@ def band_report(out: Path, elastic: tuple[float, float], driven: tuple[str, int,
         rep[name]["elements"] = int(b["count"])
     rep["strip_width_m"] = width
     # mobilised angles of the band elements at the onset (the step after the onset record)
-    mem = b_inc["members"]
     j1 = min(j0 + 1, len(st) - 1)
     if j1 > j0:
-        dsig = (stress[j1] - stress[j0]).reshape(-1, 3, 3)
-        deps = (strain[j1] - strain[j0]).reshape(-1, 3, 3)
-        G, lam = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
-        tr = np.trace(dsig, axis1=1, axis2=2)
-        deps_e = (dsig - lam / (3 * lam + 2 * G) * tr[:, None, None] * np.eye(3)) / (2 * G)
-        phi, psi = mobilised_angles(stress[j1].reshape(-1, 3, 3)[mem], (deps - deps_e)[mem])
-        ph, ps = float(np.nanmean(phi)), float(np.nanmean(psi))
-        rep["band_elements_at_reference"] = {
-            "record_times": [float(times[j0]), float(times[j1])],
-            "phi_mobilised_deg": ph, "psi_plastic_deg": ps,
-            "cells_eta": float(np.mean(fric[j1][mem])), "cells_beta": float(np.mean(dil[j1][mem])),
-            **classical_angles(ph, ps)}
-        rep["measured_vs_classical"] = {
-            "measured_folded_deg": rep["band_increment_since_reference"]["folded_deg"],
-            **{k: v for k, v in classical_angles(ph, ps).items()}}
+        rep.update(_angles_at_reference(b_inc["members"], j0, j1, times, strain, stress, fric, dil, E, nu,
+                                        rep["band_increment_since_reference"]["folded_deg"]))
     # reaction and volume change
     u = np.array([float(disp(t)) for t in np.asarray(h["t"], float)])
     R = np.asarray(h[key], float) if key in h else None
@@ -128,6 +103,40 @@ def band_report(out: Path, elastic: tuple[float, float], driven: tuple[str, int,
     if plot:
         rep["plot"] = str(_plot(out, X, T, es_end, es_inc, det, b_end, b_inc, u, R, h, key))
     return rep
+
+
+def _onset(h: dict) -> dict | None:
+    """The first history record with det A <= 0 somewhere (its step, time, strain, place, critical
+    inclination and localized points), from the history's localization columns; None without one."""
+    if "acoustic_det_min" not in h:
+        return None
+    k = np.nonzero(np.asarray(h["acoustic_det_min"], float) <= 0.0)[0]
+    if not k.size:
+        return None
+    i = int(k[0])
+    return {"step": int(h["step"][i]), "t": float(h["t"][i]), "axial_strain": float(h["axial_strain"][i]),
+            "where_m": [float(h["det_min_x"][i]), float(h["det_min_y"][i])],
+            "band_inclination_deg": float(h["det_min_band_inclination_deg"][i]),
+            "localized_points": int(h["localized_points"][i])}
+
+
+def _angles_at_reference(mem, j0, j1, times, strain, stress, fric, dil, E, nu, measured_folded) -> dict:
+    """Mobilised friction and plastic dilatancy angles [deg] of the band elements ``mem`` over the records
+    j0 -> j1 (plastic strain increment = strain increment minus the elastic part of the stress increment,
+    isotropic E [Pa], nu), the cells' eta, beta there, and the classical band angles of those."""
+    dsig = (stress[j1] - stress[j0]).reshape(-1, 3, 3)
+    deps = (strain[j1] - strain[j0]).reshape(-1, 3, 3)
+    G, lam = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
+    tr = np.trace(dsig, axis1=1, axis2=2)
+    deps_e = (dsig - lam / (3 * lam + 2 * G) * tr[:, None, None] * np.eye(3)) / (2 * G)
+    phi, psi = mobilised_angles(stress[j1].reshape(-1, 3, 3)[mem], (deps - deps_e)[mem])
+    ph, ps = float(np.nanmean(phi)), float(np.nanmean(psi))
+    return {"band_elements_at_reference": {
+                "record_times": [float(times[j0]), float(times[j1])],
+                "phi_mobilised_deg": ph, "psi_plastic_deg": ps,
+                "cells_eta": float(np.mean(fric[j1][mem])), "cells_beta": float(np.mean(dil[j1][mem])),
+                **classical_angles(ph, ps)},
+            "measured_vs_classical": {"measured_folded_deg": measured_folded, **classical_angles(ph, ps)}}
 
 
 def _line(ax, X, b, **kw):
