@@ -105,15 +105,7 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
     E, nu = float(calib["E"]), float(calib["nu"])
     settings = calib.get("settings", {})
     smooth, min_plastic = int(settings.get("smooth", 2)), float(settings.get("min_plastic", 0.2))
-    if model == "drucker_prager":
-        cf = float(calib["eta_cv"] if critical_friction is None else critical_friction)
-        cf_model = cf
-    elif consts is not None:
-        cf = consts["phi_cv_deg"]
-        cf_model = math.radians(cf)
-    else:
-        cf = float(calib["phi_cv_deg"] if critical_friction is None else critical_friction)
-        cf_model = math.radians(cf)
+    cf, cf_model = _critical_friction(model, calib, consts, critical_friction)
     table = dil.extract(test, model, E, nu, cf_model, smooth, min_plastic)
     law_name = law
     if consts is None:
@@ -134,26 +126,10 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
         raise ConvergenceError(f"{test.path}: {model} ({law_name}) prediction did not converge: {e}") from None
     wall = time.perf_counter() - t0
     h = {k: np.asarray(v) for k, v in h.items()}
-    sr_h, capped_h = principal_ratio(h["sig_xx"], h["sig_zz"])
-    h["sr"] = sr_h
-    # interpolate the prediction at the measured axial strains (|eps_zz| increases along both paths)
-    ax_h = np.abs(h["eps_zz"])
-    ax = test.axial
-    sr_p = np.interp(ax, ax_h, sr_h)
-    ev_p = np.interp(ax, ax_h, h["eps_v"])
-    capped = np.interp(ax, ax_h, capped_h.astype(float)) > 0
+    comp, capped = _comparison(test, h, table, law, consts, model)
+    ax, sr_p, ev_p = comp["axial_strain"], comp["sr_predicted"], comp["eps_v_predicted"]
     d_sr = sr_p - test.sr
     d_ev = ev_p - test.eps_v
-    comp = {"axial_strain": ax, "eps_zz": test.eps_zz, "sr_measured": test.sr, "sr_predicted": sr_p,
-            "eps_v_measured": test.eps_v, "eps_v_predicted": ev_p,
-            "dilatancy_ratio_measured": table.ratio}
-    comp.update({k: v for k, v in table.columns().items() if k in ("beta", "psi_deg")})
-    fname = "eta" if model == "drucker_prager" else "phi_deg"
-    if consts is None:
-        fr = law._at(ax)[0]
-        comp[f"friction_{fname}"] = fr if model == "drucker_prager" else np.degrees(fr)
-    else:   # the law's friction along the driven path (it depends on the predicted state)
-        comp[f"friction_{fname}"] = np.interp(ax, ax_h, h["phi_deg"])
     summary = {
         "test": str(test.path), "path": test.path_kind, "confining_Pa": test.confining,
         "model": model, "dilatancy_law": law_name, "E": E, "nu": nu,
@@ -179,6 +155,42 @@ def predict(test: LabTest, calib: dict, model: str, *, critical_friction: float 
         summary["rms_stress_ratio_error_homogeneous"] = rms(d_sr[w])
         summary["rms_volumetric_strain_error_homogeneous"] = rms(d_ev[w])
     return h, comp, summary
+
+
+def _critical_friction(model: str, calib: dict, consts: dict | None, critical_friction) -> tuple[float, float]:
+    """(the critical friction as reported: eta_cv for DP, phi_cv in degrees for MN; the same in the
+    model's units: eta_cv, or phi_cv in radians), from the override, the law's constants or the calibration."""
+    if model == "drucker_prager":
+        cf = float(calib["eta_cv"] if critical_friction is None else critical_friction)
+        return cf, cf
+    if consts is not None:
+        cf = consts["phi_cv_deg"]
+    else:
+        cf = float(calib["phi_cv_deg"] if critical_friction is None else critical_friction)
+    return cf, math.radians(cf)
+
+
+def _comparison(test: LabTest, h: dict, table, law, consts, model: str) -> tuple[dict, np.ndarray]:
+    """The prediction ``h`` (whose ``sr`` column this adds) interpolated at the test's axial strains
+    (|eps_zz| increases along both paths) beside the measurements, and which points were capped."""
+    sr_h, capped_h = principal_ratio(h["sig_xx"], h["sig_zz"])
+    h["sr"] = sr_h
+    ax_h = np.abs(h["eps_zz"])
+    ax = test.axial
+    sr_p = np.interp(ax, ax_h, sr_h)
+    ev_p = np.interp(ax, ax_h, h["eps_v"])
+    capped = np.interp(ax, ax_h, capped_h.astype(float)) > 0
+    comp = {"axial_strain": ax, "eps_zz": test.eps_zz, "sr_measured": test.sr, "sr_predicted": sr_p,
+            "eps_v_measured": test.eps_v, "eps_v_predicted": ev_p,
+            "dilatancy_ratio_measured": table.ratio}
+    comp.update({k: v for k, v in table.columns().items() if k in ("beta", "psi_deg")})
+    fname = "eta" if model == "drucker_prager" else "phi_deg"
+    if consts is None:
+        fr = law._at(ax)[0]
+        comp[f"friction_{fname}"] = fr if model == "drucker_prager" else np.degrees(fr)
+    else:   # the law's friction along the driven path (it depends on the predicted state)
+        comp[f"friction_{fname}"] = np.interp(ax, ax_h, h["phi_deg"])
+    return comp, capped
 
 
 #: stress ratios above this are drawn at it (with markers and a note) in prediction.png
