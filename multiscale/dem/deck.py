@@ -295,28 +295,11 @@ def _freeze(name: str, expr: str) -> list[str]:
     return [f"variable {name}_ equal {expr}", f"variable {name} equal ${{{name}_}}"]
 
 
-def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean: float, density: float,
-                dt: float, skin: float, kp: float, thermo_every: int, chunk: int, relax_chunks: int,
-                stress_tol: float, ufr_tol: float, ke_tol: float, tag: str = "P",
-                skip_if_converged: bool = False, periodic: bool = False,
-                relax_fraction: float = 1.0) -> tuple[str, str]:
-    """The probe part of a fused advance+probe deck, run after the advance in the same process:
-    ``(parameters, run)``. ``parameters`` must come right after the advance's last run and before its
-    ``write_restart`` (which re-initialises LIGGGHTS and leaves every compute "not current" between
-    runs); ``run`` after it.
-
-    Everything :meth:`DEMCell._increment_setup` computes in Python from the committed state (servo
-    targets from the wall stresses, the strain rate from the Love-Weber pressure when ``rate`` is
-    None, the step count, wall rates, ``vel_max``, thermo interval, relaxation chunk) is computed here
-    with the same formulas from the in-memory end state of the advance, and frozen (``_freeze``)
-    before the motion starts. The values are printed (``MULTISCALE probe_params``) so the driver can
-    check them against its own. The meshes, measures and integrator of the advance stay; the servo
-    fixes and the ``conv`` flag are (re)defined here.
-
-    ``periodic``: the same for a periodic cell (targets and pressure from the pair pressure tensor,
-    lengths from the box, the servo and motion through ``fix box``, see :func:`periodic_moves`)."""
-    deps = [float(v) for v in deps]
-    sc = [bool(b) for b in stress_controlled]
+def _fused_frozen(deps, sc, rate, inertial_target, d_mean, density, dt, skin, thermo_every, chunk, periodic,
+                  relax_fraction):
+    """The frozen parameters of :func:`fused_probe` (deck lines): servo targets, rate, step count,
+    ``vel_max``, thermo interval, relaxation chunk. Returns (lines, servo targets per axis, largest
+    strain-controlled |increment|)."""
     out = []
     servo = [None, None, None]
     for i, ax in enumerate("xyz"):
@@ -355,6 +338,33 @@ def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean
     out += _freeze("pc1f", f"floor({g(relax_fraction)}*v_pc1)")
     out += _freeze("pc2", _dmin(str(int(chunk)), "v_pc1f"))
     out += _freeze("pch", _dmax("v_pc2", "100"))
+    return out, servo, emax
+
+
+def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean: float, density: float,
+                dt: float, skin: float, kp: float, thermo_every: int, chunk: int, relax_chunks: int,
+                stress_tol: float, ufr_tol: float, ke_tol: float, tag: str = "P",
+                skip_if_converged: bool = False, periodic: bool = False,
+                relax_fraction: float = 1.0) -> tuple[str, str]:
+    """The probe part of a fused advance+probe deck, run after the advance in the same process:
+    ``(parameters, run)``. ``parameters`` must come right after the advance's last run and before its
+    ``write_restart`` (which re-initialises LIGGGHTS and leaves every compute "not current" between
+    runs); ``run`` after it.
+
+    Everything :meth:`DEMCell._increment_setup` computes in Python from the committed state (servo
+    targets from the wall stresses, the strain rate from the Love-Weber pressure when ``rate`` is
+    None, the step count, wall rates, ``vel_max``, thermo interval, relaxation chunk) is computed here
+    with the same formulas from the in-memory end state of the advance, and frozen (``_freeze``)
+    before the motion starts. The values are printed (``MULTISCALE probe_params``) so the driver can
+    check them against its own. The meshes, measures and integrator of the advance stay; the servo
+    fixes and the ``conv`` flag are (re)defined here.
+
+    ``periodic``: the same for a periodic cell (targets and pressure from the pair pressure tensor,
+    lengths from the box, the servo and motion through ``fix box``, see :func:`periodic_moves`)."""
+    deps = [float(v) for v in deps]
+    sc = [bool(b) for b in stress_controlled]
+    out, servo, emax = _fused_frozen(deps, sc, rate, inertial_target, d_mean, density, dt, skin, thermo_every,
+                                     chunk, periodic, relax_fraction)
     out.append('print "MULTISCALE probe_params n = ${pn} rate = ${prate} vel_max = ${pvmax} every = ${pev} '
                'chunk = ${pch}' + "".join(f" target_{ax} = ${{pT{ax}}}" for i, ax in enumerate("xyz") if sc[i])
                + '"')
