@@ -149,6 +149,23 @@ def cmd_lab_predict(args) -> int:
     return 0
 
 
+def cmd_dem_calibrate(args) -> int:
+    from .lab.dem_calibrate import calibrate, parse_cell, parse_start
+    from .outdir import check_out_dir
+    check_out_dir(args.out)
+    start = parse_start(args.start)
+    base = dict({"n_particles": args.n_particles}, **parse_cell(args.cell))
+    if args.rolling_model:
+        base["rolling_model"] = args.rolling_model
+    base.setdefault("rolling_torsion", base.get("rolling_model", "epsd2") == "epsd2")
+    r = calibrate(Path(args.test), args.confining, Path(args.out), start=start, base=base,
+                  seed=args.seed, axial_strain=args.axial_strain, resume=args.resume, max_runs=args.max_runs)
+    print(f"multiscale: DEM calibration in {args.out}/ (calibration.json, runs.csv, dns_vs_test.png, cell/): "
+          + ", ".join(f"{k} = {v:.4g}" for k, v in r["best"]["params"].items())
+          + f"; RMS sigma1/sigma3 error {r['rms_stress_ratio_best']:.3f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
     p = argparse.ArgumentParser(prog="multiscale", description=__doc__)
@@ -195,6 +212,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the predicted test's initial void ratio e0 (li_dafalias only)")
     q.add_argument("--out", required=True)
     q.set_defaults(func=cmd_lab_predict)
+
+    e = sub.add_parser("dem-calibrate", help="fit a DEM cell's mu, rolling resistance and E to one compression "
+                                             "test (a few DEM triaxial runs, resumable)")
+    e.add_argument("test", help="test CSV (eps_a_pct, sr, eps_v_pct; compression positive)")
+    e.add_argument("--confining", type=float, required=True, help="confining stress magnitude [Pa]")
+    e.add_argument("--out", required=True, help="output folder (runs/, cell/, calibration.json, runs.csv, PNG)")
+    e.add_argument("--resume", action="store_true", help="continue the calibration in --out (finished runs kept)")
+    e.add_argument("--n-particles", type=int, default=200, help="grains per cell (default 200)")
+    e.add_argument("--seed", type=int, default=1, help="packing seed (default 1)")
+    e.add_argument("--max-runs", type=int, default=10, help="DEM runs at most (default 10, >= 5)")
+    e.add_argument("--axial-strain", type=float, default=None,
+                   help="DNS axial strain magnitude (default: the test's last)")
+    e.add_argument("--start", default=None, help="start values, e.g. mu=0.5,rolling=0.1,E=1e8 (the default)")
+    e.add_argument("--cell", default=None, help="other cell settings, e.g. inertial_target=5e-4,dt_factor=0.1 "
+                                                "(multiscale.dem.params.DEMParams fields)")
+    e.add_argument("--rolling-model", choices=["epsd2", "epsd3"], default=None,
+                   help="epsd2 with torsionTorque on (default) or epsd3 (viscous rolling damping)")
+    e.set_defaults(func=cmd_dem_calibrate)
     return p
 
 

@@ -89,6 +89,23 @@ def test_lab_commands_check_their_out_first(tmp_path):
     assert tree(tmp_path) == ["cal.json", "d", "pred"]
 
 
+def test_dem_calibrate_bad_input_is_refused_before_any_run(tmp_path):
+    """dem-calibrate: a bad --start, too few runs, an extension test, --resume of nothing, an --out that
+    is a file: one clear line each (exit 2, no traceback) and no DEM run (nothing written)."""
+    base = ["dem-calibrate", TC100, "--confining", "100e3"]
+    refused(run_cli(*base, "--out", tmp_path / "a", "--start", "mu=0.5,phi=3", check=False),
+            "'phi=3' is not NAME=VALUE")
+    refused(run_cli(*base, "--out", tmp_path / "a", "--start", "rolling=5", check=False),
+            "start value of rolling must be a number in [0.005, 1]")
+    refused(run_cli(*base, "--out", tmp_path / "a", "--max-runs", "3", check=False), "max_runs must be an integer >= 5")
+    refused(run_cli("dem-calibrate", TC100.parent / "TE_e604_s200.csv", "--confining", "200e3", "--out",
+                    tmp_path / "a", check=False), "an extension test")
+    refused(run_cli(*base, "--out", tmp_path / "a", "--resume", check=False), "holds no calibration")
+    (tmp_path / "f").write_text("x")
+    refused(run_cli(*base, "--out", tmp_path / "f", check=False), "--out")
+    assert tree(tmp_path) == ["f"]
+
+
 # -- binary files ----------------------------------------------------------------------------------
 
 def test_binary_scenario_and_binary_lab_files_are_clear_errors(tmp_path):

@@ -44,14 +44,25 @@ def test_deck_without_rolling_has_the_whitelisted_model(boundary):
     assert all(f"model {OPTIMISED} rolling_friction epsd" in ln for ln in lines)
     assert "coefficientRollingFriction peratomtypepair 2 0.1 " in text
     assert "coefficientRollingViscousDamping" in text
+    # the stable laws (docs/dem.md, "Rolling resistance"): torsionTorque on the pair style only (the walls
+    # refuse it there and have no rolling resistance); epsd3 defines its stiffness prefactor and damping
+    text = _deck(boundary, DEMParams(rolling=0.1, rolling_model="epsd2", rolling_torsion=True))
+    lines = [ln for ln in text.splitlines() if " model " in ln]
+    assert lines[0] == f"pair_style      gran model {OPTIMISED} rolling_friction epsd2 torsionTorque on"
+    assert all("torsionTorque" not in ln for ln in lines[1:])
+    text = _deck(boundary, DEMParams(rolling=0.2, rolling_model="epsd3", rolling_stiffness=3.0, rolling_damping=0.4))
+    assert "rollingStiffness scalar 3.0" in text and "coefficientRollingViscousDamping peratomtypepair 2 0.4 " in text
 
 
 def test_model_strings():
     assert deck.contact_model(0.0, "epsd2") == OPTIMISED
     assert deck.contact_model(0.2, "cdt") == "hertz tangential history rolling_friction cdt"
     assert deck.legacy_contact_model("epsd2") == "hertz tangential history rolling_friction epsd2"
+    assert deck.contact_model(0.1, "epsd3") == "hertz tangential history rolling_friction epsd3"
+    assert deck.contact_model(0.1, "epsd2", True) == "hertz tangential history rolling_friction epsd2 torsionTorque on"
+    assert deck.contact_model(0.0, "epsd2", True) == OPTIMISED
     with pytest.raises(ValueError, match="rolling_model"):
-        deck.contact_model(0.1, "epsd3")
+        deck.contact_model(0.1, "luding")
 
 
 @pytest.fixture(scope="module")

@@ -66,7 +66,8 @@ class Boundary:
     @staticmethod
     def _materials(params: DEMParams, mu: float) -> str:
         p = params
-        return deck.materials(p.E, p.nu, p.restitution, mu, p.rolling, p.rolling_model, p.rolling_damping)
+        return deck.materials(p.E, p.nu, p.restitution, mu, p.rolling, p.rolling_model, p.rolling_damping,
+                              p.rolling_stiffness)
 
     @staticmethod
     def _vel_max(lo, hi, meta) -> float:
@@ -91,7 +92,7 @@ class WallBoundary(Boundary):
         write_plates(rundir, plan.lo, plan.hi)
         return deck.cell_deck(
             title=title, start=start, skin=meta["skin"], materials_block=self._materials(p, mu), dt=meta["dt"],
-            model=deck.contact_model(p.rolling, p.rolling_model),
+            model=deck.contact_model(p.rolling, p.rolling_model, p.rolling_torsion),
             walls_block=deck.walls(plan),
             measures_block=deck.measures(plan, box_volume=(2 * meta['box']) ** 3, r_mean=meta["r_mean"],
                                          E_star=M.hertz_estar(p.E, p.nu),
@@ -138,7 +139,7 @@ class PeriodicBoundary(Boundary):
         p = params
         return deck.periodic_deck(
             title=title, start=start, skin=meta["skin"], materials_block=self._materials(p, mu), dt=meta["dt"],
-            model=deck.contact_model(p.rolling, p.rolling_model), box_block=deck.periodic_box(plan),
+            model=deck.contact_model(p.rolling, p.rolling_model, p.rolling_torsion), box_block=deck.periodic_box(plan),
             measures_block=deck.periodic_measures(plan, r_mean=meta["r_mean"], E_star=M.hertz_estar(p.E, p.nu),
                                                   stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol,
                                                   thermo_every=thermo_every),

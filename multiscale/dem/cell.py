@@ -145,6 +145,7 @@ class DEMCell:
         params = params or DEMParams()
         workdir = Path(workdir)
         boundary_of(params)    # DEMError for an unknown boundary
+        params.check()         # ParameterError for an unstable rolling law (docs/dem.md, "Rolling resistance")
         if CellStore.holds_cell(workdir):
             raise DEMError(f"{workdir} already holds a DEM cell; use DEMCell.load")
         if params.target_solid_fraction > 0:
@@ -190,7 +191,7 @@ class DEMCell:
         dt = params.dt_factor * M.rayleigh_time(r.min(), params.density, params.E, params.nu)
         meta = {"seed": int(seed), "dt": dt, "skin": 0.3 * params.d_min, "r_mean": float(r.mean()),
                 "r_min": float(r.min()), "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": None,
-                "contact_model": deck.contact_model(params.rolling, params.rolling_model)}
+                "contact_model": deck.contact_model(params.rolling, params.rolling_model, params.rolling_torsion)}
         return x, r, lo, hi, meta
 
     @classmethod
@@ -242,7 +243,7 @@ class DEMCell:
         """ContactModelError unless the cell's parameters run the model string it was prepared with
         (a restart keeps the contact-history model: LIGGGHTS refuses it deep in ``read_restart``)."""
         stored = self.contact_model
-        wanted = deck.contact_model(self.params.rolling, self.params.rolling_model)
+        wanted = deck.contact_model(self.params.rolling, self.params.rolling_model, self.params.rolling_torsion)
         if stored == wanted:
             return
         how = ("stored in its cell.json" if "contact_model" in self.meta else
@@ -392,6 +393,7 @@ class DEMCell:
                   "wall_xlo": ws["lo"][:, 0], "wall_ylo": ws["lo"][:, 1], "wall_zlo": ws["lo"][:, 2],
                   "p": fr["p"], "q": fr["q"], "stress_ratio": fr["stress_ratio"], "mu": fr["eta"],
                   "coordination": M.coordination(th), "ufr": th["ufr"], "ke": th["ke"] + th["erot"],
+                  "ke_trans": th["ke"], "ke_rot": th["erot"],
                   "ke_ratio": th["ke_ratio"], "inertial_number": I, "n_particles": th["atoms"],
                   "solid_fraction": (4.0 / 3.0) * np.pi * self.meta["radii_sum3"] / L.prod(-1)}
         last = -1
@@ -684,5 +686,27 @@ class DEMCell:
                 f"confining = {c!r} Pa, axial log strain rate = {rate!r} 1/s, dt = {dt!r} s",
                 "beta = d eps_v / d eps_s between rows; quasi_static = inertial number <= 1e-3"])
         cols["_meta"] = {"confining": c, "rate": rate, "dt": dt, "rundir": str(rundir), "steps": n,
-                         "wall_time": res.wall_time}
+                         "wall_time": res.wall_time, "ke_trans": s["ke_trans"], "ke_rot": s["ke_rot"],
+                         "cpu": float(res.thermo["cpu"][-1])}
         return cols
+
+    def relax(self, steps: int, *, n_records: int = 50) -> dict:
+        """Hold the committed state for ``steps`` time steps: all six faces servo at their committed
+        wall stresses, no imposed motion. Not committed. Returns the per-row series of
+        :meth:`_record` (``ke_trans``, ``ke_rot`` [J], ``ke_ratio`` = KE/E_el, stresses ...) and
+        ``cpu`` [s], LIGGGHTS' loop CPU time. The check of a stable contact law (docs/dem.md,
+        "Rolling resistance"): the rotational energy of a consolidated cell must stay bounded."""
+        p = self.params
+        st = self.state
+        lo, hi = np.array(st["lo"]), np.array(st["hi"])
+        ws = -np.array(st["wall_stress"], float)
+        n = max(int(steps), 1)
+        every = max(n // max(int(n_records), 1), 1)
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=[float(v) for v in ws], vel_max=self.boundary._vel_max(lo, hi, self.meta),
+                             kp=p.kp)
+        res, rundir = self._run("relax", plan, deck.read_restart_cmd(str(self.restart_path.resolve())), p.mu,
+                                deck.run_cmd(n), thermo_every=every, total=n)
+        rec = self._record(res.thermo, None, ref_state=st)
+        out = dict(rec["series"])
+        out["cpu"] = float(res.thermo["cpu"][-1])
+        return out

@@ -76,20 +76,31 @@ def write_data(path: Path, positions, radii, density: float, box_lo, box_hi) -> 
 
 # -- blocks ----------------------------------------------------------------------------------------
 
-ROLLING_MODELS = ("epsd", "epsd2", "cdt")
+ROLLING_MODELS = ("epsd", "epsd2", "epsd3", "cdt")
+#: rolling models with a viscous rolling damping (``coefficientRollingViscousDamping``)
+DAMPED_ROLLING = ("epsd", "epsd3")
+#: the pair-style setting of ``rolling_torsion`` (appended to the model chain)
+TORSION = " torsionTorque on"
 
 
-def contact_model(rolling: float, rolling_model: str = "epsd2") -> str:
+def contact_model(rolling: float, rolling_model: str = "epsd2", torsion: bool = False) -> str:
     """The contact model string of the pair style and the walls (``gran model ...``).
 
     ``hertz tangential history`` when there is no rolling resistance (``rolling == 0``): that chain is
     in LIGGGHTS' compiled whitelist, so its optimised kernel runs (1.28x faster loop measured on a
     1000-grain advance, docs/dem.md). With ``rolling > 0``: ``... rolling_friction <rolling_model>``,
-    which LIGGGHTS runs unoptimised (it warns that the model "is not located in any whitelist")."""
+    which LIGGGHTS runs unoptimised (it warns that the model "is not located in any whitelist").
+    ``torsion`` (epsd, epsd2, epsd3 only): ``torsionTorque on``, the rolling spring also resists the
+    relative rotation about the contact normal (LIGGGHTS' default ``off`` removes it; see docs/dem.md,
+    "Rolling resistance", for why that default lets the spin grow)."""
     if rolling_model not in ROLLING_MODELS:
         raise ValueError(f"rolling_model must be one of {ROLLING_MODELS}, got {rolling_model!r}")
     base = "hertz tangential history"
-    return f"{base} rolling_friction {rolling_model}" if rolling > 0 else base
+    if not rolling > 0:
+        return base
+    if torsion and rolling_model == "cdt":
+        raise ValueError("torsionTorque exists for the epsd models only, not for cdt")
+    return f"{base} rolling_friction {rolling_model}" + (TORSION if torsion else "")
 
 
 def legacy_contact_model(rolling_model: str = "epsd2") -> str:
@@ -99,15 +110,19 @@ def legacy_contact_model(rolling_model: str = "epsd2") -> str:
 
 
 def materials(E: float, nu: float, restitution: float, mu: float, rolling: float,
-              rolling_model: str = "epsd", rolling_damping: float = 0.3) -> str:
+              rolling_model: str = "epsd", rolling_damping: float = 0.3, rolling_stiffness: float = 2.25) -> str:
     """Every ``fix property/global`` (fixed IDs, so re-issuing one replaces it, e.g. the friction).
     Without rolling resistance (``rolling == 0``, the model of :func:`contact_model` has no
-    ``rolling_friction``) the rolling coefficients are left out."""
+    ``rolling_friction``) the rolling coefficients are left out. ``rolling_damping``: the viscous
+    rolling damping ratio of epsd and epsd3; ``rolling_stiffness``: epsd3's prefactor of the rolling
+    stiffness ``k_r = rolling_stiffness k_n mu_r^2 r_eff^2`` (LIGGGHTS scalar ``rollingStiffness``)."""
     e = g(restitution)
     extra = []
-    if rolling > 0 and rolling_model == "epsd":
+    if rolling > 0 and rolling_model in DAMPED_ROLLING:
         extra.append(f"fix m_rvd all property/global coefficientRollingViscousDamping peratomtypepair 2 "
                      f"{g(rolling_damping)} 0.0 0.0 0.0")
+    if rolling > 0 and rolling_model == "epsd3":
+        extra.append(f"fix m_rks all property/global rollingStiffness scalar {g(rolling_stiffness)}")
     return "\n".join(extra + [
         f"fix m_E all property/global youngsModulus peratomtype {g(E)} {g(E)}",
         f"fix m_nu all property/global poissonsRatio peratomtype {g(nu)} {g(nu)}",
@@ -400,9 +415,12 @@ def split_fused_log(log_text: str) -> tuple[str, str]:
 def _deck(name: str, *, title: str, start: str, skin: float, materials_block: str, dt: float,
           measures_block: str, run_block: str, model: str, **boundary) -> str:
     """A whole deck from template ``name``; ``model`` the contact model string (:func:`contact_model`)
-    of the pair style and the walls; ``boundary`` is the template's boundary block (``walls=`` or ``box=``)."""
+    of the pair style and the walls; ``boundary`` is the template's boundary block (``walls=`` or ``box=``).
+    The walls' model has no ``torsionTorque`` setting (``fix wall/gran`` refuses it before ``mesh``; walls
+    have no rolling resistance, so it would change nothing there)."""
     return render(template(name), title=title, start=start, skin=g(skin), materials=materials_block,
-                  dt=g(dt), measures=measures_block, run=run_block, model=model, **boundary)
+                  dt=g(dt), measures=measures_block, run=run_block, model=model,
+                  wall_model=model.replace(TORSION, ""), **boundary)
 
 
 def cell_deck(*, title: str, start: str, skin: float, materials_block: str, dt: float,
