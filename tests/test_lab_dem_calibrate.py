@@ -121,3 +121,20 @@ def test_dem_evaluator_real_run(tmp_path):
     info = json.loads((d / "features.json").read_text())
     assert info["ke_rot_over_trans_max"] < 1.0      # the stable rolling law (docs/dem.md)
     assert ev(p) == f and ev.reused == 1
+
+
+def test_a_failed_gauss_newton_run_halves_the_step():
+    """A DEM run that fails (e.g. a preparation out of chunks) during the Gauss-Newton steps is recorded
+    with an infinite objective and the search goes on from the best point with half the step; it still
+    recovers the surrogate's parameters (same tolerance as above)."""
+    n = [0]
+
+    def ev(p):
+        n[0] += 1
+        if n[0] == 7:
+            raise dc.RunFailed("run_06: consolidation stage A did not reach equilibrium")
+        return surrogate(p)
+    res = dc.fit(ev, {"mu": 0.9, "rolling": 0.08, "E": 1e8}, surrogate(TRUE), max_runs=14, objective_tol=1e-8)
+    assert res["runs"][6]["role"] == "gauss-newton (failed)" and res["runs"][6]["objective"] == float("inf")
+    for k in dc.PARAMS:
+        assert res["best"]["params"][k] == pytest.approx(TRUE[k], rel=0.02), k

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import DEMError, ParameterError
 from .data import LabTest, read_test
 
 PARAMS = ("mu", "rolling", "E")
@@ -56,6 +56,12 @@ SETTINGS = dict(max_runs=10, fd_step=math.log(1.3), max_step=math.log(2.0), step
 
 class CalibrationError(ParameterError):
     """Bad input to the DEM calibration (the message says what to change)."""
+
+
+class RunFailed(DEMError):
+    """One DEM run of the calibration failed (kept as ``failed.txt`` in its folder, so a resume does not
+    retry it): a Gauss-Newton step there counts as not improving; at the start or in the Jacobian the
+    calibration stops."""
 
 
 @dataclass
@@ -248,7 +254,15 @@ def fit(evaluate, start: dict, target: dict, *, max_runs: int = 8, fd_step: floa
         if np.max(np.abs(dx)) < step_tol:
             stop = f"step below {step_tol:g} in every ln(parameter)"
             break
-        xn, rn = run(x + dx, "gauss-newton")
+        try:
+            xn, rn = run(x + dx, "gauss-newton")
+        except RunFailed as e:
+            if progress:
+                progress(f"run failed ({e}); the step is halved")
+            runs.append({"k": len(runs), "role": "gauss-newton (failed)", "params": _p(_clip(x + dx)),
+                         "features": None, "residuals": None, "objective": float("inf")})
+            radius *= 0.5
+            continue
         dxa = xn - x
         J += np.outer(rn - r - J @ dxa, dxa) / (dxa @ dxa)         # Broyden's rank-one update
         if rn @ rn < r @ r:
@@ -291,14 +305,23 @@ class DEMEvaluator:
         return self.root / "runs" / f"run_{len(runs):02d}", False
 
     def params(self, p: dict):
+        """The cell's DEMParams: ``base`` with the fitted values; unless ``base`` sets ``chunk``, the
+        equilibrium-check chunk is scaled with the time step (``2000 sqrt(E / 1e8)`` steps, at least 2000),
+        so that every run checks and gives up after the same physical time whatever its stiffness (a
+        fixed step count made the preparation of stiff grains run out of chunks)."""
         from ..dem.params import DEMParams
-        return DEMParams.from_dict(dict(self.base, confining=self.confining, **p))
+        d = dict(self.base, confining=self.confining, **p)
+        d.setdefault("chunk", int(round(2000 * max(1.0, math.sqrt(p["E"] / 1.0e8)))))
+        return DEMParams.from_dict(d)
 
     def __call__(self, p: dict) -> dict:
         import shutil
         from ..dem.cell import DEMCell
         from ..output import write_csv
         d, done = self.folder(p)
+        if (d / "failed.txt").exists():
+            self.reused += 1
+            raise RunFailed(f"{d.name}: failed earlier: {(d / 'failed.txt').read_text().splitlines()[0]}")
         if done:
             self.reused += 1
             if self.progress:
@@ -311,10 +334,14 @@ class DEMEvaluator:
         (d / "params.json").write_text(json.dumps({"key": _key(p), "seed": self.seed, "params": prm.to_dict()},
                                                   indent=1))
         t0 = time.perf_counter()
-        cell = DEMCell.open(d / "cell", prm, seed=self.seed)
-        t1 = time.perf_counter()
-        h = cell.triaxial(self.axial_strain, confining=self.confining, n_records=self.n_records,
-                          history=d / "history.csv")
+        try:
+            cell = DEMCell.open(d / "cell", prm, seed=self.seed)
+            t1 = time.perf_counter()
+            h = cell.triaxial(self.axial_strain, confining=self.confining, n_records=self.n_records,
+                              history=d / "history.csv")
+        except DEMError as e:
+            (d / "failed.txt").write_text(str(e))
+            raise RunFailed(f"{d.name}: {str(e).splitlines()[0]}") from None
         meta = h.pop("_meta")
         c = curve_of_history(h, self.confining)
         write_curve(d / "curve.csv", c, f"DEM triaxial DNS, {_key(p)}, seed {self.seed}")
@@ -420,7 +447,8 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
         import shutil
         shutil.rmtree(cell_out)
     DEMCell.load(bdir / "cell").clone(cell_out, state=0)
-    runinfo = [json.loads((ev.folder(r["params"])[0] / "features.json").read_text()) for r in res["runs"]]
+    ok = [r for r in res["runs"] if r["features"] is not None]      # failed runs are in calibration.json only
+    runinfo = [json.loads((ev.folder(r["params"])[0] / "features.json").read_text()) for r in ok]
     report = {
         "what": "DEM cell calibrated to one drained triaxial compression test (multiscale.lab.dem_calibrate)",
         "units": "SI; E50 in Pa; sr = sigma1/sigma3; dilatancy = d eps_v/d eps_a, dilation positive",
@@ -431,19 +459,19 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
         "runs_reused": ev.reused, "wall_s": time.perf_counter() - t0,
         "cell_params": ev.params(best["params"]).to_dict()}
     (out / "calibration.json").write_text(json.dumps(report, indent=1))
-    cols = {"run": [r["k"] for r in res["runs"]]}
+    cols = {"run": [r["k"] for r in ok]}
     for k in PARAMS:
-        cols[k] = [r["params"][k] for r in res["runs"]]
+        cols[k] = [r["params"][k] for r in ok]
     for k in FEATURES:
-        cols[k] = [r["features"][k] for r in res["runs"]]
-    cols["objective"] = [r["objective"] for r in res["runs"]]
+        cols[k] = [r["features"][k] for r in ok]
+    cols["objective"] = [r["objective"] for r in ok]
     cols["cpu_triaxial_s"] = [i["cpu_triaxial_s"] for i in runinfo]
     write_csv(out / "runs.csv", cols, ["DEM calibration runs (multiscale dem-calibrate); SI units, E and E50 in Pa",
                                        "sr = sigma1/sigma3; dilatancy = d eps_v/d eps_a (dilation positive)",
                                        f"target: " + ", ".join(f"{k} = {target[k]!r}" for k in FEATURES)])
     plt = pyplot()
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
-    for r in res["runs"]:
+    for r in ok:
         if r is not best:
             c = ev.curve(r["params"])
             axs[0].plot(100 * c.axial, c.sr, "-", color="0.8", lw=0.8)
