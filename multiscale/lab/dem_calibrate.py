@@ -426,9 +426,12 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
     sf = out / "setup.json"
     if resume and sf.exists():
         old = json.loads(sf.read_text())
-        if old != json.loads(json.dumps(setup)):
+        new = json.loads(json.dumps(setup))
+        for d in (old, new):       # a resume may allow more runs: the search replays and goes on
+            d["settings"].pop("max_runs", None)
+        if old != new:
             raise CalibrationError(f"--resume: {out} was started with other settings ({sf}); resume with the same "
-                                   "command line, or give another --out")
+                                   "command line (only --max-runs may differ), or give another --out")
     sf.write_text(json.dumps(setup, indent=1))
     say = (lambda m: progress(f"[dem-calibrate] {m}")) if progress else None
     ev = DEMEvaluator(out, base, seed=seed, confining=confining, axial_strain=ax, n_records=n_records,
