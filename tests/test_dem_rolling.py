@@ -1,6 +1,6 @@
 """Rolling resistance: the stable law over a long relaxation, and the refusal of the unstable ones.
 
-Measured (docs/dem.md, "Rolling resistance"): with LIGGGHTS' epsd2 and its default ``torsionTorque off``
+Measured (docs/lab.md, "Stable rolling resistance"): with LIGGGHTS' epsd2 and its default ``torsionTorque off``
 the rotational kinetic energy of a consolidated cell at rest grows steadily (200 grains, 100,000 steps:
 E_rot x 1800, E_rot/E_trans 8 -> 3.8e5), while with ``torsionTorque on`` it stays bounded."""
 from __future__ import annotations
@@ -59,8 +59,9 @@ def test_long_relaxation_rotational_energy_stays_bounded(tmp_path):
     strain increment): with epsd2 + torsionTorque the rotational kinetic energy never exceeds 3 times
     its value at the start and the kinetic/elastic energy ratio ends below 1e-6 (the equilibrium test
     is 1e-3); the same cell without torsionTorque (the law DEMParams refuses) grows past both.
-    Measured here: stable max E_rot/E_rot(0) = GROWTH_OK, KE/E_el = KER_OK; refused GROWTH_BAD, KER_BAD
-    (100,000 steps of the refused law: E_rot x 1800, docs/dem.md)."""
+    Measured here: stable max E_rot/E_rot(0) = 1.0 (it only decays, to 3e-10 of its start), KE/E_el =
+    5e-28; refused 17.4 and 2.8e-6 (12,000 steps: 34; 100,000 steps: E_rot x 1800, docs/lab.md). The
+    bounds sit a factor 2.8-5.8 below the refused values and orders of magnitude above the stable ones."""
     growth, end, ker = _relax(tmp_path, "stable", True)
     growth_b, end_b, ker_b = _relax(tmp_path, "refused", False)
     print(f"stable: growth {growth:.3g}, end {end:.3g}, ke_ratio {ker:.3g}; "
