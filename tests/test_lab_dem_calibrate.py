@@ -138,3 +138,17 @@ def test_a_failed_gauss_newton_run_halves_the_step():
     assert res["runs"][6]["role"] == "gauss-newton (failed)" and res["runs"][6]["objective"] == float("inf")
     for k in dc.PARAMS:
         assert res["best"]["params"][k] == pytest.approx(TRUE[k], rel=0.02), k
+
+
+def test_cell_table_reads_back_as_the_calibrated_params(tmp_path):
+    """cell.toml (the [cell] table of the calibrated cell) read by the scenario reader gives the same
+    DEMParams as the calibration (confining aside, which a scenario sets)."""
+    from multiscale.dem.params import DEMParams
+    from multiscale.scenario import Table
+    import tomllib
+    p = DEMParams(n_particles=200, E=5.5e9, mu=0.31, rolling=0.15, rolling_torsion=True, chunk=14836,
+                  inertial_target=1e-3).to_dict()
+    f = dc.write_cell_table(tmp_path / "cell.toml", p, "TC.csv", {"k": 8, "objective": 0.1})
+    got = DEMParams.from_table(Table(tomllib.loads(f.read_text())["cell"], "cell", str(f))).to_dict()
+    assert got == dict(p, confining=DEMParams().confining)
+    assert 'rolling_model = "epsd2"' in f.read_text()

@@ -376,6 +376,22 @@ def read_curve(path: Path, confining: float) -> Curve:
     return curve_of_test(read_test(path, confining))
 
 
+def write_cell_table(path: Path, params: dict, test_path, best: dict) -> Path:
+    """The calibrated cell as a ``[cell]`` table to paste into a scenario (only the settings that differ
+    from the DEMParams defaults; ``confining`` left out: a scenario sets its own)."""
+    from ..dem.params import DEMParams
+    d = DEMParams().to_dict()
+    lines = [f"# DEM cell calibrated on {Path(test_path).name} by multiscale dem-calibrate (run {best['k']}, "
+             f"objective {best['objective']:.4g}); SI units", "[cell]"]
+    for k, v in params.items():
+        if k == "confining" or (d.get(k) == v and not (k == "rolling_model" and params.get("rolling", 0) > 0)):
+            continue
+        lines.append(f"{k} = " + ("true" if v is True else "false" if v is False else
+                                  f'"{v}"' if isinstance(v, str) else repr(v)))
+    Path(path).write_text("\n".join(lines) + "\n")
+    return Path(path)
+
+
 def rms_stress_ratio(test: Curve, dns: Curve) -> float:
     """RMS of sigma1/sigma3 (DNS - test) over the test points within the DNS's axial range."""
     m = test.axial <= dns.axial[-1] + 1e-12
@@ -386,7 +402,8 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
               seed: int = 1, n_records: int = 300, axial_strain: float | None = None, resume: bool = False,
               progress=print, **settings) -> dict:
     """``multiscale dem-calibrate``: fit, then write ``out/calibration.json``, ``out/runs.csv``,
-    ``out/dns_vs_test.png`` and the prepared cell of the best run in ``out/cell/``."""
+    ``out/dns_vs_test.png``, ``out/cell.toml`` (the ``[cell]`` table of a scenario) and the prepared cell
+    of the best run in ``out/cell/``."""
     from ..dem.cell import DEMCell
     from ..output import pyplot, write_csv
     out = Path(out)
@@ -462,6 +479,7 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
         "runs_reused": ev.reused, "wall_s": time.perf_counter() - t0,
         "cell_params": ev.params(best["params"]).to_dict()}
     (out / "calibration.json").write_text(json.dumps(report, indent=1))
+    write_cell_table(out / "cell.toml", report["cell_params"], test_path, best)
     cols = {"run": [r["k"] for r in ok]}
     for k in PARAMS:
         cols[k] = [r["params"][k] for r in ok]
