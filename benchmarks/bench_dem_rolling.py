@@ -39,7 +39,7 @@ def cell_of(out: Path, law: str, n: int) -> DEMCell:
     if (folder / "cell.json").exists():
         return DEMCell.load(folder)
     p = DEMParams(n_particles=n, **LAWS[law])
-    return DEMCell._prepare_once(folder, p, 1)        # skips DEMParams.check: the refused law is measured too
+    return DEMCell.prepare(folder, p, seed=1, check=False)   # the refused law is measured too
 
 
 def phi(eta: float) -> float:

@@ -47,7 +47,7 @@ def _relax(tmp_path, name, torsion):
     p = DEMParams(n_particles=N, rolling=0.1, rolling_model="epsd2", rolling_torsion=torsion)
     # the refused law is prepared through the constructor that skips DEMParams.check, to show that the
     # relaxation below tells the two apart
-    cell = DEMCell.prepare(tmp_path / name, p, seed=1) if torsion else DEMCell._prepare_once(tmp_path / name, p, 1)
+    cell = DEMCell.prepare(tmp_path / name, p, seed=1, check=torsion)
     s = cell.relax(STEPS, n_records=24)
     rot = s["ke_rot"]
     return rot.max() / rot[0], rot[-1] / rot[0], s["ke_ratio"][-1]

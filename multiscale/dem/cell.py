@@ -135,9 +135,12 @@ class DEMCell:
         return cell
 
     @classmethod
-    def prepare(cls, workdir, params: DEMParams | None = None, *, seed: int = 0) -> "DEMCell":
+    def prepare(cls, workdir, params: DEMParams | None = None, *, seed: int = 0, check: bool = True) -> "DEMCell":
         """Seeded packing, isotropic servo consolidation to ``params.confining`` with friction
         ``mu_prep``, then friction restored to ``mu`` and equilibrium again; commits state 0.
+
+        ``check=False`` skips :meth:`DEMParams.check` (the refused rolling laws), to measure a refused
+        setting (benchmarks/bench_dem_rolling.py, tests/test_dem_rolling.py); never in a scenario.
 
         With ``params.target_solid_fraction > 0``, ``mu_prep`` is bisected in [0, mu] (lower compaction
         friction gives a denser packing) over at most ``max_trials`` preparations kept in
@@ -145,7 +148,8 @@ class DEMCell:
         params = params or DEMParams()
         workdir = Path(workdir)
         boundary_of(params)    # DEMError for an unknown boundary
-        params.check()         # ParameterError for an unstable rolling law (docs/dem.md, "Rolling resistance")
+        if check:
+            params.check()     # ParameterError for an unstable rolling law (docs/dem.md, "Rolling resistance")
         if CellStore.holds_cell(workdir):
             raise DEMError(f"{workdir} already holds a DEM cell; use DEMCell.load")
         if params.target_solid_fraction > 0:
