@@ -108,18 +108,7 @@ class MechanicsProblem:
         self.facet_tags = facet_tags
         self.t = 0.0
 
-        # Dirichlet conditions: one Constant per (boundary, component)
-        self.dirichlet = list(dirichlet)
-        self._bc_consts, self.bcs = [], []
-        for d in self.dirichlet:
-            if d.component >= gd:
-                raise ValueError(f"boundary {d.boundary}: component {AXES[d.component]} on a {gd}D mesh")
-            facets = boundary_facets(mesh, d.boundary, facet_tags)
-            dofs = compat.locate_dofs_topological(self.V.sub(d.component), self.fdim, facets)
-            c = compat.constant(mesh, d.value(0.0))
-            self._bc_consts.append(c)
-            self.bcs.append(fem.dirichletbc(c, dofs, self.V.sub(d.component)))
-
+        self._setup_dirichlet(dirichlet)
         # tractions: facets of every loaded boundary get one tag id
         self.tractions = list(tractions)
         if len(follow) > 1:
@@ -130,9 +119,60 @@ class MechanicsProblem:
         for tr in self.tractions:
             if tr.boundary not in names:
                 names.append(tr.boundary)
+        ds = self._traction_measure(names)
+        v = ufl.TestFunction(self.V)
+        w = ufl.TrialFunction(self.V)
+        n = ufl.FacetNormal(mesh)
+        dxq = compat.dx(mesh, self.qdeg)
+        eps_v = mandel_strain(v, gd)
+        Ct = self.qmap.tangent_q
+        Cm = ufl.as_matrix([[Ct[6 * i + j] for j in range(6)] for i in range(6)])
+        f_int = ufl.inner(self.qmap.sigma, eps_v) * dxq
+        f_ext, f_int_body = self._external_forms(names, ds, v, n, f_int, body_force)
+        self._g = self._h = None
+        if self.follow:
+            f_ext = self._follower(names, ds, v, n, eps_v, Cm, dxq, minor, f_ext)
+        res = f_int - f_ext if f_ext is not None else f_int
+        self.L = fem.form(res)
+        self.L_int = fem.form(f_int_body)   # internal minus body forces: boundary force resultants
+        self.a = fem.form(ufl.inner(ufl.dot(Cm, mandel_strain(w, gd)), eps_v) * dxq)
+
+        self.A = fem.petsc.create_matrix(self.a)
+        self.b = fem.petsc.create_vector(self.L)
+        self.f_int = fem.petsc.create_vector(self.L_int)
+        self.dx_vec = compat.petsc_vec(self.du)
+        self._setup_solver(linear_solver, linear_rtol)
+
+        # dofs for reactions/forces of every named boundary (owned dofs only, per component)
+        self._watch = {}
+        for name in list(dict.fromkeys([d.boundary for d in self.dirichlet] + names + list(watch))):
+            facets = boundary_facets(mesh, name, facet_tags)
+            nown = self.V.dofmap.index_map.size_local * self.V.dofmap.index_map_bs
+            comp = []
+            for i in range(gd):
+                dofs = compat.locate_dofs_topological(self.V.sub(i), self.fdim, facets)
+                comp.append(dofs[dofs < nown])
+            self._watch[name] = comp
+        self.timers = {"assemble_vector": 0.0, "assemble_matrix": 0.0, "solve": 0.0}
+
+    def _setup_dirichlet(self, dirichlet):
+        """One Constant per (boundary, component) of the prescribed displacements."""
+        self.dirichlet = list(dirichlet)
+        self._bc_consts, self.bcs = [], []
+        for d in self.dirichlet:
+            if d.component >= self.gdim:
+                raise ValueError(f"boundary {d.boundary}: component {AXES[d.component]} on a {self.gdim}D mesh")
+            facets = boundary_facets(self.mesh, d.boundary, self.facet_tags)
+            dofs = compat.locate_dofs_topological(self.V.sub(d.component), self.fdim, facets)
+            c = compat.constant(self.mesh, d.value(0.0))
+            self._bc_consts.append(c)
+            self.bcs.append(fem.dirichletbc(c, dofs, self.V.sub(d.component)))
+
+    def _traction_measure(self, names):
+        """The surface measure with the facets of loaded boundary ``names[k]`` tagged k + 1."""
         ids, vals = [], []
         for k, name in enumerate(names):
-            f = boundary_facets(mesh, name, facet_tags)
+            f = boundary_facets(self.mesh, name, self.facet_tags)
             ids.append(f)
             vals.append(np.full(f.size, k + 1, np.int32))
         if names:
@@ -142,16 +182,14 @@ class MechanicsProblem:
             idx, val = idx[order], val[order]
             if np.any(np.diff(idx) == 0):
                 raise ValueError("a facet belongs to two traction boundaries; give each facet one boundary")
-            self._ds_tags = dolfinx.mesh.meshtags(mesh, self.fdim, idx, val)
-        ds = ufl.Measure("ds", domain=mesh, subdomain_data=self._ds_tags if names else None)
-        v = ufl.TestFunction(self.V)
-        w = ufl.TrialFunction(self.V)
-        n = ufl.FacetNormal(mesh)
-        dxq = compat.dx(mesh, self.qdeg)
-        eps_v = mandel_strain(v, gd)
-        Ct = self.qmap.tangent_q
-        Cm = ufl.as_matrix([[Ct[6 * i + j] for j in range(6)] for i in range(6)])
-        f_int = ufl.inner(self.qmap.sigma, eps_v) * dxq
+            self._ds_tags = dolfinx.mesh.meshtags(self.mesh, self.fdim, idx, val)
+        return ufl.Measure("ds", domain=self.mesh, subdomain_data=self._ds_tags if names else None)
+
+    def _external_forms(self, names, ds, v, n, f_int, body_force):
+        """(external work of the tractions and body forces or None, internal minus body forces): the
+        loads as Constants updated by :meth:`set_time` (pressure [Pa] along -n, traction vectors [Pa],
+        body force [N/m^3])."""
+        mesh, gd = self.mesh, self.gdim
         f_ext = None
         self._trac = []
         for tr in self.tractions:
@@ -182,48 +220,30 @@ class MechanicsProblem:
             term = ufl.inner(ufl.as_vector(cs), v) * ufl.dx(domain=mesh)
             f_ext = term if f_ext is None else f_ext + term
             f_int_body = f_int - term
-        self._g = self._h = None
-        if self.follow:
-            # true-triaxial intermediate face: pressure p_f = -w . <sigma>, w = (1-b) e_minor + b e_axis,
-            # so sigma_int = sigma_minor + b (sigma_axis - sigma_minor) in the volume average. Its
-            # derivative enters the Jacobian as a rank-one term (Sherman-Morrison in solve_increment).
-            bname, bval = self.follow[0]
-            k = names.index(bname) + 1
-            wv = np.zeros(6)
-            wv[minor] += 1.0 - bval
-            wv[self.axis] += bval
-            self._w = wv
-            self._pf = compat.constant(mesh, 0.0)
-            term = -self._pf * ufl.inner(n, v) * ds(k)
-            f_ext = term if f_ext is None else f_ext + term
-            vol = mesh.comm.allreduce(float(fem.assemble_scalar(fem.form(1.0 * ufl.dx(domain=mesh)))))
-            wc = ufl.as_vector([float(x) for x in wv])
-            self._g_form = fem.form(-ufl.inner(n, v) * ds(k))
-            self._h_form = fem.form(-(1.0 / vol) * ufl.inner(wc, ufl.dot(Cm, eps_v)) * dxq)
-            self._g = fem.petsc.create_vector(self._g_form)
-            self._h = fem.petsc.create_vector(self._h_form)
-        res = f_int - f_ext if f_ext is not None else f_int
-        self.L = fem.form(res)
-        self.L_int = fem.form(f_int_body)   # internal minus body forces: boundary force resultants
-        self.a = fem.form(ufl.inner(ufl.dot(Cm, mandel_strain(w, gd)), eps_v) * dxq)
+        return f_ext, f_int_body
 
-        self.A = fem.petsc.create_matrix(self.a)
-        self.b = fem.petsc.create_vector(self.L)
-        self.f_int = fem.petsc.create_vector(self.L_int)
-        self.dx_vec = compat.petsc_vec(self.du)
-        self._setup_solver(linear_solver, linear_rtol)
-
-        # dofs for reactions/forces of every named boundary (owned dofs only, per component)
-        self._watch = {}
-        for name in list(dict.fromkeys([d.boundary for d in self.dirichlet] + names + list(watch))):
-            facets = boundary_facets(mesh, name, facet_tags)
-            nown = self.V.dofmap.index_map.size_local * self.V.dofmap.index_map_bs
-            comp = []
-            for i in range(gd):
-                dofs = compat.locate_dofs_topological(self.V.sub(i), self.fdim, facets)
-                comp.append(dofs[dofs < nown])
-            self._watch[name] = comp
-        self.timers = {"assemble_vector": 0.0, "assemble_matrix": 0.0, "solve": 0.0}
+    def _follower(self, names, ds, v, n, eps_v, Cm, dxq, minor, f_ext):
+        """The true-triaxial intermediate face: pressure p_f = -w . <sigma>, w = (1-b) e_minor + b e_axis,
+        so sigma_int = sigma_minor + b (sigma_axis - sigma_minor) in the volume average. Its derivative
+        enters the Jacobian as a rank-one term (Sherman-Morrison in solve_increment). Returns f_ext with
+        the face's term."""
+        mesh = self.mesh
+        bname, bval = self.follow[0]
+        k = names.index(bname) + 1
+        wv = np.zeros(6)
+        wv[minor] += 1.0 - bval
+        wv[self.axis] += bval
+        self._w = wv
+        self._pf = compat.constant(mesh, 0.0)
+        term = -self._pf * ufl.inner(n, v) * ds(k)
+        f_ext = term if f_ext is None else f_ext + term
+        vol = mesh.comm.allreduce(float(fem.assemble_scalar(fem.form(1.0 * ufl.dx(domain=mesh)))))
+        wc = ufl.as_vector([float(x) for x in wv])
+        self._g_form = fem.form(-ufl.inner(n, v) * ds(k))
+        self._h_form = fem.form(-(1.0 / vol) * ufl.inner(wc, ufl.dot(Cm, eps_v)) * dxq)
+        self._g = fem.petsc.create_vector(self._g_form)
+        self._h = fem.petsc.create_vector(self._h_form)
+        return f_ext
 
     # -- loads -------------------------------------------------------------------------------------
     def set_time(self, t: float):
