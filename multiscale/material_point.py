@@ -164,23 +164,9 @@ def drive(model, law, path: str, confining: float, axial_strain: float, steps: i
     return history_columns(rows, mp.model_name)
 
 
-def state_columns(step, E, S, mu, beta) -> dict:
-    """The history.csv contract columns of strains E and stresses S, (m, 6) each, and DP-equivalent
-    (mu, beta) (m,)."""
-    return {
-        "step": np.asarray(step),
-        "eps_xx": E[:, 0], "eps_yy": E[:, 1], "eps_zz": E[:, 2],
-        "sig_xx": S[:, 0], "sig_yy": S[:, 1], "sig_zz": S[:, 2],
-        "p": inv.pressure(S), "q": inv.q_invariant(S),
-        "eps_v": inv.volumetric_strain(E), "eps_s": inv.deviatoric_strain(E),
-        "stress_ratio": inv.stress_ratio(S),
-        "mu": np.asarray(mu), "beta": np.asarray(beta),
-    }
-
-
 def history_columns(rows, model_name):
     mu, beta = dp_equivalent(model_name, np.array(rows["fr"]), np.array(rows["di"]))
-    out = state_columns(np.array(rows["step"]), np.array(rows["eps"]), np.array(rows["sig"]), mu, beta)
+    out = inv.state_columns(np.array(rows["step"]), np.array(rows["eps"]), np.array(rows["sig"]), mu, beta)
     if model_name == "matsuoka_nakai":
         out["phi_deg"] = np.degrees(rows["fr"])
         out["psi_deg"] = np.degrees(rows["di"])

@@ -160,3 +160,20 @@ def volumetric_strain(eps):
 def deviatoric_strain(eps):
     """eps_s = sqrt(2/3) |dev(eps)| (non-negative)."""
     return np.sqrt(2.0 / 3.0) * norm(dev(np.asarray(eps, float)))
+
+
+def state_columns(step, E, S, mu, beta) -> dict:
+    """The history.csv contract columns (one builder for every kind: the material-point driver, the
+    coupled triaxial element, the FE run's volume averages) of strains E and stresses S, (m, 6) Mandel
+    each [-, Pa, tension positive], and DP-equivalent (mu, beta) (m,): step, the normal components,
+    p (compression positive), q, eps_v, eps_s, stress_ratio, mu, beta."""
+    E, S = np.asarray(E, float), np.asarray(S, float)
+    return {
+        "step": np.asarray(step),
+        "eps_xx": E[:, 0], "eps_yy": E[:, 1], "eps_zz": E[:, 2],
+        "sig_xx": S[:, 0], "sig_yy": S[:, 1], "sig_zz": S[:, 2],
+        "p": pressure(S), "q": q_invariant(S),
+        "eps_v": volumetric_strain(E), "eps_s": deviatoric_strain(E),
+        "stress_ratio": stress_ratio(S),
+        "mu": np.asarray(mu), "beta": np.asarray(beta),
+    }

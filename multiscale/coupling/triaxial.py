@@ -25,7 +25,7 @@ from .. import interrupt
 from ..clock import Clock
 from ..constitutive import invariants as inv
 from ..constitutive.elasticity import Elasticity
-from ..material_point import MaterialPoint, state_columns
+from ..material_point import MaterialPoint
 from ..materials import MODELS, dp_equivalent
 from ..output import HISTORY_HEADER
 from .law import CellLawConfig, DEMCellLaw
@@ -63,7 +63,7 @@ def history_row(k, mp, fr, di, model_name) -> dict:
     material point or an FE specimen's averages) with parameters ``fr``, ``di`` (their means;
     DP-equivalent mu, beta)."""
     mu, beta = dp_equivalent(model_name, fr, di)
-    cols = state_columns([k], mp.eps, mp.sig, [np.mean(mu)], [np.mean(beta)])
+    cols = inv.state_columns([k], mp.eps, mp.sig, [np.mean(mu)], [np.mean(beta)])
     return {key: float(v[0]) for key, v in cols.items()}
 
 

@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel
 from . import compat
-from .quadrature import mandel_invariants
 
 XDMF_TOPOLOGY = {"triangle": "Triangle", "quadrilateral": "Quadrilateral", "tetrahedron": "Tetrahedron",
                  "hexahedron": "Hexahedron"}
@@ -220,15 +220,10 @@ def history_row(problem, step: int, t: float, iterations: int, axis: int, model_
     q = problem.qmap
     sig = q.average("stress")
     eps = q.average("strain")
-    row = {"step": step, "t": t}
-    for i, a in enumerate("xyz"):
-        row[f"eps_{a}{a}"] = float(eps[i])
-    for i, a in enumerate("xyz"):
-        row[f"sig_{a}{a}"] = float(sig[i])
-    row.update(mandel_invariants(sig, eps))
     fr, di = q.average("friction"), q.average("dilatancy")
     mu, beta = dp_equiv(fr, di)
-    row["mu"], row["beta"] = float(mu), float(beta)
+    cols = inv.state_columns([step], np.asarray(eps, float)[None], np.asarray(sig, float)[None], [mu], [beta])
+    row = {"step": step, "t": t, **{k: float(v[0]) for k, v in cols.items() if k != "step"}}
     row["friction"], row["dilatancy"] = float(fr), float(di)
     row["gamma_p"] = float(q.average("gamma_p"))
     row["axial_strain"] = float(eps[axis])

@@ -31,7 +31,6 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel
 from . import compat
 
@@ -256,14 +255,3 @@ class QuadratureMap:
     def global_counts(self) -> dict:
         return {"points": self.comm.allreduce(self.n),
                 "plastic_points": self.comm.allreduce(int(self.plastic.sum()))}
-
-
-def mandel_invariants(sig: np.ndarray, eps: np.ndarray) -> dict:
-    """History columns of one averaged (6,) stress and strain, names as the material-point driver."""
-    s = np.asarray(sig, float)[None]
-    e = np.asarray(eps, float)[None]
-    return {
-        "p": float(inv.pressure(s)[0]), "q": float(inv.q_invariant(s)[0]),
-        "eps_v": float(inv.volumetric_strain(e)[0]), "eps_s": float(inv.deviatoric_strain(e)[0]),
-        "stress_ratio": float(inv.stress_ratio(s)[0]),
-    }
