@@ -152,7 +152,7 @@ def _adaptive(t, mappings: dict) -> dict:
             "split_growth": t.number("split_growth", None, nonnegative=True)}
 
 
-def _cell_keys(t, base: Path, regions, cell_defaults) -> dict:
+def _cell_keys(t, base: Path, regions, cell_defaults, cell_engine: str = "liggghts") -> dict:
     from ..dem import engine as dem_engine
     from ..dem.params import DEMParams
     from ..dem.vtk import GrainOutput
@@ -161,8 +161,9 @@ def _cell_keys(t, base: Path, regions, cell_defaults) -> dict:
     if prepared is not None:
         if not (prepared / "cell.json").exists():
             raise t.error("prepared", f"{prepared} is not a DEM cell directory (no cell.json)")
-        from ..dem.cell import DEMCell
-        DEMCell.load(prepared).check_contact_model()   # refused at reading, before any run
+        if cell_engine == "liggghts":   # a YADE cell has no LIGGGHTS contact-model string to check
+            from ..dem.cell import DEMCell
+            DEMCell.load(prepared).check_contact_model()   # refused at reading, before any run
     out = {"prepared": prepared, "seed": t.integer("seed", 0, lo=0), "workers": t.integer("workers", 1, lo=1),
            "engine": dem_engine.read_table(t),   # run-level (multiscale.dem.engine)
            "frame_warning_deg": t.number("frame_warning_deg", 10.0, lo=0.0, hi=90.0)}
@@ -190,11 +191,11 @@ def read_coupling(t, kind: str, base: Path = Path("."), *, regions=(), cell_defa
         kw.update(mappings=tuple(mappings.items()), mapping=next(iter(mappings.values())), **_adaptive(t, mappings))
     if spec["modes"]:
         kw["mode"] = t.string("mode", mode_default, choices=("independent", "stress_dilatancy"))
-    if spec["cells"]:
-        kw.update(_cell_keys(t, base, regions, cell_defaults))
     if kind == "fem":   # the sheared cell (issue 16 section 1) is wired into the fem kind's regions only
         from .sheared_law import CELL_ENGINES
         kw["cell_engine"] = t.string("cell_engine", "liggghts", choices=CELL_ENGINES)
+    if spec["cells"]:
+        kw.update(_cell_keys(t, base, regions, cell_defaults, kw.get("cell_engine", "liggghts")))
     if spec["initial_probe"] is not None:
         probe = t.numbers("initial_probe", list(spec["initial_probe"]), length=3)
         if not any(probe):

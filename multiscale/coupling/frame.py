@@ -25,6 +25,11 @@ from __future__ import annotations
 import numpy as np
 
 DEGENERATE_TOL = 1e-6   # principal values this close (relative to the largest) share an eigenspace
+#: angles below this [degrees] are round-off and reported as 0: an eigenvector of principal values at least
+#: DEGENERATE_TOL apart (relative) is determined to ~1e-16 / 1e-6 = 1e-10 rad = 6e-9 degrees; the LAPACK
+#: eigensolver's last bits vary with its threading (serial against mpirun: 8.2e-15 against 8.5e-15 degrees
+#: on the coaxial triaxial element), which an exact comparison of two runs must not see
+ROUNDOFF_DEG = 1e-6
 
 
 def frame_angle(deps6, rel_tol: float = DEGENERATE_TOL) -> float:
@@ -41,7 +46,7 @@ def frame_angle(deps6, rel_tol: float = DEGENERATE_TOL) -> float:
         along = float(np.linalg.norm(V[i, same]))     # |P e_i|: V is orthogonal, e_i = sum_j V[i, j] v_j
         across = float(np.linalg.norm(V[i, ~same]))   # |e_i - P e_i|
         worst = max(worst, float(np.degrees(np.arctan2(across, along))))
-    return worst
+    return worst if worst >= ROUNDOFF_DEG else 0.0
 
 
 def frame_angles(deps6_rows, rel_tol: float = DEGENERATE_TOL) -> np.ndarray:

@@ -116,7 +116,7 @@ def run_element_test(base_cell, out: Path, model_name: str, K: float, G: float, 
     stretch only, as a continuum region's cells).
     Returns ``(history columns, law)``; the history has the :func:`shear_columns` too."""
     from ..constitutive.elasticity import Elasticity
-    from ..material_point import MODELS, dp_equivalent
+    from ..materials import MODELS, dp_equivalent
     from .law import CellLawConfig
     from .run import committed_step, run_steps
     from .sheared_law import ShearedCellLaw, stretch_gradient
