@@ -60,6 +60,30 @@ def path_control(path: str, confining: float, eps_zz: float, b: float | None = N
     return Control(Se, Ss, r)
 
 
+def mixed_step(point, ctl: Control, fr, di, ref: float, what: str):
+    """The trial state of one step of ``point`` (a :class:`MaterialPoint` or a driver with its state:
+    ``model``, ``eps``, ``sig``, ``gamma_p``, ``deps_guess``, ``tol``, ``maxit``) under the mixed control
+    ``ctl``: Newton on the strain increment, the strain rows weighted by E so both kinds of rows are in
+    Pa; ``ref`` [Pa] the scale of the stress tolerance. Sets ``point.iterations`` and the uncommitted
+    trial; returns (strain, stress, gamma_p). Raises ConvergenceError starting with ``what``. One loop
+    for every driver of a point (:class:`MaterialPoint`, :class:`multiscale.coupling.simple_shear.SimpleShearPoint`)."""
+    deps = point.deps_guess.copy()
+    w = np.where(ctl.S_eps.any(axis=1), point.model.elastic.E, 1.0)  # strain rows in stress units
+    for it in range(1, point.maxit + 1):
+        up = point.model.integrate(point.sig, deps, fr, di, tangent=True)
+        R = ctl.S_eps @ (point.eps[0] + deps[0]) + ctl.S_sig @ up.stress[0] - ctl.r
+        if np.max(np.abs(R * w)) <= point.tol * max(ref, np.abs(up.stress).max()) and it > 1:
+            break
+        J = ctl.S_eps + ctl.S_sig @ up.tangent[0]
+        deps = deps - np.linalg.solve(J, R)[None, :]
+    else:
+        raise ConvergenceError(f"{what} (residual {np.max(np.abs(R * w)):.3e} Pa after {point.maxit} "
+                               "iterations). Use more steps.")
+    point.iterations = it
+    point._trial = (point.eps + deps, up.stress, point.gamma_p + up.dgamma, deps)
+    return point._trial[:3]
+
+
 class MaterialPoint:
     """One homogeneous material point stepping along a path; the state the coupled loop checkpoints.
 
@@ -97,24 +121,8 @@ class MaterialPoint:
 
     def step(self, k: int, fr, di):
         ctl = path_control(self.path, self.confining, self.axial_strain * k / self.steps, self.b)
-        deps = self.deps_guess.copy()
-        ref = max(self.confining, 1.0)
-        w = np.where(ctl.S_eps.any(axis=1), self.model.elastic.E, 1.0)  # strain rows in stress units
-        for it in range(1, self.maxit + 1):
-            up = self.model.integrate(self.sig, deps, fr, di, tangent=True)
-            R = ctl.S_eps @ (self.eps[0] + deps[0]) + ctl.S_sig @ up.stress[0] - ctl.r
-            if np.max(np.abs(R * w)) <= self.tol * max(ref, np.abs(up.stress).max()) and it > 1:
-                break
-            J = ctl.S_eps + ctl.S_sig @ up.tangent[0]
-            deps = deps - np.linalg.solve(J, R)[None, :]
-        else:
-            raise ConvergenceError(
-                f"material-point Newton did not converge at step {k} of {self.steps} on path {self.path} "
-                f"(residual {np.max(np.abs(R * w)):.3e} Pa after {self.maxit} iterations). "
-                "Use more steps.")
-        self.iterations = it
-        self._trial = (self.eps + deps, up.stress, self.gamma_p + up.dgamma, deps)
-        return self._trial[:3]
+        return mixed_step(self, ctl, fr, di, max(self.confining, 1.0),
+                          f"material-point Newton did not converge at step {k} of {self.steps} on path {self.path}")
 
     def commit(self):
         self.eps, self.sig, self.gamma_p, self.deps_guess = self._trial

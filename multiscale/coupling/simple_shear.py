@@ -21,7 +21,7 @@ import numpy as np
 
 from ..constitutive import invariants as inv
 from ..errors import ConvergenceError
-from ..material_point import Control
+from ..material_point import Control, mixed_step
 
 XY = 5                  # Mandel index of the xy component (its entry is sqrt(2) eps_xy)
 SQ2 = np.sqrt(2.0)
@@ -58,23 +58,8 @@ class SimpleShearPoint:
 
     def step(self, k: int, fr, di):
         ctl = simple_shear_control(self.normal_stress, self.gamma * k / self.steps)
-        deps = self.deps_guess.copy()
-        ref = max(self.normal_stress, 1.0)
-        w = np.where(ctl.S_eps.any(axis=1), self.model.elastic.E, 1.0)   # strain rows in stress units
-        for it in range(1, self.maxit + 1):
-            up = self.model.integrate(self.sig, deps, fr, di, tangent=True)
-            R = ctl.S_eps @ (self.eps[0] + deps[0]) + ctl.S_sig @ up.stress[0] - ctl.r
-            if np.max(np.abs(R * w)) <= self.tol * max(ref, np.abs(up.stress).max()) and it > 1:
-                break
-            J = ctl.S_eps + ctl.S_sig @ up.tangent[0]
-            deps = deps - np.linalg.solve(J, R)[None, :]
-        else:
-            raise ConvergenceError(f"simple-shear point: Newton did not converge at step {k} of {self.steps} "
-                                   f"(residual {np.max(np.abs(R * w)):.3e} Pa after {self.maxit} iterations); "
-                                   "use more steps")
-        self.iterations = it
-        self._trial = (self.eps + deps, up.stress, self.gamma_p + up.dgamma, deps)
-        return self._trial[:3]
+        return mixed_step(self, ctl, fr, di, max(self.normal_stress, 1.0),
+                          f"simple-shear point: Newton did not converge at step {k} of {self.steps}")
 
     def commit(self):
         self.eps, self.sig, self.gamma_p, self.deps_guess = self._trial
