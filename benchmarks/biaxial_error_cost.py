@@ -41,6 +41,8 @@ import h5py
 import numpy as np
 
 from multiscale.band_angle import find_band
+from multiscale.constitutive import invariants as inv
+from multiscale.constitutive.tensors import to_mandel
 from multiscale.output import pyplot, read_csv
 from multiscale.curves import compare_curves
 
@@ -57,8 +59,9 @@ def history(run: Path) -> dict:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if isinstance(rows[0][k], (int, float))}
 
 
-def fields(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(element centroids (k, 2) [m], times (n,), stresses (n, k, 3, 3) [Pa]) of ``results.h5``."""
+def fields(run: Path) -> dict:
+    """``results.h5``: element centroids ``xy`` (k, 2) [m], record times ``t`` (n,), stresses ``stress``
+    (n, k, 6) Mandel [Pa] and the last record's strains ``strain_end`` (k, 6) Mandel."""
     with h5py.File(run / "results.h5", "r") as f:
         x = f["mesh/geometry"][()][:, :2]
         xy = x[f["mesh/topology"][()]].mean(axis=1)
@@ -66,13 +69,14 @@ def fields(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.array([float(f["steps"][n].attrs["time"]) for n in names])
         s = np.array([f["steps"][n]["stress"][()] for n in names]).reshape(len(names), -1, 3, 3)
         e = f["steps"][names[-1]]["strain"][()].reshape(-1, 3, 3)
-    return xy, t, s, e
+    return {"xy": xy, "t": t, "stress": to_mandel(s), "strain_end": to_mandel(e)}
 
 
-def band_members(run: Path) -> tuple[np.ndarray, dict]:
-    xy, _, _, e = fields(run)
-    d = e - np.trace(e, axis1=1, axis2=2)[:, None, None] * np.eye(3) / 3.0
-    es = np.sqrt(2.0 / 3.0) * np.sqrt(np.einsum("kij,kij->k", d, d))
+def band_members(fl: dict) -> tuple[np.ndarray, dict]:
+    """The strip of largest final deviatoric strain of a run's ``fields`` (two elements wide, at least
+    a row of elements, as band.json finds it): its element indices and its description."""
+    xy = fl["xy"]
+    es = inv.deviatoric_strain(fl["strain_end"])
     span = xy.max(axis=0) - xy.min(axis=0)
     nx = max(1, int(round(np.sqrt(len(xy) * span[0] / span[1]))))
     ny = max(1, int(round(len(xy) / nx)))
@@ -81,21 +85,17 @@ def band_members(run: Path) -> tuple[np.ndarray, dict]:
     return np.asarray(b["members"]), {k: v for k, v in b.items() if k != "members"}
 
 
-def curves(run: Path, members: np.ndarray) -> dict:
+def curves(run: Path, fl: dict, members: np.ndarray) -> dict:
     """``{"reaction": {...}, "band": {...}}``, each a compare_curves input (abscissa ``axial_strain``,
     ordinate under the key ``stress_ratio``)."""
     h = history(run)
     e = np.abs(h["axial_strain"])
     out = {"reaction": {"axial_strain": e, "stress_ratio": -h["Fy_ymax"]}}
-    _, t, s, _ = fields(run)
-    sb = s[:, members]
-    p = -np.trace(sb, axis1=2, axis2=3) / 3.0
-    dev = sb - (-p)[..., None, None] * np.eye(3)
-    q = np.sqrt(1.5 * np.einsum("nkij,nkij->nk", dev, dev))
-    ratio = np.where(p > 0, q / np.where(p > 0, p, 1.0), 0.0).mean(axis=1)
+    sb = fl["stress"][:, members].reshape(-1, 6)
+    p, q = inv.pressure(sb), inv.q_invariant(sb)
+    ratio = np.where(p > 0, q / np.where(p > 0, p, 1.0), 0.0).reshape(len(fl["t"]), -1).mean(axis=1)
     # results.h5 records the steps the history does (its rows after the initial state): match by time
-    et = np.interp(t, h["t"], e)
-    out["band"] = {"axial_strain": et, "stress_ratio": ratio}
+    out["band"] = {"axial_strain": np.interp(fl["t"], h["t"], e), "stress_ratio": ratio}
     return out
 
 
@@ -105,13 +105,14 @@ def updates(run: Path) -> int:
 
 def cost(run: Path, upto: int | None = None) -> dict:
     """Cell runs and their wall seconds, summed over the regions and the first ``upto`` updates (all)."""
-    runs, secs = 0.0, 0.0
+    runs, secs, n = 0.0, 0.0, []
     for f in sorted((run / "cells").glob("*/cells.csv")):
         c = read_csv(f)
         k = np.asarray(c["update"]) <= (upto if upto is not None else np.inf)
         runs += float(np.sum(np.asarray(c["cells_run"])[k]))
         secs += float(np.sum(np.asarray(c["advance_s"])[k]) + np.sum(np.asarray(c["advance_probe_s"])[k]))
-    return {"cell_runs": runs, "cell_seconds": secs, "updates": int(np.sum(k))}
+        n.append(int(np.sum(k)))
+    return {"cell_runs": runs, "cell_seconds": secs, "updates": min(n)}
 
 
 def mean_curve(members: list[dict]) -> dict:
@@ -139,26 +140,24 @@ def main(argv=None) -> int:
     for d in a.reference + [Path(m.split("=", 1)[-1]) for m in a.mapping]:
         if not (d / "results.h5").exists():
             sys.exit(f"biaxial_error_cost: {d} has no results.h5: give run folders of demos/biaxial_dem.toml")
-    members, band = band_members(a.reference[0])
-    refs = [curves(d, members) for d in a.reference]
+    runs = [("reference_k%d" % k, d) for k, d in enumerate(a.reference)]
+    runs += [(m.split("=", 1)[0], Path(m.split("=", 1)[1])) for m in a.mapping]
+    fl0 = fields(a.reference[0])
+    members, band = band_members(fl0)
+    cv = {name: curves(d, fl0 if d == a.reference[0] else fields(d), members) for name, d in runs}
+    refs = [cv[name] for name, _ in runs[:len(a.reference)]]
     # costs over the updates every run reached (a reference still running, or a run stopped early)
-    common = min(updates(d) for d in a.reference + [Path(m.split("=", 1)[-1]) for m in a.mapping])
+    common = min(updates(d) for _, d in runs)
     ref_cost = [cost(d, common) for d in a.reference]
     mean_cost = {k: float(np.mean([c[k] for c in ref_cost])) for k in ref_cost[0]}
     means = {c: mean_curve([r[c] for r in refs]) for c in ("reaction", "band")}
     spread = {c: {w: max(distances(means[c], r[c])[w] for r in refs) for w in ("to_peak", "to_end")}
               for c in means}
-    rows = []
-    for k, d in enumerate(a.reference):
-        rows.append({"run": f"reference_k{k}", "folder": str(d), **ref_cost[k]})
-    for m in a.mapping:
-        name, d = m.split("=", 1)
-        c = cost(Path(d), common)
-        rows.append({"run": name, "folder": d, **c})
+    rows = [{"run": name, "folder": str(d), **(ref_cost[k] if k < len(ref_cost) else cost(d, common))}
+            for k, (name, d) in enumerate(runs)]
     for r in rows:
-        cv = curves(Path(r["folder"]), members)
         for c in means:
-            dist = distances(means[c], cv[c])
+            dist = distances(means[c], cv[r["run"]][c])
             r[f"{c}_to_peak"], r[f"{c}_to_end"] = dist["to_peak"], dist["to_end"]
             r[f"{c}_coverage"] = dist["coverage"]
         r["cost_fraction_runs"] = r["cell_runs"] / mean_cost["cell_runs"]

@@ -54,14 +54,15 @@ ESTIMATOR_KEYS = ("dilatancy", "moduli", "unloading_probe", "elastic_pressure", 
 #: The per-kind differences of the one reader (see the module docstring). ``mappings``: key -> default;
 #: ``initial_probe``: default (None: not a key); ``driven_axis``: an axis ``stress_axes`` may not hold;
 #: ``cells``: whether the table has the cell keys (prepared, seed, workers, engine, [cell], [grains]);
-#: ``modes``: whether it has ``mode``.
+#: ``modes``: whether it has ``mode``; ``cell_engine``: whether it has ``cell_engine`` (the sheared YADE
+#: cell of issue 16 is wired into the fem kind's regions only).
 KIND_DEFAULTS = {
     "fem": dict(mappings={"mapping": "element"}, initial_probe=(0.0, 0.0, -1e-3), stress_axes=("x", "y"),
-                driven_axis=None, cells=True, modes=True),
+                driven_axis=None, cells=True, modes=True, cell_engine=True),
     "shear_band": dict(mappings={"inside": "element", "outside": "region"}, initial_probe=(0.0, -1e-3, 0.0),
-                       stress_axes=("x",), driven_axis="y", cells=True, modes=True),
+                       stress_axes=("x",), driven_axis="y", cells=True, modes=True, cell_engine=False),
     "dem_multiscale_triaxial": dict(mappings={}, initial_probe=None, stress_axes=("x", "y"), driven_axis=None,
-                                    cells=False, modes=False),
+                                    cells=False, modes=False, cell_engine=False),
 }
 
 
@@ -191,7 +192,7 @@ def read_coupling(t, kind: str, base: Path = Path("."), *, regions=(), cell_defa
         kw.update(mappings=tuple(mappings.items()), mapping=next(iter(mappings.values())), **_adaptive(t, mappings))
     if spec["modes"]:
         kw["mode"] = t.string("mode", mode_default, choices=("independent", "stress_dilatancy"))
-    if kind == "fem":   # the sheared cell (issue 16 section 1) is wired into the fem kind's regions only
+    if spec["cell_engine"]:
         from .sheared_law import CELL_ENGINES
         kw["cell_engine"] = t.string("cell_engine", "liggghts", choices=CELL_ENGINES)
     if spec["cells"]:

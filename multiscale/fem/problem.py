@@ -408,10 +408,7 @@ class MechanicsProblem:
         scene past its limit point, PETSc 3.18): every cut-back step then failed too."""
         old = self.ksp
         self._setup_solver(self.linear_solver, self._solver_rtol)
-        try:
-            old.destroy()
-        except Exception:   # a proxy (tests) or an already destroyed KSP
-            pass
+        old.destroy()
 
     def _rigid_modes(self):
         V = self.V
