@@ -314,17 +314,12 @@ def group_newton(S: Suite):
 # DEM
 # ======================================================================================================
 def _probe_vmax(cell, deps, sc, vfac):
-    """One probe as :meth:`DEMCell.probe` runs it (the same setup, deck blocks, run and record), with the
-    servo velocity cap multiplied by ``vfac`` (the cap is not a parameter: it follows the strain rate)."""
-    from multiscale.dem import deck
-    st = cell.state
-    s = cell._increment_setup(deps, sc, st)
-    s["vmax"] *= vfac
-    s["plan"].vel_max = s["vmax"]
-    blocks = cell._increment_blocks(s, "R") + [deck.write_restart_cmd("out.restart")]
-    res, rundir = cell._run("probe", s["plan"], deck.read_restart_cmd(str(cell.restart_path.resolve())),
-                            cell.params.mu, "\n".join(blocks), thermo_every=s["every"])
-    return cell._increment_record(res.thermo, res.converged.get("R"), s, st, rundir, res), s["vmax"]
+    """One probe (:meth:`DEMCell.probe`, always relaxing after the motion) with the servo velocity cap
+    multiplied by ``vfac`` (the cap is not a parameter: it follows the strain rate). Returns the
+    record and the cap used [m/s]."""
+    with cell.temporary_params(probe_skip_relax=False):
+        rec = cell.probe(deps, sc, vel_max_factor=vfac)
+    return rec, rec["vel_max"]
 
 
 def _chatter_outcome(fn):

@@ -15,18 +15,11 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 #: (script, private name) -> why it is still there
-KNOWN = {
-    ("stability_suite.py", "_increment_setup"): "DEMCell internals (the servo velocity cap probe): the engine issue "
-                                                "splits DEMCell, issue 18 leaves it to that one",
-    ("stability_suite.py", "_increment_blocks"): "as _increment_setup",
-    ("stability_suite.py", "_run"): "as _increment_setup",
-    ("stability_suite.py", "_increment_record"): "as _increment_setup",
-}
+KNOWN: dict[tuple[str, str], str] = {}
 
 
 def _private(name: str) -> bool:
@@ -91,8 +84,8 @@ def test_benchmarks_use_public_names_only():
         f"  {f}:{line}: {kind} {name}" for f, line, kind, name in bad)
 
 
-@pytest.mark.parametrize("key", sorted(KNOWN))
-def test_known_exceptions_still_occur(key):
-    """A fixed exception leaves :data:`KNOWN` (the list only shrinks)."""
-    f, name = key
-    assert any(n == name for _, _, n in _all()[f]), f"{f}: {name} is gone; remove it from KNOWN"
+def test_known_exceptions_still_occur():
+    """A fixed exception leaves :data:`KNOWN` (the list only shrinks; it is empty now)."""
+    found = _all()
+    gone = [key for key in sorted(KNOWN) if not any(n == key[1] for _, _, n in found[key[0]])]
+    assert not gone, f"{gone} are gone; remove them from KNOWN"

@@ -88,6 +88,30 @@ def test_chatter_index_low_at_defaults(cell, tmp_path):
     assert 0.0 < idx < 0.05, idx
 
 
+@pytest.mark.dem
+@needs_liggghts
+def test_probe_velocity_cap_factor(cell, tmp_path):
+    """The servo velocity cap of a probe follows the strain rate; ``vel_max_factor`` scales it exactly
+    (the stability suite's knob, on the public probe), commits nothing, and a non-positive factor is
+    refused before any run."""
+    c = cell.clone(tmp_path / "c")
+    before, n_runs = c.digest(), len(list((c.workdir / "runs").iterdir()))
+    with pytest.raises(DEMError, match="vel_max_factor must be a positive number"):
+        c.probe([0, 0, -1e-3], (True, True, False), vel_max_factor=0.0)
+    assert len(list((c.workdir / "runs").iterdir())) == n_runs          # refused before any run
+    a = c.probe([0, 0, -1e-3], (True, True, False))
+    b = c.probe([0, 0, -1e-3], (True, True, False), vel_max_factor=0.25)
+    # the cap: 10 x rate x the longest side, bounded by 0.4 skin / (2 dt); the factor multiplies it
+    st = c.state
+    L = max(h - l for h, l in zip(st["hi"], st["lo"]))
+    cap = min(max(10.0 * c.strain_rate() * L, 1e-4), 0.4 * c.meta["skin"] / (2 * c.meta["dt"]))
+    assert c.servo_velocity_cap(c.strain_rate(), [L]) == cap
+    assert a["vel_max"] == pytest.approx(cap, rel=1e-12)
+    assert b["vel_max"] == 0.25 * a["vel_max"]                            # exact: one multiplication
+    assert b["servo_gain"] == a["servo_gain"]
+    assert c.digest() == before                                             # probes commit nothing
+
+
 def test_servo_error_carries_its_numbers_through_pickle():
     """ServoError keeps its fields across pickling (MPI ranks and the cell pool pass errors on), is a
     DEMError, and refuses a field it does not know."""

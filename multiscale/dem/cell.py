@@ -423,10 +423,17 @@ class DEMCell:
         pr = pressure if pressure is not None else max(-np.trace(self.stress) / 3.0, 1.0)
         return p.inertial_target / (p.d_mean * math.sqrt(p.density / pr))
 
-    def _increment_setup(self, deps, stress_controlled, st: dict, rate=None) -> dict:
+    def servo_velocity_cap(self, rate: float, lengths) -> float:
+        """The servo walls' velocity cap [m/s] of a motion at strain rate ``rate`` [1/s] of a cell with
+        side lengths ``lengths`` [m]: ten times the imposed strain rate times the longest side (at least
+        1e-4 m/s), and at most 0.2 of the neighbour skin per time step (``0.4 skin / (2 dt)``)."""
+        return min(max(10.0 * rate * float(np.max(lengths)), 1e-4), 0.4 * self.meta["skin"] / (2 * self.meta["dt"]))
+
+    def _increment_setup(self, deps, stress_controlled, st: dict, rate=None, vel_max_factor: float = 1.0) -> dict:
         """The plan of one strain increment from the state ``st`` (a ``states/NNNN.json`` dict):
         servo targets (the state's wall stresses), strain rate, step count, wall rates, thermo
-        interval and relaxation chunk. Shared by advance, probe and advance_and_probe."""
+        interval, relaxation chunk and the servo walls' velocity cap [m/s] (it follows the strain rate,
+        times ``vel_max_factor``). Shared by advance, probe and advance_and_probe."""
         p = self.params
         deps = np.asarray(deps, float).reshape(3)
         sc = [bool(b) for b in stress_controlled]
@@ -448,7 +455,7 @@ class DEMCell:
         dt = self.meta["dt"]
         n_move = max(int(math.ceil(emax / rate / dt)), 1) if emax > 0 else 0
         rates = [0.0 if sc[i] or n_move == 0 else deps[i] / (n_move * dt) for i in range(3)]
-        vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
+        vmax = self.servo_velocity_cap(rate, L0) * vel_max_factor
         kp = M.servo_gain(p.kp, p.inertial_target)    # the gain follows the rate (measures.servo_gain)
         plan = deck.WallPlan(lo=lo, hi=hi, servo=servo, rate=rates, vel_max=vmax, kp=kp)
         every = max(min(p.thermo_every, n_move // 10 if n_move >= 10 else 1), 1)
@@ -470,7 +477,8 @@ class DEMCell:
         p = self.params
         rec = self._record(th, s["L0"], s["rates"], ref_state=st)
         rec.update(deps_imposed=s["deps"], stress_controlled=s["sc"], converged=converged == 1,
-                   rundir=rundir, stress0=np.array(st["stress"]), wall_stress0=s["ws"], n_move=s["n_move"])
+                   rundir=rundir, stress0=np.array(st["stress"]), wall_stress0=s["ws"], n_move=s["n_move"],
+                   vel_max=s["vmax"], servo_gain=s["kp"])
         # a stress-controlled axis must hold its stress
         for i in range(3):
             if s["servo"][i] is not None:
@@ -498,10 +506,10 @@ class DEMCell:
                                      vel_max=float(s["vmax"]))
         return rec
 
-    def _increment_run(self, op: str, deps, stress_controlled, rate=None):
+    def _increment_run(self, op: str, deps, stress_controlled, rate=None, vel_max_factor: float = 1.0):
         """Impose the log strain increment ``deps`` (3,) on the strain-controlled axes, then relax."""
         st = self.state
-        s = self._increment_setup(deps, stress_controlled, st, rate)
+        s = self._increment_setup(deps, stress_controlled, st, rate, vel_max_factor)
         skip = (op == "advance" and self.params.advance_skip_relax) or (op == "probe" and self.params.probe_skip_relax)
         blocks = self._increment_blocks(s, "R", skip) + [self._commit_restart_cmd(op != "probe")]
         res, rundir = self._run(op, s["plan"], deck.read_restart_cmd(str(self.restart_path.resolve())),
@@ -551,15 +559,20 @@ class DEMCell:
         return rec
 
     def probe(self, deps_principal, stress_controlled=(False, False, False), *, elastic=None,
-              rate: float | None = None) -> dict:
+              rate: float | None = None, vel_max_factor: float = 1.0) -> dict:
         """From the committed state: strain increment on the strain-controlled axes, the others hold
         the committed wall stress. The committed state is untouched.
 
         Returns a record with ``beta`` (d eps_v/d eps_s of the measured increment), ``beta_plastic``
         (if ``elastic=(K, G)`` [Pa] is given: elastic part removed), ``eta``, ``mn_phi`` [rad],
-        ``stress`` (3x3 Pa, tension positive), ``deps`` (measured), the DEM diagnostics and ``series``.
+        ``stress`` (3x3 Pa, tension positive), ``deps`` (measured), the servo walls' ``vel_max`` [m/s]
+        and ``servo_gain``, the DEM diagnostics and ``series``. ``vel_max_factor`` scales the servo
+        velocity cap (which otherwise follows the strain rate): a diagnostic of the servo's stability
+        (``benchmarks/stability_suite.py``), 1 in every coupling.
         """
-        rec, _ = self._increment_run("probe", deps_principal, stress_controlled, rate)
+        if not (math.isfinite(vel_max_factor) and vel_max_factor > 0):
+            raise DEMError(f"vel_max_factor must be a positive number (got {vel_max_factor!r})")
+        rec, _ = self._increment_run("probe", deps_principal, stress_controlled, rate, vel_max_factor)
         self._finish_probe(rec, elastic)
         return rec
 
@@ -656,7 +669,7 @@ class DEMCell:
         n = max(int(math.ceil(axial_strain / rate / dt)), n_records)
         every = max(n // n_records, 1)
         L0 = hi - lo
-        vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
+        vmax = self.servo_velocity_cap(rate, L0)
         plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, -rate], vel_max=vmax,
                              kp=M.servo_gain(p.kp, p.inertial_target))
         start, stop = self.boundary.moves(plan)
