@@ -128,6 +128,12 @@ VARIANTS = {
     "probe_0.5": ("probe increment", {"dem.probe_scale": 0.5}),
     "probe_2": ("probe increment", {"dem.probe_scale": 2.0}),
     "adaptive_0.075": ("mapping", {"dem.inside": "adaptive", "dem.tolerance": 0.075}),
+    # the grouping's stop rules (issue 15: stop splitting once the spread is resolved), at tolerance 0.05
+    "adaptive_0.05_growth_0.25": ("stop rule", {"dem.inside": "adaptive", "dem.tolerance": 0.05,
+                                                "dem.split_growth": 0.25}),
+    "adaptive_0.05_growth_0.5": ("stop rule", {"dem.inside": "adaptive", "dem.tolerance": 0.05,
+                                               "dem.split_growth": 0.5}),
+    "adaptive_0.05_max_4": ("stop rule", {"dem.inside": "adaptive", "dem.tolerance": 0.05, "dem.max_cells": 4}),
     "n_200": ("cell size", {"dem.cell.n_particles": 200}),
     "periodic": ("cell boundary", {"dem.cell.boundary": "periodic"}),
     "stress_dilatancy": ("mode", {"dem.mode": "stress_dilatancy", "material.critical_friction": ETA_CV}),
