@@ -166,6 +166,19 @@ def cmd_dem_calibrate(args) -> int:
     return 0
 
 
+def cmd_dem_predict(args) -> int:
+    from .lab.dem_predict import parse_test, predict
+    from .outdir import check_out_dir
+    check_out_dir(args.out)
+    tests = [parse_test(t) for t in args.tests]
+    s = predict(Path(args.calibration), tests, Path(args.out), step=args.step, kp=args.kp, model=args.model,
+                mode=args.mode, upto=args.upto, n_particles=args.n_particles, resume=args.resume)
+    print(f"multiscale: coupled predictions in {args.out}/ (summary.json, rms.csv, prediction.png): "
+          + ", ".join(f"{r['name']} RMS sigma1/sigma3 {r['coupled']['rms_stress_ratio']:.3f} "
+                      f"(DNS {r['dns']['rms_stress_ratio']:.3f})" for r in s["tests"]))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
     p = argparse.ArgumentParser(prog="multiscale", description=__doc__)
@@ -230,6 +243,24 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--rolling-model", choices=["epsd2", "epsd3"], default=None,
                    help="epsd2 with torsionTorque on (default) or epsd3 (viscous rolling damping)")
     e.set_defaults(func=cmd_dem_calibrate)
+
+    f = sub.add_parser("dem-predict", help="coupled triaxial predictions of lab tests (compression or extension) "
+                                           "with a dem-calibrate cell, and their RMS errors")
+    f.add_argument("calibration", help="dem-calibrate's calibration.json (cell_params), its cell.toml, or its folder")
+    f.add_argument("tests", nargs="+", help="FILE:PA, a lab test and its confining stress in Pa (path read from "
+                                            "the file: extension when its axial strain ends negative)")
+    f.add_argument("--out", required=True, help="output folder (per test scenario.toml, run/, curves.csv/png; "
+                                                "rms.csv, prediction.png, summary.json)")
+    f.add_argument("--resume", action="store_true", help="continue the predictions in --out (finished parts kept)")
+    f.add_argument("--step", type=float, default=0.005, help="axial strain per coupled step (default 0.005)")
+    f.add_argument("--kp", type=float, default=2.5,
+                   help="servo gain of the cells (default 2.5: calibrated stiff grains chatter at 10)")
+    f.add_argument("--model", choices=["matsuoka_nakai", "drucker_prager"], default="matsuoka_nakai")
+    f.add_argument("--mode", choices=["stress_dilatancy", "independent"], default="stress_dilatancy")
+    f.add_argument("--upto", type=float, default=None,
+                   help="also the RMS up to this axial strain (e.g. 0.08: the extension test necks beyond)")
+    f.add_argument("--n-particles", type=int, default=None, help="grains per cell (default: the calibrated cell's)")
+    f.set_defaults(func=cmd_dem_predict)
     return p
 
 

@@ -60,12 +60,15 @@ class FEStepper:
         self.pb.restore({"u": np.array(d["u"]), "t": float(d["t"]), "q": q})
 
 
-def triaxial_brick(model, confining: float, axial_strain: float, steps: int, law=None):
-    """The section 5.2 element (one 8-node brick, 8 Gauss points) in drained triaxial compression."""
+def triaxial_brick(model, confining: float, axial_strain: float, steps: int, law=None,
+                   path: str = "triaxial_compression"):
+    """The section 5.2 element (one 8-node brick, 8 Gauss points) in drained triaxial compression (or
+    ``path = "triaxial_extension"``: ``axial_strain`` > 0, the top stretched), radial pressure
+    ``confining`` [Pa, magnitude], top displacement ``axial_strain`` x height (tension positive)."""
     from mpi4py import MPI
     from ..fem.drivers import specimen
     from ..parameters import Constant
     # one element on one process: the kind that uses it runs on rank 0 alone under mpirun
-    pb = specimen(model, law or Constant(0.0, 0.0), "triaxial_compression", confining, axial_strain,
+    pb = specimen(model, law or Constant(0.0, 0.0), path, confining, axial_strain,
                   comm=MPI.COMM_SELF)
     return FEStepper(pb, steps)

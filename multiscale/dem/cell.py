@@ -640,11 +640,13 @@ class DEMCell:
             rec["beta_plastic"] = M.dilatancy(rec["deps"], rec["dsigma"], K, G)
 
     def triaxial(self, axial_strain: float = 0.1, *, confining: float | None = None, n_records: int = 100,
-                 rate: float | None = None, history: Path | None = None) -> dict:
+                 rate: float | None = None, history: Path | None = None, extension: bool = False) -> dict:
         """Drained triaxial DNS from the committed state: x and y walls servo at ``confining``
         (default: the committed lateral wall stress), z compressed at a constant log strain rate to
-        ``axial_strain`` (> 0, compression). Not committed. Returns history columns (and writes them
-        as ``history`` CSV if given)."""
+        ``axial_strain`` (> 0, the magnitude of eps_zz; ``rate`` [1/s] a magnitude too). ``extension``:
+        z stretched instead (eps_zz rises to +axial_strain while the radial stress is held, so the axial
+        compression falls below it: drained triaxial extension as the lab runs it). Not committed.
+        Returns history columns (and writes them as ``history`` CSV if given)."""
         p = self.params
         st = self.state
         lo, hi = np.array(st["lo"]), np.array(st["hi"])
@@ -657,8 +659,8 @@ class DEMCell:
         every = max(n // n_records, 1)
         L0 = hi - lo
         vmax = min(max(10.0 * rate * float(L0.max()), 1e-4), 0.4 * self.meta["skin"] / (2 * dt))
-        plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, -rate], vel_max=vmax,
-                             kp=M.servo_gain(p.kp, p.inertial_target))
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, None], rate=[0.0, 0.0, rate if extension else -rate],
+                             vel_max=vmax, kp=M.servo_gain(p.kp, p.inertial_target))
         start, stop = self.boundary.moves(plan)
         dump = [deck.write_grains_cmd("grains.txt")] if self.meta.get("grains") else []
         res, rundir = self._run("triaxial", plan, deck.read_restart_cmd(str(self.restart_path.resolve())),
@@ -687,9 +689,11 @@ class DEMCell:
         if history is not None:
             write_csv(history, cols, HISTORY_HEADER + [
                 self.boundary.history_note(),
-                f"confining = {c!r} Pa, axial log strain rate = {rate!r} 1/s, dt = {dt!r} s",
+                f"confining = {c!r} Pa, axial log strain rate = {rate!r} 1/s, dt = {dt!r} s"
+                + (" (triaxial extension: z stretched, eps_zz > 0)" if extension else ""),
                 "beta = d eps_v / d eps_s between rows; quasi_static = inertial number <= 1e-3"])
         cols["_meta"] = {"confining": c, "rate": rate, "dt": dt, "rundir": str(rundir), "steps": n,
+                         "extension": bool(extension),
                          "wall_time": res.wall_time, "ke_trans": s["ke_trans"], "ke_rot": s["ke_rot"],
                          "cpu": float(res.thermo["cpu"][-1])}
         return cols

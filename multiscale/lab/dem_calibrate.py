@@ -78,11 +78,12 @@ def curve_of_test(test: LabTest) -> Curve:
     return Curve(test.axial.copy(), test.sr.copy(), test.eps_v.copy(), float(test.confining))
 
 
-def curve_of_history(h: dict, confining: float) -> Curve:
+def curve_of_history(h: dict, confining: float, extension: bool = False) -> Curve:
     """The curve of a DEM triaxial history (:meth:`DEMCell.triaxial` columns, tension positive): the
-    wall stresses give sigma1/sigma3 = sigma_zz / mean(sigma_xx, sigma_yy), as a lab cell measures it."""
+    wall stresses give sigma1/sigma3 = sigma_zz / mean(sigma_xx, sigma_yy), as a lab cell measures it
+    (``extension``: its inverse, sigma1 radial); axial = |eps_zz|."""
     srr = 0.5 * (np.asarray(h["wall_xx"]) + np.asarray(h["wall_yy"]))
-    sr = np.asarray(h["wall_zz"]) / srr
+    sr = srr / np.asarray(h["wall_zz"]) if extension else np.asarray(h["wall_zz"]) / srr
     return Curve(np.abs(np.asarray(h["eps_zz"], float)), np.maximum(sr, 1.0), np.asarray(h["eps_v"], float),
                  float(confining))
 

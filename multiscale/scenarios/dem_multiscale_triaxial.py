@@ -1,4 +1,4 @@
-"""Scenario kind ``dem_multiscale_triaxial``: the paper's section 5.2 (drained triaxial compression).
+"""Scenario kind ``dem_multiscale_triaxial``: the paper's section 5.2 (drained triaxial compression or extension).
 
 One DEM cell is prepared (or reused); a clone of it runs the direct numerical simulation (DNS) of the
 whole test; other clones couple to the continuum, one per mode (:func:`multiscale.coupling.triaxial.run_mode`),
@@ -11,9 +11,11 @@ TOML layout (SI units, compression magnitudes for ``confining`` and ``axial_stra
     [cell]                      # any DEMParams field (multiscale.dem.params)
     n_particles = 300
     [test]
-    confining = 1e5             # Pa (default: the cell's consolidation stress)
-    axial_strain = 0.1          # final axial shortening (log strain)
+    confining = 1e5             # Pa (default: the cell's consolidation stress), the held radial stress
+    axial_strain = 0.1          # final axial strain magnitude (log strain): shortening, or stretching
     steps = 50                  # coupled load steps
+    path = "compression"        # or "extension": z stretched (eps_zz > 0) with x, y held at -confining,
+                                #   in the DNS and in every coupled run (the lab's TE: axial stress reduced)
     [continuum]
     model = "drucker_prager"    # or "matsuoka_nakai"
     element = "brick"           # "brick": one 8-node hexahedron (FE); "point": the material-point driver
@@ -33,6 +35,9 @@ TOML layout (SI units, compression magnitudes for ``confining`` and ``axial_stra
 The continuum's elastic constants come from an elastic probe of the prepared cell
 (:func:`multiscale.coupling.triaxial.elastic_probe`), the critical-state friction of the stress-dilatancy
 mode from the DNS (:func:`multiscale.coupling.triaxial.critical_friction_from`).
+
+In extension every record keeps the package's signs (tension positive: eps_zz > 0, sigma_zz > -confining);
+the comparison's ``axial_strain`` column is then +eps_zz (stretching positive) and the plots' abscissa too.
 
 Writes ``dns/``, ``independent/``, ``stress_dilatancy/`` (each with ``history.csv``), the comparison
 ``comparison.csv`` and ``stress_ratio.png`` (paper Fig. 15), ``volumetric_strain.png`` (Fig. 16),
@@ -57,7 +62,7 @@ from .. import interrupt
 from ..clock import Clock
 from ..constitutive.elasticity import Elasticity
 from ..coupling.config import read_coupling
-from ..coupling.triaxial import compare, critical_friction_from, elastic_probe, run_mode
+from ..coupling.triaxial import PATHS, axial_sign, compare, critical_friction_from, elastic_probe, run_mode
 from ..errors import ScenarioError
 from ..materials import MODELS
 from ..output import pyplot, read_csv, write_csv, write_summary
@@ -82,6 +87,7 @@ def _read(root: Table) -> SimpleNamespace:
     r.confining = test.number("confining", r.params.confining, positive=True)
     r.axial = test.number("axial_strain", 0.1, positive=True, hi=0.5)
     r.steps = test.steps("steps", 50)
+    r.path = test.string("path", "compression", choices=PATHS)
     test.finish()
     cont = root.table("continuum", {})
     r.model_name = cont.string("model", "drucker_prager", choices=sorted(MODELS))
@@ -116,7 +122,8 @@ def _dns(r: SimpleNamespace, base, out: Path, save_run_clock):
     c = DEMCell.open(dns_dir / "cell", clone_of=base)
     if r.grains is not None:
         r.grains.attach(c, "dns", 0, dns_dir)
-    c.triaxial(r.axial, confining=r.confining, n_records=max(r.steps, 50), history=dns_dir / "history.csv")
+    c.triaxial(r.axial, confining=r.confining, n_records=max(r.steps, 50), history=dns_dir / "history.csv",
+               extension=r.path == "extension")
     dns_clock = c_dns.totals()
     dns_clock["wall_time_s"] = dns_clock["wall_s"]
     (dns_dir / "done.json").write_text(json.dumps(dns_clock))
@@ -161,12 +168,17 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
     print(f"[elastic] K = {K:.4g} Pa, G = {G:.4g} Pa from a 1e-5 probe", flush=True)
     dns, dns_clock = _dns(r, base, out, save_run_clock)
     print(f"[dns] done in {dns_clock['wall_s']:.1f} s", flush=True)
-    crit = critical_friction_from(dns, r.model_name)
+    crit = critical_friction_from(dns, r.model_name, path=r.path)
+    if "stress_dilatancy" in r.modes and not crit > 0:
+        raise ScenarioError(f"the critical-state friction from the DNS's last third is {crit:.4g} "
+                            f"({'eta' if r.model_name == 'drucker_prager' else 'phi [rad]'}) <= 0: the DNS "
+                            f"({r.path} to {r.axial:g}) is not near a critical state there (an elastic "
+                            "dilatancy dominates); raise [test] axial_strain, or run only the independent mode")
 
     def one(mode):
         return mode, run_mode(mode, base, out / mode, r.model_name, K, G, r.confining, r.axial, r.steps, crit,
                               r.coupling, r.element, resume=resume is not None, on_commit=save_run_clock,
-                              grains=r.grains)
+                              grains=r.grains, path=r.path)
 
     if r.workers > 1 and len(r.modes) > 1:
         with ThreadPoolExecutor(max_workers=r.workers) as ex:
@@ -175,10 +187,11 @@ def run_scenario(root: Table, out: Path, *, resume: Path | None = None, check_on
         results = dict(map(one, r.modes))
     summary = _summary(r, K, G, crit, prep, dns, dns_clock, results)
     interrupt.phase("comparison")
-    write_csv(out / "comparison.csv", _comparison(dns, results),
-              ["DNS and multiscale runs interpolated at the DNS axial strains "
-               "(axial_strain = -eps_zz, shortening positive); SI, tension positive"])
-    _plots(out, dns, results)
+    axial_note = ("(axial_strain = -eps_zz, shortening positive)" if r.path == "compression" else
+                  "(triaxial extension: axial_strain = +eps_zz, stretching positive)")
+    write_csv(out / "comparison.csv", _comparison(dns, results, r.path),
+              [f"DNS and multiscale runs interpolated at the DNS axial strains {axial_note}; SI, tension positive"])
+    _plots(out, dns, results, r.path)
     tot = run_clock.write(out / "clock.json")
     summary.update(wall_time_s=tot["wall_s"], cpu_time_s=tot["cpu_s"], segments=tot["segments"],
                    dem_memory=dem_engine.memory_summary())
@@ -191,7 +204,7 @@ def _summary(r, K, G, crit, prep, dns, dns_clock, results) -> dict:
     el = Elasticity.from_bulk_shear(K, G)
     t_dns = dns_clock["wall_s"]
     est = r.coupling.estimator()
-    summary = {"kind": "dem_multiscale_triaxial", "model": r.model_name, "element": r.element,
+    summary = {"kind": "dem_multiscale_triaxial", "path": r.path, "model": r.model_name, "element": r.element,
                "n_particles": r.params.n_particles, "confining": r.confining, "steps": r.steps,
                "elastic": {"K": K, "G": G, "E": el.E, "nu": el.nu},
                "dilatancy_estimator": {k: est[k] for k in ("dilatancy", "moduli", "elastic_pressure", "acceptance",
@@ -204,7 +217,7 @@ def _summary(r, K, G, crit, prep, dns, dns_clock, results) -> dict:
                        "segments": dns_clock.get("segments", 1),
                        "peak_stress_ratio": float(dns["stress_ratio"].max())}}
     for mode, (h, cost) in results.items():
-        e_sr, e_ev = compare(h, dns)
+        e_sr, e_ev = compare(h, dns, path=r.path)
         wall = cost["wall_s"]
         summary[mode] = {"wall_time_s": wall, "cpu_time_s": cost["cpu_s"], "segments": cost["segments"],
                          "max_stress_ratio_error": e_sr,
@@ -214,28 +227,31 @@ def _summary(r, K, G, crit, prep, dns, dns_clock, results) -> dict:
     return summary
 
 
-def _comparison(dns, results) -> dict:
-    """comparison.csv: the DNS and every mode at the DNS's axial strains."""
-    cols = {"axial_strain": -dns["eps_zz"], "dns_stress_ratio": dns["stress_ratio"], "dns_eps_v": dns["eps_v"],
+def _comparison(dns, results, path="compression") -> dict:
+    """comparison.csv: the DNS and every mode at the DNS's axial strains (magnitudes along ``path``)."""
+    sign = axial_sign(path)
+    ea = sign * dns["eps_zz"]
+    cols = {"axial_strain": ea, "dns_stress_ratio": dns["stress_ratio"], "dns_eps_v": dns["eps_v"],
             "dns_beta": dns["beta"]}
-    ea = -dns["eps_zz"]
     for mode, (h, _) in results.items():
-        cols[f"{mode}_stress_ratio"] = np.interp(ea, -h["eps_zz"], h["stress_ratio"], right=np.nan)
-        cols[f"{mode}_eps_v"] = np.interp(ea, -h["eps_zz"], h["eps_v"], right=np.nan)
-        cols[f"{mode}_beta"] = np.interp(ea, -h["eps_zz"], h["beta"], right=np.nan)
+        cols[f"{mode}_stress_ratio"] = np.interp(ea, sign * h["eps_zz"], h["stress_ratio"], right=np.nan)
+        cols[f"{mode}_eps_v"] = np.interp(ea, sign * h["eps_zz"], h["eps_v"], right=np.nan)
+        cols[f"{mode}_beta"] = np.interp(ea, sign * h["eps_zz"], h["beta"], right=np.nan)
     return cols
 
 
-def _plots(out, dns, results):
+def _plots(out, dns, results, path="compression"):
     plt = pyplot()
+    sign = axial_sign(path)
+    xlabel = "axial strain -eps_zz [%]" if path == "compression" else "axial strain eps_zz [%] (extension)"
     for key, ylabel, fname, scale in (("stress_ratio", "stress ratio -I2/I1", "stress_ratio.png", 1.0),
                                       ("eps_v", "volumetric strain eps_v [%] (dilation +)", "volumetric_strain.png", 100.0),
                                       ("beta", "dilatancy beta = d eps_v / d eps_s", "dilatancy.png", 1.0)):
         fig, ax = plt.subplots(figsize=(6, 4.2))
-        ax.plot(-100 * dns["eps_zz"], scale * dns[key], "k.", ms=3, label="DEM DNS")
+        ax.plot(sign * 100 * dns["eps_zz"], scale * dns[key], "k.", ms=3, label="DEM DNS")
         for mode, (h, _) in results.items():
-            ax.plot(-100 * h["eps_zz"], scale * h[key], "-", label=f"multiscale, {mode.replace('_', '-')}")
-        ax.set_xlabel("axial strain -eps_zz [%]")
+            ax.plot(sign * 100 * h["eps_zz"], scale * h[key], "-", label=f"multiscale, {mode.replace('_', '-')}")
+        ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend()
