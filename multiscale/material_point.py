@@ -66,8 +66,15 @@ def mixed_step(point, ctl: Control, fr, di, ref: float, what: str):
     ``ctl``: Newton on the strain increment, the strain rows weighted by E so both kinds of rows are in
     Pa; ``ref`` [Pa] the scale of the stress tolerance. Sets ``point.iterations`` and the uncommitted
     trial; returns (strain, stress, gamma_p). Raises ConvergenceError starting with ``what``. One loop
-    for every driver of a point (:class:`MaterialPoint`, :class:`multiscale.coupling.simple_shear.SimpleShearPoint`)."""
+    for every driver of a point (:class:`MaterialPoint`, :class:`multiscale.coupling.simple_shear.SimpleShearPoint`).
+
+    An iterate whose tangent makes the system singular (a cohesionless cone's return to its apex, when a
+    large elastic predictor puts the trial stress in tension: e.g. the first 0.5 % step of triaxial
+    extension of stiff grains) is not used: the increment goes back half-way towards the last iterate
+    with a regular system and the loop goes on (a state that converges never reaches this branch, so a
+    path that converged before is unchanged)."""
     deps = point.deps_guess.copy()
+    last = deps.copy()
     w = np.where(ctl.S_eps.any(axis=1), point.model.elastic.E, 1.0)  # strain rows in stress units
     for it in range(1, point.maxit + 1):
         up = point.model.integrate(point.sig, deps, fr, di, tangent=True)
@@ -75,7 +82,15 @@ def mixed_step(point, ctl: Control, fr, di, ref: float, what: str):
         if np.max(np.abs(R * w)) <= point.tol * max(ref, np.abs(up.stress).max()) and it > 1:
             break
         J = ctl.S_eps + ctl.S_sig @ up.tangent[0]
-        deps = deps - np.linalg.solve(J, R)[None, :]
+        try:
+            d = np.linalg.solve(J, R)
+        except np.linalg.LinAlgError:
+            d = None
+        if d is None or not np.all(np.isfinite(d)):
+            deps = 0.5 * (deps + last)      # singular at this iterate: back half-way (see the docstring)
+            continue
+        last = deps
+        deps = deps - d[None, :]
     else:
         raise ConvergenceError(f"{what} (residual {np.max(np.abs(R * w)):.3e} Pa after {point.maxit} "
                                "iterations). Use more steps.")

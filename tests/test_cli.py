@@ -106,6 +106,23 @@ def test_dem_calibrate_bad_input_is_refused_before_any_run(tmp_path):
     assert tree(tmp_path) == ["f"]
 
 
+def test_dem_predict_bad_input_is_refused_before_any_run(tmp_path):
+    """dem-predict: a test without its confining stress, a missing calibration, a JSON without cell_params,
+    a bad step, --resume of nothing: one clear line each (exit 2, no traceback), nothing written."""
+    te = f"{TC100.parent / 'TE_e604_s200.csv'}:2e5"
+    (tmp_path / "c.json").write_text('{"cell_params": {"n_particles": 200}, "setup": {"seed": 1}}')
+    (tmp_path / "x.json").write_text("{}")
+    refused(run_cli("dem-predict", tmp_path / "c.json", TC100, "--out", tmp_path / "a", check=False), "FILE:PA")
+    refused(run_cli("dem-predict", tmp_path / "none.json", te, "--out", tmp_path / "a", check=False),
+            "calibration not found")
+    refused(run_cli("dem-predict", tmp_path / "x.json", te, "--out", tmp_path / "a", check=False), "cell_params")
+    refused(run_cli("dem-predict", tmp_path / "c.json", te, "--out", tmp_path / "a", "--step", "0", check=False),
+            "step (axial strain per coupled step)")
+    refused(run_cli("dem-predict", tmp_path / "c.json", te, "--out", tmp_path / "a", "--resume", check=False),
+            "holds no prediction")
+    assert tree(tmp_path) == ["c.json", "x.json"]
+
+
 # -- binary files ----------------------------------------------------------------------------------
 
 def test_binary_scenario_and_binary_lab_files_are_clear_errors(tmp_path):

@@ -61,6 +61,20 @@ def test_drucker_prager_extension_limit_in_point_and_brick(tmp_path, element):
     assert slope == pytest.approx(3 * beta / (3 + beta), rel=1e-9)
 
 
+def test_large_extension_step_of_stiff_grains_converges_on_the_limit():
+    """The first coupled TE 200 step of the calibrated cell (K = 53.94 MPa, G = 77.63 MPa, 0.5 % in one
+    step, phi and psi from its first probe): the elastic predictor puts the axial trial stress at about
+    +0.59 MPa (tension), Matsuoka-Nakai returns that iterate to its apex (zero tangent: a singular system,
+    which stopped the run with LinAlgError before the back-tracking of material_point.mixed_step). Now
+    it converges, and the step is plastic, so the state is on the MN extension limit sigma1/sigma3 =
+    (1 + sin phi)/(1 - sin phi) (measured 5.6e-16 relative, 4 iterations; 1e-10 as above), the radial stress held."""
+    phi, psi = 0.5357925419375346, 0.03131172138196708
+    _, st = triaxial_stepper("matsuoka_nakai", 53.94e6, 77.63e6, 2e5, 0.1, 20, "point", path="extension")
+    _, sig, gp = st.step(1, np.array([phi]), np.array([psi]))
+    assert gp[0] > 0 and sig[0, 0] == pytest.approx(-2e5, rel=1e-12) and sig[0, 1] == pytest.approx(-2e5, rel=1e-12)
+    assert sig[0, 0] / sig[0, 2] == pytest.approx((1 + np.sin(phi)) / (1 - np.sin(phi)), rel=1e-10)
+
+
 def test_path_sign_and_critical_friction_window():
     """The late window of critical_friction_from follows the path: in extension the records stretched to at
     least 2/3 of the largest eps_zz; the same history mirrored (eps_zz -> -eps_zz) in compression gives the
