@@ -127,7 +127,7 @@ def _lab_extension_file(path, confining):
 @pytest.mark.dem
 def test_small_coupled_extension_run_holds_the_radial_stress(tmp_path):
     """dem-predict on a synthetic extension test: 200 grains (E = 1e8), 2 % axial stretching in 4 coupled
-    steps (Matsuoka-Nakai point, stress_dilatancy; about 50 s under load). Measured (seed 1): DNS servo
+    steps (Matsuoka-Nakai point, stress_dilatancy), twice (the second test shares the preparation). Measured (seed 1): DNS servo
     error <= 0.38 % (so the check is the cell's own servo-converged criterion, 2 %), the point's radial
     stress -1e5 Pa to 1.5e-11 Pa, the cell's log z length against the point's eps_zz per step to 3.3e-9
     (tests/test_coupling.py: 1.4e-9 in compression; 1e-8 both)."""
@@ -138,10 +138,22 @@ def test_small_coupled_extension_run_holds_the_radial_stress(tmp_path):
     from multiscale.lab.dem_predict import predict
     from multiscale.output import read_csv
     lab = _lab_extension_file(tmp_path / "TE_synth.csv", P0)
+    lab2 = tmp_path / "TE_again.csv"
+    lab2.write_text(lab.read_text())
     (tmp_path / "cell.toml").write_text("[cell]\nn_particles = 200\n")
-    s = predict(tmp_path / "cell.toml", [(lab, P0)], tmp_path / "out", step=0.005, kp=10.0, progress=None)
+    s = predict(tmp_path / "cell.toml", [(lab, P0), (lab2, P0)], tmp_path / "out", step=0.005, kp=10.0,
+                progress=None)
     r = s["tests"][0]
     assert r["path"] == "extension" and r["steps"] == 4
+    # the second test at the same confining stress shares the first one's prepared cell (no second
+    # preparation) and, the same scenario from the same state, gives the same histories bit for bit
+    assert r["prepared_cell_shared_with"] is None and s["tests"][1]["prepared_cell_shared_with"].endswith(
+        "TE_synth/run/prepared")
+    from multiscale.output import read_csv as _rc
+    for sub in ("dns", "stress_dilatancy"):
+        h1, h2 = (_rc(tmp_path / "out" / n / "run" / sub / "history.csv") for n in ("TE_synth", "TE_again"))
+        for k in ("eps_zz", "sig_xx", "sig_zz", "eps_v"):
+            assert np.array_equal(h1[k], h2[k]), (sub, k)
     run = tmp_path / "out" / "TE_synth" / "run"
     assert 'path = "extension"' in (tmp_path / "out" / "TE_synth" / "scenario.toml").read_text()
     dns = read_csv(run / "dns" / "history.csv")

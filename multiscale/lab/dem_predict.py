@@ -26,6 +26,9 @@ the DNS and the coupled run at the test's axial strains); over all tests ``rms.c
 (axial strain |eps_zz|, sigma1/sigma3 >= 1) with eps_v tension positive (dilation positive), as every
 header says. Resumable: ``resume=True`` continues each test's scenario in its ``run/`` folder (a
 finished preparation, DNS and coupled run are reused); another setup in the same ``OUT`` is refused.
+Tests at the same confining stress share one preparation: a later test's ``run/prepared`` is a clone of
+the first one's (the preparation is deterministic for given grains and seed), so its
+``prepare_wall_time_s`` is 0 and ``prepared_cell_shared_with`` names the source.
 """
 from __future__ import annotations
 
@@ -218,6 +221,7 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
     sf.write_text(json.dumps(setup, indent=1))
     say = (lambda m: progress(f"[dem-predict] {m}")) if progress else (lambda m: None)
     results = []
+    prepared = {}       # confining -> the run folder whose prepared cell later tests at that stress share
     for k, pl in enumerate(plans, start=1):
         d = out / pl["name"]
         d.mkdir(exist_ok=True)
@@ -228,12 +232,21 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
                                       steps=pl["steps"], path=pl["path"], kp=kp, model=model, element=element,
                                       mode=mode, title=title))
         run = d / "run"
+        shared = prepared.get(pl["confining"])
+        if shared is not None and not run.exists():
+            # the same grains at the same confining stress: the first such test's prepared cell (preparation
+            # is deterministic, so this is the cell a new preparation would give, without its cost)
+            from ..dem.cell import DEMCell
+            DEMCell.load(shared / "prepared").clone(run / "prepared")
+            (run / "prepared_from.txt").write_text(f"{shared / 'prepared'}\n")
+            say(f"{pl['name']}: prepared cell shared with {shared}")
         again = run.exists()
         say(f"test {k}/{len(plans)} {pl['name']}: coupled triaxial {pl['path']} at {pl['confining']:g} Pa to "
             f"{pl['axial_strain']:.4g} in {pl['steps']} steps ({'resumed' if again else 'new'} in {run})")
         t0 = time.perf_counter()
         s = runner("dem_multiscale_triaxial")(load(scen), run, resume=run if again else None)
         wall = time.perf_counter() - t0
+        prepared.setdefault(pl["confining"], run)
         ext = pl["path"] == "extension"
         lab = curve_of_test(read_test(pl["test"], pl["confining"]))
         dns = _strictly_increasing(curve_of_history(read_csv(run / "dns" / "history.csv"), pl["confining"],
@@ -246,6 +259,8 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
                                      "dns": float(dns.sr.max())},
                "end_stress_ratio": {"test": float(lab.sr[-1]), "coupled": float(cpl.sr[-1]),
                                     "dns": float(dns.sr[-1])},
+               "prepared_cell_shared_with": ((run / "prepared_from.txt").read_text().strip()
+                                             if (run / "prepared_from.txt").exists() else None),
                "wall_time_s": wall, "scenario_wall_time_s": s.get("wall_time_s"),
                "prepare_wall_time_s": s.get("prepare_wall_time_s"), "dns_wall_time_s": s["dns"]["wall_time_s"],
                "coupled_wall_time_s": s[mode]["wall_time_s"],
