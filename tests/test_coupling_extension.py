@@ -114,6 +114,20 @@ def test_prediction_input_refused_before_any_work(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_coupled_curve_sigma1_over_sigma3_on_both_paths():
+    """sigma1/sigma3 of a coupled history, tension positive: compression sig_zz/sig_rr, extension
+    sig_rr/sig_zz (sigma1 radial); axial strain as a magnitude; eps_v kept (dilation positive)."""
+    from multiscale.lab.dem_predict import curve_of_coupled
+    h = {"eps_zz": np.array([0.0, 0.01, 0.02]), "eps_v": np.array([0.0, 1e-3, 3e-3]),
+         "sig_xx": np.full(3, -2e5), "sig_yy": np.full(3, -2e5), "sig_zz": np.array([-2e5, -1e5, -5e4])}
+    c = curve_of_coupled(h, 2e5, extension=True)
+    assert np.array_equal(c.sr, [1.0, 2.0, 4.0]) and np.array_equal(c.axial, h["eps_zz"])
+    assert np.array_equal(c.eps_v, h["eps_v"])
+    hc = dict(h, eps_zz=-h["eps_zz"], sig_zz=np.array([-2e5, -4e5, -8e5]))
+    c = curve_of_coupled(hc, 2e5, extension=False)
+    assert np.array_equal(c.sr, [1.0, 2.0, 4.0]) and np.array_equal(c.axial, h["eps_zz"])
+
+
 def _lab_extension_file(path, confining):
     """A synthetic drained extension test in the lab format (axial strain negative, compression positive)."""
     ea = -np.linspace(0, 2.0, 21)
@@ -127,10 +141,11 @@ def _lab_extension_file(path, confining):
 @pytest.mark.dem
 def test_small_coupled_extension_run_holds_the_radial_stress(tmp_path):
     """dem-predict on a synthetic extension test: 200 grains (E = 1e8), 2 % axial stretching in 4 coupled
-    steps (Matsuoka-Nakai point, stress_dilatancy), twice (the second test shares the preparation). Measured (seed 1): DNS servo
-    error <= 0.38 % (so the check is the cell's own servo-converged criterion, 2 %), the point's radial
-    stress -1e5 Pa to 1.5e-11 Pa, the cell's log z length against the point's eps_zz per step to 3.3e-9
-    (tests/test_coupling.py: 1.4e-9 in compression; 1e-8 both)."""
+    steps (Matsuoka-Nakai point, stress_dilatancy), twice (the second test shares the preparation; 76 s
+    wall at load 9, 19 s CPU). Measured (seed 1): DNS servo error <= 0.38 % (so the check is the cell's
+    own servo-converged criterion, 2 %), the point's radial stress -1e5 Pa to 1.5e-11 Pa, the cell's log
+    z length against the point's eps_zz per step to 3.3e-9 (tests/test_coupling.py: 1.4e-9 in
+    compression; 1e-8 both)."""
     if shutil.which("liggghts") is None:
         pytest.skip("liggghts binary not installed")
     from multiscale.lab import dem_calibrate as dc

@@ -279,7 +279,8 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
             "axial strains", "units: SI (m/m); axial_strain = |eps_zz| (shortening in compression, stretching "
             "in extension); sr = sigma1/sigma3 (effective, >= 1; sigma1 radial in extension)",
             "eps_v = tr(eps), tension positive (dilation positive); nan beyond a run's end",
-            f"RMS sr error: coupled {res['coupled']['rms_stress_ratio']:.4f}, DNS {res['dns']['rms_stress_ratio']:.4f}"])
+            f"RMS sr error: coupled {res['coupled']['rms_stress_ratio']:.4f}, "
+            f"DNS {res['dns']['rms_stress_ratio']:.4f}"])
         _plot(pyplot(), d / "curves.png", [(pl["name"], lab, dns, cpl, res)])
         say(f"{pl['name']}: RMS sigma1/sigma3 coupled {res['coupled']['rms_stress_ratio']:.3f}, DNS "
             f"{res['dns']['rms_stress_ratio']:.3f} (run {wall:.0f} s, {res['coupled_wall_time_per_step_s']:.2f} "
