@@ -217,20 +217,28 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
     if resume and json.loads(sf.read_text()) != json.loads(json.dumps(setup)):
         raise PredictionError(f"--resume: {out} was started with other settings ({sf}); resume with the same "
                               "command line, or give another --out")
+    # every scenario is written and read by the kind's own reader before any DEM run (a key the kind
+    # refuses stops here, not after the first test's run)
+    texts = []
+    for pl in plans:
+        title = (f"{pl['name']} predicted with the DEM cell of {Path(source).name} ({pl['path']}, "
+                 f"{pl['confining']:g} Pa)")
+        texts.append((title, scenario_text(cell, seed=seed, confining=pl["confining"], axial=pl["axial_strain"],
+                                           steps=pl["steps"], path=pl["path"], kp=kp, model=model,
+                                           element=element, mode=mode, title=title)))
     out.mkdir(parents=True, exist_ok=True)
+    for pl, (_, text) in zip(plans, texts):
+        (out / pl["name"]).mkdir(exist_ok=True)
+        (out / pl["name"] / "scenario.toml").write_text(text)
+        runner("dem_multiscale_triaxial")(load(out / pl["name"] / "scenario.toml"), out / pl["name"] / "run",
+                                          resume=None, check_only=True)
     sf.write_text(json.dumps(setup, indent=1))
     say = (lambda m: progress(f"[dem-predict] {m}")) if progress else (lambda m: None)
     results = []
     prepared = {}       # confining -> the run folder whose prepared cell later tests at that stress share
-    for k, pl in enumerate(plans, start=1):
+    for k, (pl, (title, _)) in enumerate(zip(plans, texts), start=1):
         d = out / pl["name"]
-        d.mkdir(exist_ok=True)
-        title = (f"{pl['name']} predicted with the DEM cell of {Path(source).name} ({pl['path']}, "
-                 f"{pl['confining']:g} Pa)")
         scen = d / "scenario.toml"
-        scen.write_text(scenario_text(cell, seed=seed, confining=pl["confining"], axial=pl["axial_strain"],
-                                      steps=pl["steps"], path=pl["path"], kp=kp, model=model, element=element,
-                                      mode=mode, title=title))
         run = d / "run"
         shared = prepared.get(pl["confining"])
         if shared is not None and not run.exists():
