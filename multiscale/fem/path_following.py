@@ -127,15 +127,23 @@ def load_rate(problem: MechanicsProblem, h: float | None = None):
 
 @dataclass
 class ControlResult(NewtonResult):
+    """A controlled step's result: ``t`` the load factor and ``phi`` the controlled quantity at its end
+    (``fallback``: the step ended on the elastic stiffness). Give ``t`` and ``phi`` by keyword: the 5th
+    field is :attr:`NewtonResult.fallback`."""
     t: float = float("nan")          # load factor at the end of the step
     phi: float = float("nan")
 
 
 def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctional, target: float,
                     opts: NewtonOptions = NewtonOptions(), t_predictor: float | None = None,
-                    log: Callable[[str], None] | None = None, line_search: bool = True) -> ControlResult:
+                    log: Callable[[str], None] | None = None, line_search: bool = True,
+                    fallback=None) -> ControlResult:
     """Solve ``R(u, t) = 0``, ``phi(u) = target`` from the committed state (``u``, ``problem.t``), Newton on
     the bordered system. ``t_predictor``: initial guess of the load factor (default: the current one).
+    ``fallback`` (a :class:`~multiscale.fem.newton.ElasticFallback`, None: none; ``opts.elastic_fallback``
+    is not used here): after ``fallback.after`` iterations, or at once when a solve with the consistent
+    tangent fails and ``fallback.on_singular``, both solves use the elastic stiffness (the load rate through
+    it too), up to ``fallback.max_iterations`` iterations; the equations solved are the same.
     On failure the state is left as is (the caller restores a checkpoint)."""
     if problem.follow:
         raise ValueError("indirect displacement control does not support follower (true-triaxial) tractions")
@@ -145,46 +153,44 @@ def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctiona
     pb.apply_dirichlet()
     err = pb.update_state()
     if err:
-        return ControlResult(False, 0, [], f"return map: {err}", pb.t, functional.value())
+        return ControlResult(False, 0, [], f"return map: {err}", t=pb.t, phi=functional.value())
     r, full = pb.assemble_residual()
     res = [r]
     r_ref = r
-    t_start = pb.t
-    ksp = pb.ksp
     da = pb.b.duplicate()
     db = pb.b.duplicate()
     phi_scale = max(abs(target), 1e-300)
-    for it in range(opts.max_iterations + 1):
+    fb = fallback
+    maxit = max(opts.max_iterations, fb.max_iterations) if fb is not None else opts.max_iterations
+    elastic = False
+    for it in range(maxit + 1):
         if not math.isfinite(r):
-            return ControlResult(False, it, res, "non-finite residual", pb.t, functional.value())
+            return ControlResult(False, it, res, "non-finite residual", t=pb.t, phi=functional.value(), fallback=elastic)
         gap = abs(functional.value() - target)
         tol = max(opts.rtol * r_ref, opts.atol + ROUNDOFF_FACTOR * opts.ftol * full)
         if log:
-            log(f"    control {it:2d}: |R| = {r:.3e} (tol {tol:.2e}, |F| {full:.3e})  t = {pb.t:.8g}  phi - target = {gap:.2e}")
+            log(f"    control {it:2d}: |R| = {r:.3e} (tol {tol:.2e}, |F| {full:.3e})  t = {pb.t:.8g}  "
+                f"phi - target = {gap:.2e}" + ("  [elastic stiffness]" if elastic else ""))
         if it > 0 and r <= tol and gap <= 1e-9 * phi_scale + 1e-15:
-            return ControlResult(True, it, res, "converged", pb.t, functional.value())
-        if it == opts.max_iterations:
+            return ControlResult(True, it, res, "converged", t=pb.t, phi=functional.value(), fallback=elastic)
+        if it == maxit:
             break
-        pb.assemble_jacobian()
-        q = load_rate(pb)
-        ksp.setOperators(pb.A)
-        rhs = pb.b.copy()
-        rhs.scale(-1.0)
-        q.scale(-1.0)
-        try:        # a PETSc error (MUMPS on a singular bordered tangent) is a failed iteration: cut back
-            pb.ksp_solve(rhs, da)
-            ok = ksp.getConvergedReason()
-            pb.ksp_solve(q, db)
-            ok = min(ok, ksp.getConvergedReason())
-        except LinearSolveFailure as e:
-            return ControlResult(False, it, res, str(e), pb.t, functional.value())
-        if ok < 0:
-            return ControlResult(False, it, res, f"linear solver failed (PETSc reason {ok})", pb.t,
-                                 functional.value())
+        if fb is not None and not elastic and it >= fb.after:
+            elastic = True
+        while True:
+            q, reason = _bordered_solve(pb, da, db, elastic)
+            if reason is None:
+                break
+            if elastic or fb is None or not fb.on_singular:
+                return ControlResult(False, it, res, reason, t=pb.t, phi=functional.value(), fallback=elastic)
+            if log:
+                log(f"    control {it:2d}: the consistent tangent failed ({reason}); elastic stiffness from here")
+            elastic = True
         wa, wb = float(functional.vec.dot(da)), float(functional.vec.dot(db))     # global (PETSc) dots
         if wb == 0.0 or not math.isfinite(wb):
-            return ControlResult(False, it, res, "the controlled quantity does not respond to the load factor",
-                                 pb.t, functional.value())
+            return ControlResult(False, it, res, f"the controlled quantity does not respond to the load factor "
+                                 f"(w . db = {wb:.3g}, w . da = {wa:.3g})",
+                                 t=pb.t, phi=functional.value(), fallback=elastic)
         dt = (target - functional.value() - wa) / wb
         if it == 0:
             # out-of-balance of the load increment: the step's force scale (as R_0 of newton_step)
@@ -196,15 +202,45 @@ def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctiona
         db.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with da.localForm() as la, db.localForm() as lb:
             du = la.array_r + dt * lb.array_r
-        rn, full_n, err = backtrack(pb, u0, du, r, accept_full=not line_search or it == 0, min_step=opts.min_step,
+        rn, full_n, err = backtrack(pb, u0, du, r, accept_full=not line_search or it == 0 or elastic,
+                                    min_step=opts.min_step,
                                     set_step=lambda alpha: pb.set_time(t0 + alpha * dt))
         if err:
-            return ControlResult(False, it + 1, res, f"return map: {err}", pb.t, functional.value())
+            return ControlResult(False, it + 1, res, f"return map: {err}", t=pb.t, phi=functional.value(), fallback=elastic)
         r, full = rn, full_n
         r_ref = max(r_ref, r)
         res.append(r)
-    return ControlResult(False, opts.max_iterations, res, f"no convergence in {opts.max_iterations} iterations "
-                         f"(|R| = {r:.2e}, tolerance {tol:.2e})", pb.t, functional.value())
+    return ControlResult(False, maxit, res, f"no convergence in {maxit} iterations "
+                         f"(|R| = {r:.2e}, tolerance {tol:.2e})", t=pb.t, phi=functional.value(), fallback=elastic)
+
+
+def _bordered_solve(pb: MechanicsProblem, da, db, elastic: bool):
+    """The two solves of a bordered iteration, ``J da = -R`` and ``J db = -q`` with the consistent tangent
+    (or the elastic stiffness, ``elastic``; the load rate ``q`` then through the same stiffness). Returns
+    ``(-q, None)`` or ``(None, reason)`` on a failed solve (the solver is rebuilt: a failed factor would
+    fail the next solve too; ``pb.b`` is left holding the residual)."""
+    import contextlib
+    pb.assemble_jacobian(elastic=elastic)
+    with (pb.qmap.elastic_tangent() if elastic else contextlib.nullcontext()):
+        q = load_rate(pb)
+    pb.ksp.setOperators(pb.A)
+    rhs = pb.b.copy()
+    rhs.scale(-1.0)
+    q.scale(-1.0)
+    try:        # a PETSc error (MUMPS on a singular bordered tangent) is a failed iteration
+        pb.ksp_solve(rhs, da)
+        ok = pb.ksp.getConvergedReason()
+        if ok >= 0:
+            pb.ksp_solve(q, db)
+            ok = min(ok, pb.ksp.getConvergedReason())
+    except LinearSolveFailure as e:
+        pb.assemble_residual()
+        return None, str(e)
+    if ok < 0:
+        pb.rebuild_solver()
+        pb.assemble_residual()
+        return None, f"linear solver failed (PETSc reason {ok})"
+    return q, None
 
 
 @dataclass
@@ -254,6 +290,8 @@ class PathFollower:
     increment_cutbacks: int = 0        # of which redone for PathOptions.max_strain_increment
     before_commit: Callable[[], None] | None = None
     fallbacks: int = 0
+    #: the elastic fallback of the controlled steps (:func:`controlled_step`'s ``fallback``; None: none)
+    control_fallback: object = None
 
     def __post_init__(self):
         self.increment = self.options.increment
@@ -282,7 +320,8 @@ class PathFollower:
             phi0 = self.functional.value()
             target = phi0 + self.increment
             tp = pb.t + (self._last_dt * self.increment / self._last_inc if self._last_dt is not None else 0.0)
-            res = controlled_step(pb, self.functional, target, self.newton, t_predictor=tp, log=self.log)
+            res = controlled_step(pb, self.functional, target, self.newton, t_predictor=tp, log=self.log,
+                                  fallback=self.control_fallback)
             self.iterations += res.iterations
             dt = pb.t - ck["t"]
             too_far = res.converged and o.max_dt is not None and abs(dt) > 1.5 * o.max_dt
@@ -290,6 +329,7 @@ class PathFollower:
             big = pb.qmap.max_strain_increment() if res.converged and o.max_strain_increment else 0.0
             strained = big > (o.max_strain_increment or 0.0)
             if res.converged and not too_far and not past and not strained:
+                self.fallbacks += bool(res.fallback)
                 break
             pb.restore(ck)
             if strained:
@@ -302,7 +342,7 @@ class PathFollower:
                 self.iterations += fin.iterations
                 if fin.converged:
                     res = ControlResult(True, fin.iterations, fin.residuals, "finished under prescribed t",
-                                        pb.t, self.functional.value())
+                                        fin.fallback, t=pb.t, phi=self.functional.value())
                     dt = pb.t - ck["t"]
                     self.fallbacks += fin.fallback
                     break

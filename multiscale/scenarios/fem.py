@@ -10,9 +10,12 @@
     [[traction]]      boundary, pressure (number or {times, values}) or vector = [...];
                       or follow = {b, minor} (pressure of a true-triaxial intermediate face)
     [body_force]      value = [bx, by(, bz)] [N/m^3]
-    [stepping]        steps, min_step, max_iterations, rtol, cutback, grow
+    [stepping]        steps, min_step, max_iterations, rtol, cutback, grow, max_strain_increment
     [solver]          linear = "direct" | "cg" | "gmres"; line_search, elastic_fallback (false; with
                       fallback_after, fallback_max_iterations): options of the one Newton
+    [path_following]  control = "band_slip": where displacement control fails, indirect displacement
+                      control on the slip across the band found then (multiscale.fem.band_control); keys
+                      direction, band_threshold, angle_deg, increment, max_steps, max_slip (docs/biaxial.md)
     [output]          xdmf, every, axis, localization (acoustic tensor at every Gauss point: XDMF fields
                       acoustic_det_min, band_inclination_deg per element; history columns; summary onset)
 """
@@ -363,7 +366,8 @@ def _read_options(root: Table, gdim: int):
                          max_iterations=st.integer("max_iterations", 20, lo=1))
     sopt = StepperOptions(dt=1.0 / steps, dt_min=st.number("min_step", 1e-4 / steps, positive=True),
                           cutback=st.number("cutback", 0.5, lo=0.05, hi=0.9),
-                          grow=st.number("grow", 1.5, lo=1.0, hi=4.0))
+                          grow=st.number("grow", 1.5, lo=1.0, hi=4.0),
+                          max_strain_increment=st.number("max_strain_increment", None, positive=True))
     st.finish()
     so = root.table("solver", None)
     linear = "direct"
@@ -380,7 +384,35 @@ def _read_options(root: Table, gdim: int):
         o["axis"] = COMPONENTS[oo.string("axis", "xyz"[o["axis"]], choices=list("xyz"[:gdim]))]
         o["verbose"] = oo.boolean("verbose", False)
         oo.finish()
+    o["path_following"] = _path_following_options(root, steps, gdim)
     return steps, nopt, sopt, linear, o
+
+
+def _path_following_options(root: Table, steps: int, gdim: int) -> dict | None:
+    """``[path_following]`` (None without the table): ``control = "band_slip"`` (the one control);
+    ``switch`` "failure" (when displacement control fails, default) or "localization" (at the first
+    nominal step, or the resumed state, where the acoustic tensor loses positive definiteness somewhere);
+    ``direction`` "band" (tangential slip, default) or "increment" (along the jump's last increment);
+    ``band_threshold`` (0.5: the strip's elements reach lo + threshold (hi - lo) of the deviatoric
+    strain); ``angle_deg`` (the band inclination from +x [deg]; default measured); ``increment`` (the first
+    slip increment [m]; default half the last displacement-controlled step's slip); ``max_steps``
+    (controlled steps, default 10 x [stepping] steps); ``max_slip`` [m] (none). See
+    :mod:`multiscale.fem.band_control`."""
+    pf = root.table("path_following", None)
+    if pf is None:
+        return None
+    if gdim != 2:
+        raise pf.error("control", "band-slip path following needs a plane-strain (2D) mesh")
+    o = {"control": pf.string("control", "band_slip", choices=("band_slip",)),
+         "switch": pf.string("switch", "failure", choices=("failure", "localization")),
+         "direction": pf.string("direction", "band", choices=("band", "increment")),
+         "band_threshold": pf.number("band_threshold", 0.5, lo=0.0, hi=1.0),
+         "angle_deg": pf.number("angle_deg", None, lo=0.0, hi=180.0),
+         "increment": pf.number("increment", None, positive=True),
+         "max_steps": pf.integer("max_steps", 10 * steps, lo=1),
+         "max_slip": pf.number("max_slip", None, positive=True)}
+    pf.finish()
+    return o
 
 
 def _setup(root: Table, out: Path, resume, check_only: bool):
@@ -450,9 +482,11 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     out.mkdir(parents=True, exist_ok=True) if rank == 0 else None
     comm.barrier()
     clock = Clock()
+    pf = _PathControl(pb, stepper, o["path_following"], r.sopt, steps, r.nopt, out, log if verbose else None)
     if r.resume is not None:
-        rows = _load_checkpoint(pb, stepper, ck_path, out, dem_laws, clock)
-        log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step})")
+        rows = _load_checkpoint(pb, stepper, ck_path, out, dem_laws, clock, pf)
+        log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step}"
+            + (", band-slip control)" if pf.follower is not None else ")"))
     interrupt.committed("fem", stepper.step)
     writer = (XDMFWriter(pb, out / "results.xdmf", r.model_names, resume_t=pb.t if r.resume is not None else None,
                          extra_units=LOCALIZATION_UNITS if o["localize"] else None)
@@ -460,7 +494,7 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     localization = _localization(pb, o["localize"])
     if not rows:
         ex, cols0 = localization()
-        rows.append({**history_row(pb, 0, 0.0, 0, axis, r.model_names, dp_eq), **cols0})
+        rows.append({**history_row(pb, 0, 0.0, 0, axis, r.model_names, dp_eq), **cols0, **pf.columns()})
         if writer is not None:
             writer.write(pb.t, ex)
     elif writer is not None:
@@ -468,14 +502,18 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
 
     def on_step(step, t, res):
         ex, lcols = localization()
-        rows.append({**history_row(pb, step, t, res.iterations, axis, r.model_names, dp_eq), **lcols})
+        rows.append({**history_row(pb, step, t, res.iterations, axis, r.model_names, dp_eq), **lcols,
+                     **pf.columns()})
+        pf.committed()
         if writer is not None and (step % every == 0 or t >= 1.0 - 1e-12):   # and always the final state
             writer.write(t, ex)
         if step % every == 0 or t >= 1.0 - 1e-12:
-            _save_checkpoint(pb, stepper, ck_path, out, rows, dem_laws, clock)
+            _save_checkpoint(pb, stepper, ck_path, out, rows, dem_laws, clock, pf)
             interrupt.committed("fem", step)
             if stop_after is not None and step >= stop_after:
                 raise StoppedAfter(step)
+        if pf.follower is None and pf.localized(rows):
+            raise _Switched(step)
         text = f"t = {t:.4f} newton {res.iterations} |R| {res.residuals[-1]:.2e}"
         if verbose:
             log(f"fem: step {step} {text}")
@@ -486,9 +524,20 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     stepper.on_step = on_step
     stopped = None
     try:
-        targets = [(i + 1) / steps for i in range(steps) if (i + 1) / steps > pb.t + 1e-12]
-        for tt in targets:
-            stepper.advance(tt)
+        if pf.follower is None:
+            try:
+                targets = [(i + 1) / steps for i in range(steps) if (i + 1) / steps > pb.t + 1e-12]
+                if not pf.localized(rows):
+                    for tt in targets:
+                        stepper.advance(tt)
+            except _Switched:
+                pass
+            except ConvergenceError as e:
+                if pf.options is None or stepper.step == 0:
+                    raise
+                pf.switch(str(e), rows)
+        if pf.follower is not None:
+            pf.follow(on_step)
     except ConvergenceError as e:
         stopped = e      # the outputs of the committed steps are still written, then the error is raised
     finally:
@@ -496,11 +545,210 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         if writer is not None:
             writer.close()
     summary = _outputs(out, root, pb, stepper, clock, rows, r.mesh, r.regions, r.dirichlet, r.model_names, r.mname,
-                       r.init, r.linear, r.degree, o["localize"], o["xdmf"], dem_laws, r.title, stopped)
+                       r.init, r.linear, r.degree, o["localize"], o["xdmf"], dem_laws, r.title, stopped,
+                       pf.summary() if pf.options is not None else None)
     if stopped is not None:
         raise ConvergenceError(f"{stopped}\n(the {len(rows) - 1} committed load step(s) are written to {out}: "
                                "history.csv, history.png, summary.json with \"completed\": false)") from None
     return summary
+
+
+class _Switched(Exception):
+    """Raised from a displacement-controlled step's ``on_step`` when ``[path_following] switch =
+    "localization"`` switches to band-slip control after that step."""
+
+
+class _PathControl:
+    """The ``[path_following]`` switch of a fem run (inert without the table: no columns, no copies).
+
+    Under displacement control it keeps the last two committed displacements; when the stepper fails
+    (:class:`ConvergenceError`), or with ``switch = "localization"`` once a point has localized
+    (:meth:`localized`), :meth:`switch` finds the band of the committed state and builds its slip
+    functional (:mod:`multiscale.fem.band_control`), and :meth:`follow` continues by indirect displacement
+    control (:class:`multiscale.fem.path_following.PathFollower`) until the load factor ``t`` reaches 1
+    (the nominal prescribed displacement), the step budget or ``max_slip``. Committed steps run the same
+    ``commit`` (DEM cells update their parameters after each step, staggered); the load factor may
+    decrease. History columns ``control`` (0 displacement, 1 band slip) and ``band_slip`` [m] (NaN before the
+    switch); ``t`` is the load factor. Checkpoints hold the functional (this rank's dofs and weights) and the
+    follower's state, so a resume continues either side of the switch."""
+
+    def __init__(self, pb, stepper, options, sopt, steps, nopt, out, log):
+        self.pb, self.stepper, self.options, self.sopt, self.steps = pb, stepper, options, sopt, steps
+        self.nopt, self.out, self.log = nopt, Path(out), log
+        self.follower = self.functional = self.info = None
+        self.base = 0
+        self.u_last = self.u_prev = self.e_last = self.e_prev = None
+        self.stopped = None
+        if options is not None:
+            self.u_last = pb.u.x.array.copy()
+            self.u_prev = self.u_last.copy()
+            self.e_last = pb.qmap.committed["strain"].copy()
+            self.e_prev = self.e_last.copy()
+
+    def columns(self) -> dict:
+        if self.options is None:
+            return {}
+        return {"control": int(self.follower is not None),
+                "band_slip": self.functional.value() if self.functional is not None else float("nan")}
+
+    def localized(self, rows: list) -> bool:
+        """``switch = "localization"``: switch now (True) if the acoustic tensor of the committed state has
+        lost positive definiteness (det <= 0) at some Gauss point; checked at the start and after each
+        committed displacement-controlled step (not on a resumed state: a checkpoint keeps no plastic flags,
+        so the first step after a resume decides)."""
+        if self.options is None or self.options["switch"] != "localization" or self.stepper.step == 0:
+            return False
+        from ..fem import localization_field as LF
+        det, _ = LF.point_localization(self.pb.qmap)
+        n = self.pb.comm.allreduce(int(np.sum(det <= 0.0)))
+        if not n:
+            return False
+        self.switch(f"localization: det A <= 0 at {n} Gauss points at t = {self.pb.t:.6g}", rows)
+        return True
+
+    def committed(self):
+        if self.options is not None:
+            self.u_prev, self.u_last = self.u_last, self.pb.u.x.array.copy()
+            self.e_prev, self.e_last = self.e_last, self.pb.qmap.committed["strain"].copy()
+
+    def _follower(self, increment):
+        import dataclasses
+        from ..fem.path_following import PathFollower, PathOptions
+        popt = PathOptions(increment=increment, min_increment=1e-4 * increment, max_increment=50.0 * increment,
+                           max_dt=1.0 / self.steps, end_tolerance=1e-3 / self.steps,
+                           max_strain_increment=self.sopt.max_strain_increment)
+        nopt = dataclasses.replace(self.nopt, max_iterations=max(self.nopt.max_iterations, 40))
+        return PathFollower(self.pb, self.functional, popt, nopt, log=self.log,
+                            control_fallback=self.nopt.elastic_fallback)
+
+    def switch(self, reason: str, rows: list):
+        """Displacement control failed at the committed state (``reason``): build the band's slip functional
+        and the follower. ConvergenceError if no band can be followed (the reason kept)."""
+        from ..fem.band_control import BandNotFound, find_band, slip_functional
+        pb, o = self.pb, self.options
+        try:
+            band = find_band(pb, o["band_threshold"], o["angle_deg"], self.e_prev)
+            self.functional, finfo = slip_functional(pb, band, self.u_prev, o["direction"])
+        except BandNotFound as e:
+            raise ConvergenceError(f"{reason}\n[path_following]: no band to follow ({e})") from None
+        inc = o["increment"] or 0.5 * finfo["last_step_slip_m"]
+        self.base = self.stepper.step
+        self.info = {"switched_at_step": self.base, "t": float(pb.t), "reason": reason.splitlines()[0],
+                     "band": band, "functional": finfo, "first_increment_m": float(inc),
+                     "slip_at_switch_m": self.functional.value()}
+        if pb.comm.rank == 0:
+            (self.out / "band_control.json").write_text(json.dumps(self.info, indent=1))
+        rows[-1]["band_slip"] = self.info["slip_at_switch_m"]
+        self.follower = self._follower(inc)
+        if pb.comm.rank == 0:
+            why = "localization" if reason.startswith("localization") else "displacement control failed"
+            print(f"fem: {why} at t = {pb.t:.6g} (step {self.base}); band-slip control on "
+                  f"{band['elements']} elements at {band['inclination_deg']:.1f} deg ({band['angle_source']}), "
+                  f"slip {self.info['slip_at_switch_m']:.4g} m, first increment {inc:.3g} m", flush=True)
+
+    def follow(self, on_step):
+        """Controlled steps to t = 1; ConvergenceError when the follower fails or a budget is exhausted."""
+        fol, o, pb = self.follower, self.options, self.pb
+
+        def step_done(step, t, res):
+            self.stepper.step = self.base + step
+            on_step(self.base + step, t, res)
+        fol.on_step = step_done
+        while pb.t < 1.0 - fol.options.end_tolerance:
+            if fol.step >= o["max_steps"]:
+                self.stopped = (f"band-slip control: the budget of {o['max_steps']} controlled steps "
+                                f"([path_following] max_steps) is used up at t = {pb.t:.6g}, slip "
+                                f"{self.functional.value():.6g} m")
+                raise ConvergenceError(self.stopped)
+            if o["max_slip"] is not None and self.functional.value() >= o["max_slip"]:
+                self.stopped = (f"band-slip control: the slip {self.functional.value():.6g} m reached "
+                                f"[path_following] max_slip = {o['max_slip']:.6g} m at t = {pb.t:.6g}")
+                raise ConvergenceError(self.stopped)
+            try:
+                if not self._finish():
+                    fol.advance(1.0)
+            except ConvergenceError as e:
+                self.stopped = str(e)
+                raise
+
+    def _finish(self) -> bool:
+        """Within half a nominal step of t = 1 with the load factor rising: one prescribed step to t = 1
+        (the follower's secant landing approaches t = 1 geometrically, never within its tolerance);
+        True if it converged and was committed as the follower's step."""
+        from ..fem.newton import newton_step
+        from ..fem.path_following import ControlResult
+        fol, pb = self.follower, self.pb
+        if not (fol._last_dt and fol._last_dt > 0 and 1.0 - pb.t <= 0.5 / self.steps):
+            return False
+        ck = pb.checkpoint()
+        pb.set_time(1.0)
+        res = newton_step(pb, fol.newton, self.log)
+        fol.iterations += res.iterations
+        if not res.converged:
+            pb.restore(ck)
+            return False
+        dt = pb.t - ck["t"]
+        fol.fallbacks += res.fallback
+        pb.commit()
+        fol._committed(ControlResult(True, res.iterations, res.residuals, "finished under prescribed t",
+                                     res.fallback, t=pb.t, phi=self.functional.value()), dt,
+                       abs(fol.options.max_increment or fol.increment))
+        return True
+
+    def checkpoint(self) -> dict:
+        if self.options is None:
+            return {}
+        d = {"pf_switched": int(self.follower is not None), "pf_u_prev": self.u_prev, "pf_e_prev": self.e_prev}
+        fol = self.follower
+        if fol is not None:
+            nan = float("nan")
+            d.update(pf_base=self.base, pf_dofs=self.functional.dofs, pf_weights=self.functional.weights,
+                     pf_step=fol.step, pf_increment=fol.increment, pf_easy=fol._easy,
+                     pf_last_dt=nan if fol._last_dt is None else fol._last_dt,
+                     pf_last_inc=nan if fol._last_inc is None else fol._last_inc,
+                     pf_iterations=fol.iterations, pf_cutbacks=fol.cutbacks,
+                     pf_increment_cutbacks=fol.increment_cutbacks, pf_fallbacks=fol.fallbacks)
+        return d
+
+    def restore(self, d, rows: list, previous=None):
+        """From a loaded checkpoint ``d`` (an npz). A checkpoint written without ``[path_following]``
+        gives the previous step's displacement from the rank's previous checkpoint file (``previous``;
+        zero if there is none) and fills the history columns (displacement control, no slip)."""
+        if self.options is None:
+            return
+        from ..fem.path_following import DisplacementFunctional
+        self.u_last = self.pb.u.x.array.copy()
+        self.e_last = self.pb.qmap.committed["strain"].copy()
+        if "pf_u_prev" in d.files:
+            self.u_prev, self.e_prev = d["pf_u_prev"].copy(), d["pf_e_prev"].copy()
+        elif previous is not None and Path(previous).exists():
+            p = np.load(previous)
+            self.u_prev, self.e_prev = p["u"].copy(), p["q_strain"].copy()
+        else:
+            self.u_prev, self.e_prev = np.zeros_like(self.u_last), np.zeros_like(self.e_last)
+        for r in rows:
+            r.setdefault("control", 0)
+            r.setdefault("band_slip", float("nan"))
+        if "pf_switched" in d.files and int(d["pf_switched"]):
+            self.base = int(d["pf_base"])
+            self.functional = DisplacementFunctional(self.pb, d["pf_dofs"], d["pf_weights"], label="band slip")
+            self.info = self.pb.comm.bcast(json.loads((self.out / "band_control.json").read_text())
+                                           if self.pb.comm.rank == 0 else None)
+            fol = self.follower = self._follower(self.info["first_increment_m"])
+            fol.step, fol.increment, fol._easy = int(d["pf_step"]), float(d["pf_increment"]), int(d["pf_easy"])
+            ld, li = float(d["pf_last_dt"]), float(d["pf_last_inc"])
+            fol._last_dt, fol._last_inc = (None, None) if not np.isfinite(ld) else (ld, li)
+            fol.iterations, fol.cutbacks = int(d["pf_iterations"]), int(d["pf_cutbacks"])
+            fol.increment_cutbacks, fol.fallbacks = int(d["pf_increment_cutbacks"]), int(d["pf_fallbacks"])
+
+    def summary(self) -> dict:
+        fol = self.follower
+        return {"switched": self.info, "controlled_steps": fol.step if fol else 0,
+                "controlled_iterations": fol.iterations if fol else 0,
+                "controlled_cutbacks": fol.cutbacks if fol else 0,
+                "final_t": float(self.pb.t),
+                "final_slip_m": self.functional.value() if self.functional is not None else None,
+                "stopped": self.stopped.splitlines()[0] if self.stopped else None}
 
 
 LOCALIZATION_UNITS = {"acoustic_det_min": "-, min over the element's Gauss points of min_n det A(n)/det A_el (H = 0; "
@@ -523,7 +771,7 @@ def _localization(pb, localize: bool):
 
 
 def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, model_names, mname, init, linear,
-             degree, localize, xdmf, dem_laws, title, stopped) -> dict:
+             degree, localize, xdmf, dem_laws, title, stopped, path_following=None) -> dict:
     """history.csv + history.png, the band report, summary.json of the committed steps ``rows``;
     ``stopped``: the error that ended the stepping early (None: the run finished)."""
     from ..fem import compat
@@ -561,6 +809,9 @@ def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, mode
     }
     if stopped is not None:
         summary["stopped"] = str(stopped).splitlines()[0]
+    if path_following is not None:
+        summary["path_following"] = path_following
+        summary["steps"] = int(rows[-1]["step"])
     if localize:
         summary["localization_onset"] = localization_onset(cols)
         if rank == 0 and xdmf and compat.gdim(mesh) == 2 and driven:
@@ -606,7 +857,7 @@ def _has_checkpoint(out: Path, comm) -> bool:
 DEM_CHECKPOINTS = "checkpoint_dem"   # OUT/checkpoint_dem/step_NNNNN/REGION/rank<r>/: DEM snapshots
 
 
-def _save_checkpoint(pb, stepper, path, out, rows, dem_laws=(), clock=None):
+def _save_checkpoint(pb, stepper, path, out, rows, dem_laws=(), clock=None, pf=None):
     """FE checkpoint of this rank (``u``, point state, stepper counters, cost clock). With DEM regions the
     cells' snapshot of this step is written first, into its own folder, so the checkpoint names a
     complete snapshot; the two newest snapshots are kept."""
@@ -620,6 +871,7 @@ def _save_checkpoint(pb, stepper, path, out, rows, dem_laws=(), clock=None):
     np.savez(tmp, u=ck["u"], t=ck["t"], step=stepper.step, dt=stepper.dt,
              cutbacks=stepper.cutbacks, iterations=stepper.iterations, easy=stepper._easy,
              increment_cutbacks=stepper.increment_cutbacks,
+             **(pf.checkpoint() if pf is not None else {}),
              **{f"clock_{k}": v for k, v in tot.items()},
              **{f"q_{k}": v for k, v in ck["q"].items()})
     if path.exists():   # the previous checkpoint stays, for a rank killed before the others wrote theirs
@@ -636,7 +888,7 @@ def _previous(path: Path) -> Path:
     return path.with_name(path.stem + "_previous.npz")
 
 
-def _load_checkpoint(pb, stepper, path, out, dem_laws=(), clock=None):
+def _load_checkpoint(pb, stepper, path, out, dem_laws=(), clock=None, pf=None):
     files = {int(np.load(p)["step"]): p for p in (_previous(path), path) if p.exists()}
     if not pb.comm.allreduce(int(bool(files)), op=MPI.MIN):
         raise ScenarioError(f"--resume {out}: no checkpoint for {pb.comm.size} MPI ranks ({path.name}); "
@@ -660,4 +912,7 @@ def _load_checkpoint(pb, stepper, path, out, dem_laws=(), clock=None):
     for law in dem_laws:
         law.load(out / DEM_CHECKPOINTS / f"step_{stepper.step:05d}")
     rows = pb.comm.bcast(json.loads((out / "checkpoint_history.json").read_text()) if pb.comm.rank == 0 else None)
-    return [r for r in rows if r["step"] <= stepper.step]
+    rows = [r for r in rows if r["step"] <= stepper.step]
+    if pf is not None:
+        pf.restore(d, rows, _previous(path) if files[max(common)] == path else None)
+    return rows

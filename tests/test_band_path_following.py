@@ -1,0 +1,191 @@
+"""The fem kind's ``[path_following]`` switch (multiscale.fem.band_control, scenarios.fem._PathControl).
+
+The cheap scene: a column of 20 plane-strain Q1 elements (0.05 m x 1 m), one of which (row 10, y in
+[0.5, 0.55]) softens with a table law (DP friction 0.8 -> 0.3 over eps_s 2e-3 -> 6e-3, updated after each
+committed step, staggered like DEM cells), the other 19 elastic-plastic with friction 1.4. Compressed by
+1 cm from the top under 100 kPa lateral traction. Once the weak element softens the 19 others must unload,
+so the top displacement would have to decrease (19 elements x 0.05 m x Delta sigma / E is ~10x the weak
+element's shortening): a snap-back. Displacement control fails there (every cut-back strains the weak
+element by more than max_strain_increment: the step runs away at fixed load); band-slip control on the
+weak element's compression (direction = "increment") passes it with a load factor that first decreases.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from multiscale.errors import ConvergenceError
+pytest.importorskip("dolfinx")
+
+from multiscale.scenario import load as load_scenario
+from multiscale.scenarios.fem import StoppedAfter, run_scenario
+
+COLUMN = """
+kind = "fem"
+title = "softening column: one weak element, snap-back"
+[mesh]
+type = "rectangle"
+lower = [0.0, 0.0]
+upper = [0.05, 1.0]
+cells = [1, 20]
+cell = "quadrilateral"
+[regions.weak]
+box = [[0.0, 0.5], [0.05, 0.55]]
+[regions.rest]
+box = [[0.0, 0.0], [0.05, 1.0]]
+[material.weak]
+model = "drucker_prager"
+E = 40e6
+nu = 0.2
+[material.weak.table]
+measure = "eps_s"
+x = [0.0, 0.002, 0.006]
+friction = [0.8, 0.8, 0.3]
+dilatancy = [0.0, 0.0, 0.0]
+[material.rest]
+model = "drucker_prager"
+E = 40e6
+nu = 0.2
+friction = 1.4
+dilatancy = 0.0
+[initial_stress]
+type = "isotropic"
+pressure = 100e3
+[[dirichlet]]
+boundary = "xmin"
+component = "x"
+[[dirichlet]]
+boundary = "ymin"
+component = "y"
+[[dirichlet]]
+boundary = "ymax"
+component = "y"
+value = -0.01
+[[traction]]
+boundary = "xmax"
+pressure = 100e3
+[stepping]
+steps = 10
+max_strain_increment = 2e-3
+[output]
+xdmf = false
+"""
+
+PF = """
+[path_following]
+direction = "increment"
+angle_deg = 0.0
+max_steps = {max_steps}
+"""
+
+
+def _scene(tmp_path, name, extra=""):
+    f = tmp_path / f"{name}.toml"
+    f.write_text(COLUMN + extra)
+    return load_scenario(f)
+
+
+def _history(out):
+    from multiscale.output import read_csv
+    return read_csv(out / "history.csv")
+
+
+def test_displacement_control_fails_at_the_snap_back_and_band_slip_control_passes(tmp_path):
+    out = tmp_path / "dc"
+    with pytest.raises(ConvergenceError, match="runs away at fixed load"):
+        run_scenario(_scene(tmp_path, "dc"), out)
+    dc = _history(out)
+    assert dc["t"][-1] < 0.45                                  # measured: stops at t = 0.4233 (step 5)
+    out = tmp_path / "pf"
+    s = run_scenario(_scene(tmp_path, "pf", PF.format(max_steps=80)), out)
+    h = _history(out)
+    assert s["completed"] and abs(s["final_t"] - 1.0) < 1e-12
+    pf = s["path_following"]
+    sw = pf["switched"]
+    # the switch at the last committed displacement step, the same state as the displacement-only run
+    assert sw["switched_at_step"] == len(dc["t"]) - 1 and sw["t"] == dc["t"][-1]
+    for k in ("t", "Fy_ymax", "eps_yy"):
+        assert np.array_equal(h[k][:len(dc["t"])], dc[k]), k
+    # the band is the weak element: the largest strain increment, one element at y in [0.5, 0.55]
+    band = sw["band"]
+    assert band["elements"] == 1 and np.allclose(band["centroid_m"], [0.025, 0.525], atol=1e-12)
+    assert sw["functional"]["side_nodes"] == [2, 2]
+    ctrl = np.asarray(h["control"])
+    k0 = sw["switched_at_step"]
+    assert np.all(ctrl[:k0 + 1] == 0) and np.all(ctrl[k0 + 1:] == 1)
+    assert np.all(np.isnan(h["band_slip"][:k0])) and np.isfinite(h["band_slip"][k0])
+    slip, t = np.asarray(h["band_slip"][k0:]), np.asarray(h["t"][k0:])
+    assert np.all(np.diff(slip) > 0)                           # the controlled quantity grows every step
+    assert t[1] < t[0]                                         # the snap-back: the load factor decreases
+    # independent check of the functional: the slip is the weak element's shortening, the top edge's
+    # u_y minus the bottom edge's (nodes at y = 0.55 and 0.5), with the sign that makes it grow; the
+    # nodal u_y of a column under uniform sigma_yy: the checkpoint's u at the end
+    d = np.load(out / "checkpoint_1ranks_rank0.npz")
+    dofs, w = d["pf_dofs"], d["pf_weights"]
+    assert np.isclose(np.abs(w).sum(), 2.0, rtol=1e-12)        # |d| = 1 on each side, mean of 2 nodes
+    assert abs(float(np.dot(w, d["u"][dofs])) - slip[-1]) <= 1e-15 + 1e-12 * abs(slip[-1])
+    # the equilibrium: the top reaction is sigma_yy x width within the solver tolerance (uniform column)
+    assert abs(h["Fy_ymax"][-1] - 0.05 * h["sig_yy"][-1]) <= 1e-6 * abs(h["Fy_ymax"][-1])
+
+
+def test_band_slip_budget_is_recorded(tmp_path):
+    out = tmp_path / "pf"
+    with pytest.raises(ConvergenceError, match="max_steps"):
+        run_scenario(_scene(tmp_path, "pf", PF.format(max_steps=3)), out)
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"] and "budget of 3 controlled steps" in s["path_following"]["stopped"]
+    assert s["path_following"]["controlled_steps"] == 3
+
+
+def test_resume_across_the_switch_repeats_the_run(tmp_path):
+    """Killed two controlled steps after the switch (step 5), resumed: the same history bit for bit
+    (the checkpoint holds the functional's dofs and weights and the follower's increment and secant)."""
+    ref = tmp_path / "ref"
+    with pytest.raises(ConvergenceError):
+        run_scenario(_scene(tmp_path, "ref", PF.format(max_steps=12)), ref)
+    out = tmp_path / "cut"
+    with pytest.raises(StoppedAfter):
+        run_scenario(_scene(tmp_path, "cut", PF.format(max_steps=12)), out, stop_after=7)
+    assert json.loads((out / "band_control.json").read_text())["switched_at_step"] == 5
+    with pytest.raises(ConvergenceError):
+        run_scenario(_scene(tmp_path, "cut", PF.format(max_steps=12)), out, resume=out)
+    a, b = _history(ref), _history(out)
+    assert len(a["t"]) == len(b["t"]) == 18
+    for k in a:
+        assert np.array_equal(np.asarray(a[k]), np.asarray(b[k]), equal_nan=True), k
+
+
+@pytest.mark.mpi
+def test_two_ranks_give_the_serial_band_slip_path(tmp_path):
+    """mpirun -n 2: the column is cut between ranks (rank 0 owns the weak element's lower nodes or not:
+    the functional's weights sit on owned dofs, the side counts are global), so the switch, the band and
+    the controlled path must be the serial ones: every history column to 1e-8 relative to its largest
+    magnitude (the reductions' summation order and the distributed factorisation differ: ~1e-12
+    measured on the fem kind, tests/test_fem_mpi.py), the same band and side nodes."""
+    import subprocess
+    import sys
+    from conftest import ROOT, mpirun_cmd, mpirun_env
+    f = tmp_path / "pf.toml"
+    f.write_text(COLUMN + PF.format(max_steps=12))       # 12 controlled steps, then the budget stops it
+    outs = {}
+    for n in (1, 2):
+        out = tmp_path / f"n{n}"
+        cmd = ([] if n == 1 else mpirun_cmd(2)) + [sys.executable, "-m", "multiscale", "run", str(f), "--out", str(out)]
+        p = subprocess.run(cmd, cwd=ROOT, env=mpirun_env(), capture_output=True, text=True, timeout=600)
+        assert "budget of 12 controlled steps" in p.stderr, p.stdout[-2000:] + p.stderr[-2000:]
+        outs[n] = out
+    a, b = _history(outs[1]), _history(outs[2])
+    assert len(a["t"]) == len(b["t"]) == 18
+    # boundary forces: against the largest one (a roller's shear resultant is ~0, its values round-off
+    # of the largest, measured 1e-10 N/m apart against 1.7e4 N/m)
+    fmax = max(np.abs(np.asarray(a[k], float)).max() for k in a if k.startswith("F"))
+    for k in a:
+        x, y = np.asarray(a[k], float), np.asarray(b[k], float)
+        assert np.array_equal(np.isnan(x), np.isnan(y)), k
+        m = np.isfinite(x)
+        scale = fmax if k.startswith("F") else max(np.abs(x[m]).max(initial=0.0), 1e-300)
+        assert np.abs(x[m] - y[m]).max(initial=0.0) <= 1e-8 * scale, k
+    sa, sb = (json.loads((o / "band_control.json").read_text()) for o in (outs[1], outs[2]))
+    assert sa["switched_at_step"] == sb["switched_at_step"]
+    assert sa["band"]["elements"] == sb["band"]["elements"] and sa["functional"]["side_nodes"] == sb["functional"]["side_nodes"]
+    assert np.allclose(sa["band"]["centroid_m"], sb["band"]["centroid_m"], rtol=0, atol=1e-12)
