@@ -189,3 +189,77 @@ def test_two_ranks_give_the_serial_band_slip_path(tmp_path):
     assert sa["switched_at_step"] == sb["switched_at_step"]
     assert sa["band"]["elements"] == sb["band"]["elements"] and sa["functional"]["side_nodes"] == sb["functional"]["side_nodes"]
     assert np.allclose(sa["band"]["centroid_m"], sb["band"]["centroid_m"], rtol=0, atol=1e-12)
+
+
+SQUARE = """
+kind = "fem"
+[mesh]
+type = "rectangle"
+lower = [0.0, 0.0]
+upper = [1.0, 2.0]
+cells = [4, 8]
+cell = "quadrilateral"
+[regions.weak]
+box = [[0.0, 0.75], [0.25, 1.0]]
+[regions.sand]
+box = [[0.0, 0.0], [1.0, 2.0]]
+[material.weak]
+model = "drucker_prager"
+E = 40e6
+nu = 0.2
+friction = 0.8
+dilatancy = 0.0
+[material.sand]
+model = "drucker_prager"
+E = 40e6
+nu = 0.2
+friction = 1.1
+dilatancy = 0.0
+[initial_stress]
+type = "isotropic"
+pressure = 100e3
+[[dirichlet]]
+boundary = "ymin"
+component = "all"
+[[dirichlet]]
+boundary = "ymax"
+component = "x"
+[[dirichlet]]
+boundary = "ymax"
+component = "y"
+value = -0.02
+[[traction]]
+boundary = "xmin"
+pressure = 100e3
+[[traction]]
+boundary = "xmax"
+pressure = 100e3
+[stepping]
+steps = 8
+[path_following]
+switch = "localization"
+max_steps = 6
+[output]
+xdmf = false
+localization = true
+"""
+
+
+def test_switch_at_localization(tmp_path):
+    """switch = "localization": the biaxial specimen with a weak square (rough platens, non-associated DP)
+    loses positive definiteness of the acoustic tensor first at step 7 (measured: det_min 0.018 at step 6,
+    -0.0018 at step 7); the run switches right after that step and follows the band's slip to t = 1
+    (a hardening path here: the load factor rises every step, the last one lands on t = 1 exactly)."""
+    f = tmp_path / "sq.toml"
+    f.write_text(SQUARE)
+    out = tmp_path / "o"
+    s = run_scenario(load_scenario(f), out)
+    h = _history(out)
+    loc = np.asarray(h["localized_points"])
+    k = int(np.nonzero(loc > 0)[0][0])
+    sw = s["path_following"]["switched"]
+    assert sw["switched_at_step"] == k == 7 and sw["reason"].startswith("localization")
+    assert np.all(np.asarray(h["control"])[:k + 1] == 0) and np.all(np.asarray(h["control"])[k + 1:] == 1)
+    assert s["completed"] and h["t"][-1] == 1.0 and np.all(np.diff(h["t"][k:]) > 0)
+    assert np.all(np.diff(h["band_slip"][k:]) > 0)
+    assert sw["band"]["angle_source"].startswith("acoustic tensor")

@@ -48,6 +48,11 @@ class BandNotFound(ValueError):
     """No usable band in the state (no node on one side, a degenerate direction)."""
 
 
+def displacement(pb) -> np.ndarray:
+    """A copy of this rank's flat displacement array ``pb.u.x.array`` [m] (owned and ghost dofs)."""
+    return pb.u.x.array.copy()
+
+
 def _gather_sorted(comm, *arrays):
     """Concatenate per-rank arrays (same first dimension) over ranks, sorted by the first array's rows
     (lexicographically): a partition-independent order."""

@@ -55,9 +55,17 @@ class History:
     def constant(cls, v):
         return cls(v)
 
+    #: beyond the last time, continue the last segment linearly instead of holding its value (set by the
+    #: fem kind's path following, whose load factor may pass t = 1 within a step's iterations; a held value
+    #: would make the load rate dR/dt vanish there)
+    extend: bool = False
+
     def __call__(self, t: float) -> float:
         if self.times.size == 1:
             return float(self.values[0])
+        if self.extend and t > self.times[-1]:
+            slope = (self.values[-1] - self.values[-2]) / (self.times[-1] - self.times[-2])
+            return float(self.values[-1] + slope * (t - self.times[-1]))
         return float(np.interp(t, self.times, self.values))
 
 

@@ -393,6 +393,10 @@ def _path_following_options(root: Table, steps: int, gdim: int) -> dict | None:
     ``switch`` "failure" (when displacement control fails, default) or "localization" (at the first
     nominal step, or the resumed state, where the acoustic tensor loses positive definiteness somewhere);
     ``direction`` "band" (tangential slip, default) or "increment" (along the jump's last increment);
+    ``band_measure`` "increment" (the strip from the last step's deviatoric strain increment, default) or
+    "total" (from the total deviatoric strain); ``max_load_change`` (the largest load-factor change of one
+    controlled step, a larger one is redone with a smaller slip increment; default none: past a snap-back
+    the cells' update can move the equilibrium by a finite load change at any slip increment);
     ``band_threshold`` (0.5: the strip's elements reach lo + threshold (hi - lo) of the deviatoric
     strain); ``angle_deg`` (the band inclination from +x [deg]; default measured); ``increment`` (the first
     slip increment [m]; default half the last displacement-controlled step's slip); ``max_steps``
@@ -407,6 +411,8 @@ def _path_following_options(root: Table, steps: int, gdim: int) -> dict | None:
          "switch": pf.string("switch", "failure", choices=("failure", "localization")),
          "direction": pf.string("direction", "band", choices=("band", "increment")),
          "band_threshold": pf.number("band_threshold", 0.5, lo=0.0, hi=1.0),
+         "band_measure": pf.string("band_measure", "increment", choices=("increment", "total")),
+         "max_load_change": pf.number("max_load_change", None, positive=True),
          "angle_deg": pf.number("angle_deg", None, lo=0.0, hi=180.0),
          "increment": pf.number("increment", None, positive=True),
          "max_steps": pf.integer("max_steps", 10 * steps, lo=1),
@@ -483,6 +489,9 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     comm.barrier()
     clock = Clock()
     pf = _PathControl(pb, stepper, o["path_following"], r.sopt, steps, r.nopt, out, log if verbose else None)
+    if o["path_following"] is not None:
+        for d in r.dirichlet:          # a controlled step's iterations may pass t = 1: ramps go on linearly
+            d.value.extend = True
     if r.resume is not None:
         rows = _load_checkpoint(pb, stepper, ck_path, out, dem_laws, clock, pf)
         log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step}"
@@ -573,6 +582,7 @@ class _PathControl:
     follower's state, so a resume continues either side of the switch."""
 
     def __init__(self, pb, stepper, options, sopt, steps, nopt, out, log):
+        from ..fem.band_control import displacement
         self.pb, self.stepper, self.options, self.sopt, self.steps = pb, stepper, options, sopt, steps
         self.nopt, self.out, self.log = nopt, Path(out), log
         self.follower = self.functional = self.info = None
@@ -580,7 +590,7 @@ class _PathControl:
         self.u_last = self.u_prev = self.e_last = self.e_prev = None
         self.stopped = None
         if options is not None:
-            self.u_last = pb.u.x.array.copy()
+            self.u_last = displacement(pb)
             self.u_prev = self.u_last.copy()
             self.e_last = pb.qmap.committed["strain"].copy()
             self.e_prev = self.e_last.copy()
@@ -607,15 +617,16 @@ class _PathControl:
         return True
 
     def committed(self):
+        from ..fem.band_control import displacement
         if self.options is not None:
-            self.u_prev, self.u_last = self.u_last, self.pb.u.x.array.copy()
+            self.u_prev, self.u_last = self.u_last, displacement(self.pb)
             self.e_prev, self.e_last = self.e_last, self.pb.qmap.committed["strain"].copy()
 
     def _follower(self, increment):
         import dataclasses
         from ..fem.path_following import PathFollower, PathOptions
         popt = PathOptions(increment=increment, min_increment=1e-4 * increment, max_increment=50.0 * increment,
-                           max_dt=1.0 / self.steps, end_tolerance=1e-3 / self.steps,
+                           max_dt=self.options["max_load_change"], end_tolerance=1e-3 / self.steps,
                            max_strain_increment=self.sopt.max_strain_increment)
         nopt = dataclasses.replace(self.nopt, max_iterations=max(self.nopt.max_iterations, 40))
         return PathFollower(self.pb, self.functional, popt, nopt, log=self.log,
@@ -627,7 +638,8 @@ class _PathControl:
         from ..fem.band_control import BandNotFound, find_band, slip_functional
         pb, o = self.pb, self.options
         try:
-            band = find_band(pb, o["band_threshold"], o["angle_deg"], self.e_prev)
+            band = find_band(pb, o["band_threshold"], o["angle_deg"],
+                             self.e_prev if o["band_measure"] == "increment" else None)
             self.functional, finfo = slip_functional(pb, band, self.u_prev, o["direction"])
         except BandNotFound as e:
             raise ConvergenceError(f"{reason}\n[path_following]: no band to follow ({e})") from None
@@ -716,8 +728,9 @@ class _PathControl:
         zero if there is none) and fills the history columns (displacement control, no slip)."""
         if self.options is None:
             return
+        from ..fem.band_control import displacement
         from ..fem.path_following import DisplacementFunctional
-        self.u_last = self.pb.u.x.array.copy()
+        self.u_last = displacement(self.pb)
         self.e_last = self.pb.qmap.committed["strain"].copy()
         if "pf_u_prev" in d.files:
             self.u_prev, self.e_prev = d["pf_u_prev"].copy(), d["pf_e_prev"].copy()
