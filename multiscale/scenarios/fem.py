@@ -400,7 +400,9 @@ def _path_following_options(root: Table, steps: int, gdim: int) -> dict | None:
     ``band_threshold`` (0.5: the strip's elements reach lo + threshold (hi - lo) of the deviatoric
     strain); ``angle_deg`` (the band inclination from +x [deg]; default measured); ``increment`` (the first
     slip increment [m]; default half the last displacement-controlled step's slip); ``max_steps``
-    (controlled steps, default 10 x [stepping] steps); ``max_slip`` [m] (none). See
+    (controlled steps, default 10 x [stepping] steps); ``max_slip`` [m] (none); ``rebuild`` (false: the band
+    found at the switch is kept; true: found again in the committed state before every controlled step,
+    the band that is active then; ``band_slip`` is then the current functional's value). See
     :mod:`multiscale.fem.band_control`."""
     pf = root.table("path_following", None)
     if pf is None:
@@ -416,7 +418,8 @@ def _path_following_options(root: Table, steps: int, gdim: int) -> dict | None:
          "angle_deg": pf.number("angle_deg", None, lo=0.0, hi=180.0),
          "increment": pf.number("increment", None, positive=True),
          "max_steps": pf.integer("max_steps", 10 * steps, lo=1),
-         "max_slip": pf.number("max_slip", None, positive=True)}
+         "max_slip": pf.number("max_slip", None, positive=True),
+         "rebuild": pf.boolean("rebuild", False)}
     pf.finish()
     return o
 
@@ -677,11 +680,34 @@ class _PathControl:
                                 f"[path_following] max_slip = {o['max_slip']:.6g} m at t = {pb.t:.6g}")
                 raise ConvergenceError(self.stopped)
             try:
+                if o["rebuild"] and fol.step > 0:
+                    self._rebuild()
                 if not self._finish():
                     fol.advance(1.0)
             except ConvergenceError as e:
                 self.stopped = str(e)
                 raise
+
+    def _rebuild(self):
+        """``rebuild = true``: the band of the committed state and its slip functional in place of the
+        follower's (its increment and secant kept); recorded in band_control.json under "rebuilt"."""
+        from ..fem.band_control import BandNotFound, find_band, slip_functional
+        o, pb = self.options, self.pb
+        try:
+            band = find_band(pb, o["band_threshold"], o["angle_deg"],
+                             self.e_prev if o["band_measure"] == "increment" else None)
+            phi, finfo = slip_functional(pb, band, self.u_prev, o["direction"])
+        except BandNotFound as e:
+            raise ConvergenceError(f"band-slip control: no band to follow at t = {pb.t:.6g} ({e})") from None
+        self.functional = self.follower.functional = phi
+        self.info.setdefault("rebuilt", []).append(
+            {"step": self.stepper.step, "t": float(pb.t), "elements": band["elements"],
+             "inclination_deg": band["inclination_deg"], "centroid_m": band["centroid_m"],
+             "angle_source": band["angle_source"], "side_nodes": finfo["side_nodes"]})
+        if pb.comm.rank == 0:
+            (self.out / "band_control.json").write_text(json.dumps(self.info, indent=1))
+        if self.log:
+            self.log(f"  band rebuilt: {band['elements']} elements at {band['inclination_deg']:.1f} deg")
 
     def _finish(self) -> bool:
         """Within half a nominal step of t = 1 with the load factor rising: one prescribed step to t = 1
