@@ -263,3 +263,44 @@ def test_switch_at_localization(tmp_path):
     assert s["completed"] and h["t"][-1] == 1.0 and np.all(np.diff(h["t"][k:]) > 0)
     assert np.all(np.diff(h["band_slip"][k:]) > 0)
     assert sw["band"]["angle_source"].startswith("acoustic tensor")
+
+
+def test_controlled_step_on_the_elastic_stiffness_reaches_the_prescribed_equilibrium():
+    """controlled_step's elastic fallback (after = 0: both bordered solves with the elastic stiffness, the
+    load rate through it too) against plain Newton under displacement control (a second method): the
+    biaxial specimen with a weak square, two common plastic steps, then one step controlled on the bulging
+    u_x(1, 1) to the value the prescribed step t = 0.6 reached. The step's equilibrium is unique (same
+    committed state and return map), so t and u must agree; both converged to |R| <= 1e-10 of the step's
+    force scale, the linear (initial-stiffness) iterations ending within ~1e-9 relative: asserted 1e-7
+    (measured: t within 1.4e-10, u within 4.0e-10 relative, 90 iterations against 5; 333 of 512 points
+    plastic)."""
+    from multiscale.fem.drivers import biaxial_weak_square
+    from multiscale.fem.newton import ElasticFallback, NewtonOptions, newton_step
+    from multiscale.fem.path_following import DisplacementFunctional, controlled_step
+    ref, pb = biaxial_weak_square(), biaxial_weak_square()
+    for p in (ref, pb):
+        for t in (0.25, 0.5):
+            p.set_time(t)
+            assert newton_step(p, NewtonOptions()).converged
+            p.commit()
+    ref.set_time(0.6)
+    assert newton_step(ref, NewtonOptions()).converged
+    bulge = lambda p: DisplacementFunctional.at_points(p, [((1.0, 1.0), 0, 1.0)], label="bulging")
+    res = controlled_step(pb, bulge(pb), bulge(ref).value(), NewtonOptions(), t_predictor=0.5,
+                          fallback=ElasticFallback(after=0, max_iterations=400))
+    assert res.converged and res.fallback, res.reason
+    assert abs(pb.t - 0.6) <= 1e-7 * 0.6, pb.t
+    u, u_ref = pb.u.x.array, ref.u.x.array
+    assert np.abs(u - u_ref).max() <= 1e-7 * np.abs(u_ref).max()
+    assert res.iterations > 10        # linear convergence: it did run on the elastic stiffness
+
+
+def test_a_ramp_extends_past_its_end_only_when_asked():
+    """History.extend (set under [path_following]): a controlled step's iterations may pass t = 1; the
+    prescribed displacement then continues the ramp (value x t) instead of holding its end value, so the
+    load rate dR/dt does not vanish there (it did, measured as w . db = 0 on the biaxial DEM scene)."""
+    from multiscale.fem.problem import History
+    h = History(-0.008, ramp=True)
+    assert h(1.5) == -0.008 and h(0.5) == -0.004
+    h.extend = True
+    assert h(1.5) == pytest.approx(-0.012, rel=1e-15) and h(0.5) == -0.004 and h(1.0) == -0.008
