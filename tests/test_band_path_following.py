@@ -4,8 +4,8 @@ The cheap scene: a column of 20 plane-strain Q1 elements (0.05 m x 1 m), one of 
 [0.5, 0.55]) softens with a table law (DP friction 0.8 -> 0.3 over eps_s 2e-3 -> 6e-3, updated after each
 committed step, staggered like DEM cells), the other 19 elastic-plastic with friction 1.4. Compressed by
 1 cm from the top under 100 kPa lateral traction. Once the weak element softens the 19 others must unload,
-so the top displacement would have to decrease (19 elements x 0.05 m x Delta sigma / E is ~10x the weak
-element's shortening): a snap-back. Displacement control fails there (every cut-back strains the weak
+so the top displacement has to decrease: a snap-back (measured over the first controlled step: the
+top moves up by 3.4e-4 m while the weak element shortens by 4.5e-5 m more). Displacement control fails there (every cut-back strains the weak
 element by more than max_strain_increment: the step runs away at fixed load); band-slip control on the
 weak element's compression (direction = "increment") passes it with a load factor that first decreases.
 """
