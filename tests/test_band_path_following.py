@@ -304,3 +304,50 @@ def test_a_ramp_extends_past_its_end_only_when_asked():
     assert h(1.5) == -0.008 and h(0.5) == -0.004
     h.extend = True
     assert h(1.5) == pytest.approx(-0.012, rel=1e-15) and h(0.5) == -0.004 and h(1.0) == -0.008
+
+
+def test_band_slip_path_of_a_softening_bar_matches_its_closed_form(tmp_path):
+    """The exact reference: the column in uniaxial strain (rollers on both flanks, so every element is
+    homogeneous and the FE column is a 1D bar), the weak element's friction falling 0.8 -> 0.1 over
+    eps_s 4e-3 -> 4.5e-3, dilatancy 0. In uniaxial strain sigma_xx = sigma_zz, eps_s = 2 eps / 3 and, with
+    no plastic volume change, p = p0 + K eps exactly (eps the compressive axial strain). So:
+
+    * the weak element at yield with the friction eta_k frozen over the step (updated at each commit from
+      the committed strain, the staggered update): sigma_{k+1} = (p0 + K eps_w,{k+1}) (1 + 2 eta_k / 3);
+    * the 19 other elements elastic (friction 1.4 is not reached): their shortening 0.95 m (sigma - p0) / M,
+      M = K + 4G/3, so the top displacement is 0.01 t = slip + 0.95 (sigma - p0) / M, the slip being the
+      weak element's shortening h eps_w.
+
+    Displacement control fails at t = 0.6 (the snap-back); along the controlled path (the load factor falls
+    to 0.397, then rises to 1) both closed forms hold at every committed step: measured 2.2e-11 and 2.1e-11
+    relative (the FE residual tolerance 1e-10 of the step's force scale); asserted 1e-8."""
+    bar = (COLUMN.replace("x = [0.0, 0.002, 0.006]\nfriction = [0.8, 0.8, 0.3]",
+                          "x = [0.0, 0.004, 0.0045]\nfriction = [0.8, 0.8, 0.1]")
+           .replace('[[traction]]\nboundary = "xmax"\npressure = 100e3\n',
+                    '[[dirichlet]]\nboundary = "xmax"\ncomponent = "x"\n')
+           .replace("max_strain_increment = 2e-3", "max_strain_increment = 1e-3"))
+    assert "0.0045" in bar and 'pressure = 100e3\n[stepping]' not in bar
+    f = tmp_path / "bar.toml"
+    f.write_text(bar)
+    with pytest.raises(ConvergenceError, match="runs away at fixed load"):
+        run_scenario(load_scenario(f), tmp_path / "dc")
+    assert abs(_history(tmp_path / "dc")["t"][-1] - 0.6) < 1e-12
+    f.write_text(bar + PF.format(max_steps=100))
+    s = run_scenario(load_scenario(f), tmp_path / "pf")
+    assert s["completed"] and s["final_t"] == 1.0
+    h = _history(tmp_path / "pf")
+    E, nu, p0, hw, eta_table = 40e6, 0.2, 1e5, 0.05, ([0.0, 0.004, 0.0045], [0.8, 0.8, 0.1])
+    K, G = E / (3 * (1 - 2 * nu)), E / (2 * (1 + nu))
+    M = K + 4 * G / 3
+    t, slip = np.asarray(h["t"]), np.asarray(h["band_slip"])
+    sig = -np.asarray(h["Fy_ymax"]) / 0.05                      # compressive axial stress [Pa]
+    k0 = s["path_following"]["switched"]["switched_at_step"]
+    assert k0 == 12 and np.isfinite(slip[k0]) and np.all(np.isnan(slip[:k0]))
+    t, slip, sig = t[k0:], slip[k0:], sig[k0:]
+    assert t.min() < 0.4 < 0.6 == t[0]                           # the snap-back, measured 0.397
+    eps = slip / hw
+    eta = np.interp(2.0 * eps / 3.0, *eta_table)
+    sig_cf = (p0 + K * eps[1:]) * (1.0 + 2.0 * eta[:-1] / 3.0)
+    assert np.abs(sig[1:] - sig_cf).max() <= 1e-8 * sig.max()
+    top_cf = slip + 0.95 * (sig - p0) / M
+    assert np.abs(0.01 * t - top_cf).max() <= 1e-8 * 0.01
