@@ -390,8 +390,9 @@ def _read_options(root: Table, gdim: int):
 
 def _path_following_options(root: Table, steps: int, gdim: int) -> dict | None:
     """``[path_following]`` (None without the table): ``control = "band_slip"`` (the one control);
-    ``switch`` "failure" (when displacement control fails, default) or "localization" (at the first
-    nominal step, or the resumed state, where the acoustic tensor loses positive definiteness somewhere);
+    ``switch`` "failure" (when displacement control fails, default) or "localization" (after the first
+    committed step where the acoustic tensor loses positive definiteness somewhere); either needs one
+    committed step (the slip's sign and first increment come from it: a failure at step 1 is raised);
     ``direction`` "band" (tangential slip, default) or "increment" (along the jump's last increment);
     ``band_measure`` "increment" (the strip from the last step's deviatoric strain increment, default) or
     "total" (from the total deviatoric strain); ``max_load_change`` (the largest load-factor change of one
