@@ -351,3 +351,10 @@ def test_band_slip_path_of_a_softening_bar_matches_its_closed_form(tmp_path):
     assert np.abs(sig[1:] - sig_cf).max() <= 1e-8 * sig.max()
     top_cf = slip + 0.95 * (sig - p0) / M
     assert np.abs(0.01 * t - top_cf).max() <= 1e-8 * 0.01
+    # t_end = 1.2: past the prescribed history's end the top displacement ramps on (0.01 t = 1.2 cm)
+    f.write_text(bar + PF.format(max_steps=100) + "t_end = 1.2\n")
+    s = run_scenario(load_scenario(f), tmp_path / "pf12")
+    h = _history(tmp_path / "pf12")
+    assert s["completed"] and s["final_t"] == 1.2 and h["t"][-1] == 1.2
+    sig, slip = -h["Fy_ymax"][-1] / 0.05, h["band_slip"][-1]
+    assert abs(0.012 - (slip + 0.95 * (sig - p0) / M)) <= 1e-8 * 0.012

@@ -403,7 +403,9 @@ def _path_following_options(root: Table, steps: int, gdim: int) -> dict | None:
     slip increment [m]; default half the last displacement-controlled step's slip); ``max_steps``
     (controlled steps, default 10 x [stepping] steps); ``max_slip`` [m] (none); ``rebuild`` (false: the band
     found at the switch is kept; true: found again in the committed state before every controlled step,
-    the band that is active then; ``band_slip`` is then the current functional's value). See
+    the band that is active then; ``band_slip`` is then the current functional's value); ``t_end`` (the
+    load factor the band-slip control goes to, default 1; above 1 the prescribed displacements ramp on
+    linearly, e.g. 1.25 for 10 % where the history ends at 8 %; displacement control still ends at 1). See
     :mod:`multiscale.fem.band_control`."""
     pf = root.table("path_following", None)
     if pf is None:
@@ -420,7 +422,8 @@ def _path_following_options(root: Table, steps: int, gdim: int) -> dict | None:
          "increment": pf.number("increment", None, positive=True),
          "max_steps": pf.integer("max_steps", 10 * steps, lo=1),
          "max_slip": pf.number("max_slip", None, positive=True),
-         "rebuild": pf.boolean("rebuild", False)}
+         "rebuild": pf.boolean("rebuild", False),
+         "t_end": pf.number("t_end", 1.0, positive=True)}
     pf.finish()
     return o
 
@@ -578,9 +581,9 @@ class _PathControl:
     (:class:`ConvergenceError`), or with ``switch = "localization"`` once a point has localized
     (:meth:`localized`), :meth:`switch` finds the band of the committed state and builds its slip
     functional (:mod:`multiscale.fem.band_control`), and :meth:`follow` continues by indirect displacement
-    control (:class:`multiscale.fem.path_following.PathFollower`) until the load factor ``t`` reaches 1
-    (the nominal prescribed displacement), the step budget or ``max_slip``. Committed steps run the same
-    ``commit`` (DEM cells update their parameters after each step, staggered); the load factor may
+    control (:class:`multiscale.fem.path_following.PathFollower`) until the load factor ``t`` reaches
+    ``t_end`` (1 by default: the nominal prescribed displacement), the step budget or ``max_slip``.
+    Committed steps run the same ``commit`` (DEM cells update their parameters after each step, staggered); the load factor may
     decrease. History columns ``control`` (0 displacement, 1 band slip) and ``band_slip`` [m] (NaN before the
     switch); ``t`` is the load factor. Checkpoints hold the functional (this rank's dofs and weights) and the
     follower's state, so a resume continues either side of the switch."""
@@ -663,14 +666,15 @@ class _PathControl:
                   f"slip {self.info['slip_at_switch_m']:.4g} m, first increment {inc:.3g} m", flush=True)
 
     def follow(self, on_step):
-        """Controlled steps to t = 1; ConvergenceError when the follower fails or a budget is exhausted."""
+        """Controlled steps to t = t_end; ConvergenceError when the follower fails or a budget is exhausted."""
         fol, o, pb = self.follower, self.options, self.pb
 
         def step_done(step, t, res):
             self.stepper.step = self.base + step
             on_step(self.base + step, t, res)
         fol.on_step = step_done
-        while pb.t < 1.0 - fol.options.end_tolerance:
+        t_end = o["t_end"]
+        while pb.t < t_end - fol.options.end_tolerance:
             if fol.step >= o["max_steps"]:
                 self.stopped = (f"band-slip control: the budget of {o['max_steps']} controlled steps "
                                 f"([path_following] max_steps) is used up at t = {pb.t:.6g}, slip "
@@ -684,7 +688,7 @@ class _PathControl:
                 if o["rebuild"] and fol.step > 0:
                     self._rebuild()
                 if not self._finish():
-                    fol.advance(1.0)
+                    fol.advance(t_end)
             except ConvergenceError as e:
                 self.stopped = str(e)
                 raise
@@ -711,16 +715,17 @@ class _PathControl:
             self.log(f"  band rebuilt: {band['elements']} elements at {band['inclination_deg']:.1f} deg")
 
     def _finish(self) -> bool:
-        """Within half a nominal step of t = 1 with the load factor rising: one prescribed step to t = 1
-        (the follower's secant landing approaches t = 1 geometrically, never within its tolerance);
+        """Within half a nominal step of t_end with the load factor rising: one prescribed step to t_end
+        (the follower's secant landing approaches t_end geometrically, never within its tolerance);
         True if it converged and was committed as the follower's step."""
         from ..fem.newton import newton_step
         from ..fem.path_following import ControlResult
         fol, pb = self.follower, self.pb
-        if not (fol._last_dt and fol._last_dt > 0 and 1.0 - pb.t <= 0.5 / self.steps):
+        t_end = self.options["t_end"]
+        if not (fol._last_dt and fol._last_dt > 0 and t_end - pb.t <= 0.5 / self.steps):
             return False
         ck = pb.checkpoint()
-        pb.set_time(1.0)
+        pb.set_time(t_end)
         res = newton_step(pb, fol.newton, self.log)
         fol.iterations += res.iterations
         if not res.converged:
