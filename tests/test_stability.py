@@ -112,6 +112,35 @@ def test_probe_velocity_cap_factor(cell, tmp_path):
     assert c.digest() == before                                             # probes commit nothing
 
 
+@pytest.mark.dem
+@needs_liggghts
+def test_collapsed_cell_motion_is_bounded(cell):
+    """A cell whose confinement collapsed (p -> 0, a band cell past the peak) gets its strain rate at the
+    floor RATE_PRESSURE_FLOOR x confining, not at 1 Pa: its motion is at most sqrt(1 / 0.01) = 10 times
+    longer than at the consolidation pressure (the biaxial scene measured a 12.1 M-step probe at 1 Pa).
+    The floor is the same in the Python plan and in the fused deck; states above it are unchanged."""
+    import copy
+    from multiscale.dem import deck
+    from multiscale.dem.cell import RATE_PRESSURE_FLOOR
+    floor = RATE_PRESSURE_FLOOR * cell.params.confining
+    assert cell.rate_pressure(0.0) == floor and cell.rate_pressure(-5.0) == floor
+    assert cell.rate_pressure(2 * floor) == 2 * floor
+    st = cell.state
+    collapsed = copy.deepcopy(st)
+    collapsed["stress"] = (1e-3 * np.asarray(st["stress"])).tolist()      # p ~ 100 Pa, below the floor
+    at_c = copy.deepcopy(st)
+    at_c["stress"] = (-cell.params.confining * np.eye(3)).tolist()
+    n_c = cell._increment_setup([0, 0, -1e-3], (True, True, False), at_c)["n_move"]
+    n_0 = cell._increment_setup([0, 0, -1e-3], (True, True, False), collapsed)["n_move"]
+    # both step counts are ceilings (measured 385 and 3850 on this cell): 10 n_c - n_0 within 10 steps
+    assert abs(n_0 - math.sqrt(1.0 / RATE_PRESSURE_FLOOR) * n_c) <= 10, (n_0, n_c)
+    text = "\n".join(deck.fused_probe(deps=[0, 0, -1e-3], stress_controlled=(True, True, False), rate=None,
+                                      inertial_target=2.5e-4, d_mean=1e-3, density=2650.0, dt=1e-7, skin=1e-4,
+                                      kp=10.0, thermo_every=100, chunk=1000, relax_chunks=5, stress_tol=1e-3,
+                                      ufr_tol=1e-3, ke_tol=1e-5, pressure_floor=floor))
+    assert f"sqrt(2650.0/{deck._dmax('v_pP', deck.g(floor))})" in text        # the deck's floor is the plan's
+
+
 def test_servo_error_carries_its_numbers_through_pickle():
     """ServoError keeps its fields across pickling (MPI ranks and the cell pool pass errors on), is a
     DEMError, and refuses a field it does not know."""

@@ -45,6 +45,13 @@ from .runner import RunResult, StepProgress, log_tail, make_runner
 from .store import CellStore
 
 QUASI_STATIC_I = 1.0e-3
+#: the pressure that sets a motion's strain rate (inertial_target at that pressure) is at least this
+#: fraction of the cell's consolidation pressure ``DEMParams.confining`` (and at least 1 Pa): a cell whose
+#: confinement collapses in a band (p -> 0) would otherwise get a motion slower without bound (a 0.2 %
+#: probe of 12.1 million time steps at p = 1 Pa was measured on the biaxial scene); at the floor it is at
+#: most sqrt(1 / 0.01) = 10 times slower than at the consolidation pressure, and its inertial number at its
+#: own pressure (recorded) exceeds the target
+RATE_PRESSURE_FLOOR = 0.01
 
 
 def _refuse_inertial(rate: float, p: DEMParams, pressure: float, what: str) -> float:
@@ -417,10 +424,16 @@ class DEMCell:
             rec["rate_imposed"] = np.asarray(rates_imposed, float)
         return rec
 
+    def rate_pressure(self, pressure: float) -> float:
+        """The pressure [Pa, compression positive] that sets a motion's strain rate at mean stress
+        ``pressure``: ``pressure`` floored at ``RATE_PRESSURE_FLOOR x confining`` and at 1 Pa."""
+        return max(float(pressure), 1.0, RATE_PRESSURE_FLOOR * self.params.confining)
+
     def strain_rate(self, pressure: float | None = None) -> float:
-        """Strain rate [1/s] giving ``inertial_target`` at ``pressure`` (default: the state's p)."""
+        """Strain rate [1/s] giving ``inertial_target`` at ``pressure`` (default: the state's p, floored
+        by :meth:`rate_pressure`)."""
         p = self.params
-        pr = pressure if pressure is not None else max(-np.trace(self.stress) / 3.0, 1.0)
+        pr = pressure if pressure is not None else self.rate_pressure(-np.trace(self.stress) / 3.0)
         return p.inertial_target / (p.d_mean * math.sqrt(p.density / pr))
 
     def servo_velocity_cap(self, rate: float, lengths) -> float:
@@ -446,7 +459,7 @@ class DEMCell:
                 if ws[i] >= 0:
                     raise DEMError(f"axis {'xyz'[i]} cannot hold a non-compressive stress ({ws[i]:g} Pa)")
                 servo[i] = float(-ws[i])
-        pr = max(-np.trace(np.array(st["stress"])) / 3.0, 1.0)
+        pr = self.rate_pressure(-np.trace(np.array(st["stress"])) / 3.0)
         if not rate:
             rate = p.inertial_target / (p.d_mean * math.sqrt(p.density / pr))
         emax = max([abs(deps[i]) for i in range(3) if not sc[i]] + [0.0])
@@ -607,7 +620,8 @@ class DEMCell:
             skin=self.meta["skin"], kp=M.servo_gain(p.kp, p.inertial_target), thermo_every=p.thermo_every, chunk=p.chunk,
             relax_fraction=p.relax_fraction,
             relax_chunks=p.relax_chunks, stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol, tag="P",
-            skip_if_converged=p.probe_skip_relax, periodic=self.periodic)
+            skip_if_converged=p.probe_skip_relax, periodic=self.periodic,
+            pressure_floor=self.rate_pressure(0.0))
         blocks = (self._increment_blocks(a, "R", p.advance_skip_relax)
                   + [params_block, self._commit_restart_cmd(), probe_block])
         res, rundir = self._run("advance_probe", a["plan"],

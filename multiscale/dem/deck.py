@@ -311,7 +311,7 @@ def _freeze(name: str, expr: str) -> list[str]:
 
 
 def _fused_frozen(deps, sc, rate, inertial_target, d_mean, density, dt, skin, thermo_every, chunk, periodic,
-                  relax_fraction):
+                  relax_fraction, pressure_floor=1.0):
     """The frozen parameters of :func:`fused_probe` (deck lines): servo targets, rate, step count,
     ``vel_max``, thermo interval, relaxation chunk. Returns (lines, servo targets per axis, largest
     strain-controlled |increment|)."""
@@ -326,12 +326,13 @@ def _fused_frozen(deps, sc, rate, inertial_target, d_mean, density, dt, skin, th
                 out += _freeze(f"pT{ax}", f"-0.5*(f_{ax}lo[{i + 1}]/v_A{ax}-f_{ax}hi[{i + 1}]/v_A{ax})")
             servo[i] = f"v_pT{ax}"
     if rate is None:
-        # p = -tr(Love-Weber)/3 = (tr(P) V_box + sum wb) / (3 V), floored at 1 Pa (DEMCell.strain_rate)
+        # p = -tr(Love-Weber)/3 = (tr(P) V_box + sum wb) / (3 V), floored at pressure_floor
+        # (DEMCell.rate_pressure)
         if periodic:
             out += _freeze("pP", "(c_pp[1]+c_pp[2]+c_pp[3])/3")
         else:
             out += _freeze("pP", "((c_pp[1]+c_pp[2]+c_pp[3])*v_vbox+c_wb[1]+c_wb[2]+c_wb[3])/(3*v_Lx*v_Ly*v_Lz)")
-        out += _freeze("prate", f"{g(inertial_target)}/({g(d_mean)}*sqrt({g(density)}/{_dmax('v_pP', '1.0')}))")
+        out += _freeze("prate", f"{g(inertial_target)}/({g(d_mean)}*sqrt({g(density)}/{_dmax('v_pP', g(pressure_floor))}))")
     else:
         out += _freeze("prate", g(rate))
     emax = max([abs(deps[i]) for i in range(3) if not sc[i]] + [0.0])
@@ -360,7 +361,7 @@ def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean
                 dt: float, skin: float, kp: float, thermo_every: int, chunk: int, relax_chunks: int,
                 stress_tol: float, ufr_tol: float, ke_tol: float, tag: str = "P",
                 skip_if_converged: bool = False, periodic: bool = False,
-                relax_fraction: float = 1.0) -> tuple[str, str]:
+                relax_fraction: float = 1.0, pressure_floor: float = 1.0) -> tuple[str, str]:
     """The probe part of a fused advance+probe deck, run after the advance in the same process:
     ``(parameters, run)``. ``parameters`` must come right after the advance's last run and before its
     ``write_restart`` (which re-initialises LIGGGHTS and leaves every compute "not current" between
@@ -374,12 +375,14 @@ def fused_probe(*, deps, stress_controlled, rate, inertial_target: float, d_mean
     check them against its own. The meshes, measures and integrator of the advance stay; the servo
     fixes and the ``conv`` flag are (re)defined here.
 
+    ``pressure_floor`` [Pa]: the least pressure that sets the rate (:meth:`DEMCell.rate_pressure`).
+
     ``periodic``: the same for a periodic cell (targets and pressure from the pair pressure tensor,
     lengths from the box, the servo and motion through ``fix box``, see :func:`periodic_moves`)."""
     deps = [float(v) for v in deps]
     sc = [bool(b) for b in stress_controlled]
     out, servo, emax = _fused_frozen(deps, sc, rate, inertial_target, d_mean, density, dt, skin, thermo_every,
-                                     chunk, periodic, relax_fraction)
+                                     chunk, periodic, relax_fraction, pressure_floor)
     out.append('print "MULTISCALE probe_params n = ${pn} rate = ${prate} vel_max = ${pvmax} every = ${pev} '
                'chunk = ${pch}' + "".join(f" target_{ax} = ${{pT{ax}}}" for i, ax in enumerate("xyz") if sc[i])
                + '"')
