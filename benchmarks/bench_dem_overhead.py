@@ -6,8 +6,9 @@ driver (deck rendering, STL writing, process start, restart I/O, parsing), and r
 and the overhead fraction (driver - raw) / driver. Then, for sequences of committed increments, the
 share of wall time not spent time-stepping (process start, deck, restart I/O, LIGGGHTS setup,
 parsing), for both engines (``process``: one ``liggghts`` process per increment; ``library``, the
-default: decks run in a long-lived worker, :mod:`multiscale.dem.engine`); the last line is that share
-for 5 committed advances of 1e-3 on the default engine. Usage: python benchmarks/bench_dem_overhead.py [N] [workdir]
+default: decks run in a long-lived worker, :mod:`multiscale.dem.engine`, whose cells stay resident
+between runs; ``library/restart``: the same with ``resident=False``, every deck from the committed
+restart); the last line is that share for 5 committed advances of 1e-3 on the default engine. Usage: python benchmarks/bench_dem_overhead.py [N] [workdir]
 
 Coupled steps, separate vs fused: ``python benchmarks/bench_dem_overhead.py coupled [N ...] [--steps K]``
 (default N = 300 500, K = 6) prepares one cell per N and runs K coupled steps of 0.2 % (the advance
@@ -160,16 +161,19 @@ def main():
     # in a sequence of committed increments, from LIGGGHTS' own loop times; both engines, each on its
     # own clone of the same state, their advances interleaved so that machine noise hits both alike
     shares = {}
+    # the library engine with resident cells (the default) and with every run from the restart
+    variants = (("library", True), ("library/restart", False), ("process", None))
     for inc in (1e-3, 5e-3):
         chains = {}
-        for eng in engine.ENGINES:
-            with engine.using(eng):
-                chains[eng] = {"cell": cell.clone(cell.workdir.parent / f"{cell.workdir.name}_{eng}_{inc:g}"),
-                               "wall": 0.0}
+        for eng, resident in variants:
+            with engine.using(eng.split("/")[0], resident=resident):
+                chains[eng] = {"cell": cell.clone(cell.workdir.parent / f"{cell.workdir.name}_{eng.replace('/', '-')}_{inc:g}"),
+                               "wall": 0.0, "resident": resident}
         for _ in range(5):
             for eng, ch in chains.items():
                 t0 = time.perf_counter()
-                ch["cell"].advance([0, 0, -inc])
+                with engine.using(eng.split("/")[0], resident=ch["resident"]):
+                    ch["cell"].advance([0, 0, -inc])
                 ch["wall"] += time.perf_counter() - t0
         for eng, ch in chains.items():
             loop = _loop_time(sorted((ch["cell"].workdir / "runs").iterdir()))
@@ -179,7 +183,7 @@ def main():
                   f"everything else {(wall - loop) / wall:.1%} ({(wall - loop) / 5 * 1e3:.0f} ms per advance)")
     print(engine.memory_summary())
     print_coupled([coupled_steps(cell)])
-    for eng in engine.ENGINES:
+    for eng, _ in variants:
         print(f"engine {eng}: non-stepping share of wall time: {100 * shares[(eng, 1e-3)]:.1f} %")
     print(f"non-stepping share of wall time: {100 * shares[(engine.DEFAULT_ENGINE, 1e-3)]:.1f} %")
 

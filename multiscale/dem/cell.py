@@ -306,6 +306,9 @@ class DEMCell:
 
     def _commit(self, rundir: Path, rec: dict, op: str):
         self.store.commit(rundir, self._state_dict(rec, op, None, str(rundir.name)))
+        committed = getattr(self.runner, "committed", None)     # the library engine's resident cells
+        if committed is not None:
+            committed(rundir, self.store.restart_path())
         if self.meta.get("grains"):
             from .vtk import write_committed
             write_committed(self, rundir)
@@ -368,7 +371,8 @@ class DEMCell:
         there when the run may be committed); ``op`` is the operation ("prepare", "advance", "probe",
         "advance_probe", "triaxial", "grains", "contacts"); ``total`` the step count if known (progress).
         Returns the parsed :class:`RunResult`; raises DEMError on any failure (nothing committed)."""
-        return self.runner.calculate(rundir, text, progress=self._progress(op, total))
+        # an advance's end state is committed next: the library engine may keep it in its worker
+        return self.runner.calculate(rundir, text, progress=self._progress(op, total), keep=op == "advance")
 
     def _record(self, th: dict, L_ref, rates_imposed=None, ref_state=None) -> dict:
         """Per-row series and the final-row summary of one run.
@@ -602,6 +606,8 @@ class DEMCell:
                                 "\n".join(blocks), thermo_every=a["every"])
         text_a, text_p = deck.split_fused_log(res.text)
         th_a, th_p = deck.parse_thermo(text_a), deck.parse_thermo(text_p)
+        if res.resumed:       # continued in memory (library engine): the first row as from the restart
+            deck.first_row_as_from_restart(th_a)
         if len(th_a["step"]) == 0 or len(th_p["step"]) == 0 or not (rundir / "out.restart").exists():
             raise DEMError(f"fused advance+probe: incomplete log or missing restart\ndeck: {res.deck}\n"
                            f"log tail:\n{log_tail(res.log)}")

@@ -721,3 +721,84 @@ def converged_flags(log_text: str) -> dict[str, int]:
     for m in re.finditer(r"^MULTISCALE converged(\w*) = ([0-9.eE+-]+)", log_text, re.M):
         out[m.group(1)] = int(round(float(m.group(2))))
     return out
+
+
+# -- a wall cell continued in memory (the library engine's resident cells, multiscale.dem.engine) ----
+#
+# After a committed advance the LIGGGHTS instance that ran it holds exactly the committed state, with
+# the deck's set-up still defined (materials, pair style, the six meshes, wall/gran, integration,
+# computes). The next deck of the same cell would rebuild all of that from the committed restart;
+# :func:`resident_plan` cuts a wall-cell deck (``cell.in``) into what must be re-issued when the
+# instance already holds its start state (the continuation) and what may be kept (the signature).
+# Measured (tests/test_dem_resident.py): the continued run gives the restart path's thermo rows, the
+# same committed restarts' grain states and the same next records, to the last bit (the mesh forces
+# of the first thermo row excepted: zero after a restart, the last forces in memory; see
+# :data:`RESIDENT_FIRST_ROW_ZERO`).
+
+#: marks the start of the run block in the templates (``liggghts_templates/cell.in``)
+RUN_SECTION = "# --- the run ---"
+#: thermo columns a run started from a restart prints as 0 in its first row (the mesh forces have not
+#: been evaluated yet) and a continued run prints as the last forces: set to 0 in a continued run's
+#: first row, so that both paths give the same record (DEMCell._record replaces them by the state's)
+RESIDENT_FIRST_ROW_ZERO = ("f_xlo", "f_xhi", "f_ylo", "f_yhi", "f_zlo", "f_zhi")
+
+
+def first_row_as_from_restart(thermo: dict) -> dict:
+    """Set the :data:`RESIDENT_FIRST_ROW_ZERO` columns of a continued run's first thermo row (parsed by
+    :func:`parse_thermo`) to 0, as a run started from a restart prints them; in place, returned."""
+    for k in RESIDENT_FIRST_ROW_ZERO:
+        if k in thermo and len(thermo[k]):
+            thermo[k][0] = 0.0
+    return thermo
+
+
+@dataclass
+class ResidentPlan:
+    """A wall-cell deck cut for a continuation in memory (:func:`resident_plan`).
+
+    ``start``: the restart the deck reads; ``signature``: the set-up kept in the instance (every
+    set-up command but comments, ``read_restart``, ``variable``, ``thermo N``, the servo fixes, and
+    the mesh fixes' ``reference_point``, which a restart overrides); ``carry``: the set-up commands
+    re-issued (variables, servo fixes ``sv_*``, ``thermo N``), in deck order; ``servo_fixes``: their
+    IDs, removed before the next continuation; ``run``: the run block."""
+    start: str
+    signature: str
+    carry: list
+    servo_fixes: list
+    run: str
+
+    def continuation(self, held: "ResidentPlan") -> str:
+        """The commands that turn an instance holding ``held``'s committed end state into this deck's
+        state before its run block, then the run block."""
+        lines = ["# multiscale: continued in memory (library engine, resident cell); the whole deck is in.lmp",
+                 *[f"unfix {f}" for f in held.servo_fixes], *self.carry, self.run]
+        return "\n".join(lines) + "\n"
+
+
+def resident_plan(text: str) -> ResidentPlan | None:
+    """:class:`ResidentPlan` of a wall-cell deck that starts from a restart; None for any other deck
+    (``read_data``, periodic cells, decks without :data:`RUN_SECTION`)."""
+    head, sep, run = text.partition(RUN_SECTION)
+    if not sep or "fix             walls all wall/gran" not in head:
+        return None
+    start, sig, carry, servo = None, [], [], []
+    for line in head.splitlines():
+        w = line.split()
+        if not w or w[0].startswith("#"):
+            continue
+        if w[0] == "read_restart" and len(w) == 2:
+            start = w[1]
+        elif w[0] == "read_data":
+            return None
+        elif w[0] == "variable" or (w[0] == "thermo" and len(w) == 2):
+            carry.append(line)
+        elif w[0] == "fix" and len(w) > 1 and w[1].startswith("sv_"):
+            carry.append(line)
+            servo.append(w[1])
+        elif w[0] == "fix" and "reference_point" in w:
+            sig.append(" ".join(w[:w.index("reference_point")]))
+        else:
+            sig.append(" ".join(w))
+    if start is None:
+        return None
+    return ResidentPlan(start=start, signature="\n".join(sig), carry=carry, servo_fixes=servo, run=run)

@@ -6,10 +6,27 @@ run directory, which can still be run by hand with ``liggghts -in in.lmp``) and 
 
 * ``"process"``: one ``liggghts`` process per run (:class:`multiscale.dem.runner.LiggghtsRunner`);
 * ``"library"`` (the default): the deck runs command by command in a LIGGGHTS instance held by a
-  long-lived worker process (:mod:`multiscale.dem.worker`, :mod:`multiscale.dem.library`). No cell
-  lives in a worker between runs: each deck starts from the cell's committed restart (or its
-  ``read_data`` file), as with a fresh process, and the worker ``clear``-s the instance afterwards.
-  This saves the process start, the Open MPI singleton start and the library loading of every run.
+  long-lived worker process (:mod:`multiscale.dem.worker`, :mod:`multiscale.dem.library`). This saves
+  the process start, the Open MPI singleton start and the library loading of every run.
+
+**Resident cells** (:attr:`Settings.resident`, on by default): after a committed advance the worker
+keeps its instance as the deck left it, which *is* the committed state (the restart is still written
+and committed as before). The cell's next deck is asked of that worker (affinity: the cell's runner
+remembers it, :meth:`WorkerPool.acquire` hands it out when idle); if the instance still holds the
+committed state (the parent confirmed the commit: :meth:`LibraryRunner.committed`; the restart file is
+the very one, by inode, size and time) and the new deck keeps the same set-up
+(:func:`multiscale.dem.deck.resident_plan`: materials, pair style, meshes, walls, integration,
+computes), only the continuation runs (``resume.lmp``: the servo fixes removed and re-issued, every
+variable re-issued, ``thermo N``, the run block); otherwise the worker ``clear``-s and runs the whole
+deck from the committed restart, as before. Skipped: ``clear``, ``read_restart``, the six STL meshes
+and the rest of the set-up. **Exact**: records equal to the last bit and the committed grain states
+equal (tests/test_dem_resident.py; the restarts differ only in the order of the fixes' sections when
+the continuation re-creates a servo fix). A probe, a fused advance+probe, a triaxial DNS and every
+failed or uncommitted run leave the instance away from the committed state: nothing is held after
+them, the next run reloads the restart. Only wall cells are continued (periodic decks always reload).
+A worker closed for memory (the budget below), killed or dead takes its held cell with it: the next
+run reloads it from its committed restart (an eviction costs one reload, ~10 ms of LIGGGHTS on 500
+grains).
 
 Workers isolate crashes: a LIGGGHTS ``ERROR`` inside the library ends the worker process (and so would
 a segfault or a kill). The run then raises :class:`multiscale.errors.DEMError` naming the command
@@ -22,9 +39,11 @@ Workers are started from one long-lived thread (so that their parent-death signa
 the *thread* that started a child ends, fires only with this process), lead sessions of their own,
 and are registered with :mod:`multiscale.interrupt` for their whole life: Ctrl-C kills them with the
 run. The pool grows to the number of cells running at once (the threads of
-:meth:`multiscale.coupling.law.DEMCellLaw._map`) and keeps its idle workers within the memory budget:
-after each run, while the workers' resident memory exceeds :data:`Settings.memory_budget_mb`, idle
-workers are closed (a new one costs ~0.3 s).
+:meth:`multiscale.coupling.law.DEMCellLaw._map`) and, with resident cells, to the number of cells
+held within the memory budget (:meth:`WorkerPool.acquire` starts a worker rather than evict a held
+cell while the budget allows one more); after each run, while the workers' resident memory exceeds
+:data:`Settings.memory_budget_mb`, idle workers are closed, the largest first (a new one costs
+~0.3 s).
 
 The engine is a run-level setting, not a property of a packing: :func:`configure` (the scenario kinds
 call it with their ``engine`` key), read when a cell is constructed (:func:`multiscale.dem.runner.
@@ -52,7 +71,8 @@ from .. import interrupt
 from ..clock import process_cpu_s, register_live_children
 from ..errors import DEMError
 from . import library
-from .runner import LiggghtsRunner, LogWatch, child_env, die_with_parent, failure_report, log_tail
+from .deck import first_row_as_from_restart, resident_plan
+from .runner import LiggghtsRunner, LogWatch, RunResult, child_env, die_with_parent, failure_report, log_tail
 
 ENGINES = ("library", "process")
 DEFAULT_ENGINE = "library"
@@ -74,6 +94,9 @@ class Settings:
     #: resident memory [MB] the idle library workers may keep; beyond it idle workers are closed
     memory_budget_mb: float = 0.0
     library: str = library.LIBRARY
+    #: keep a cell in the instance of the worker that committed its last advance, and continue its
+    #: next deck there instead of reloading the committed restart (exact: see the module docstring)
+    resident: bool = True
 
     def __post_init__(self):
         if not self.memory_budget_mb:
@@ -83,8 +106,10 @@ class Settings:
 settings = Settings()
 
 
-def configure(engine: str | None = None, *, memory_budget_mb: float | None = None) -> Settings:
-    """Set the run-level engine (``"library"`` or ``"process"``) and/or the memory budget [MB]."""
+def configure(engine: str | None = None, *, memory_budget_mb: float | None = None,
+              resident: bool | None = None) -> Settings:
+    """Set the run-level engine (``"library"`` or ``"process"``), the memory budget [MB] and/or whether
+    library workers keep cells resident between runs (:attr:`Settings.resident`)."""
     if engine is not None:
         if engine not in ENGINES:
             raise DEMError(f"DEM engine must be one of {ENGINES}, got {engine!r}")
@@ -93,18 +118,21 @@ def configure(engine: str | None = None, *, memory_budget_mb: float | None = Non
         if not memory_budget_mb > 0:
             raise DEMError(f"DEM memory budget must be > 0 MB, got {memory_budget_mb!r}")
         settings.memory_budget_mb = float(memory_budget_mb)
+    if resident is not None:
+        settings.resident = bool(resident)
     return settings
 
 
 @contextmanager
-def using(engine: str):
-    """``with using("process"): ...``: cells constructed inside run on that engine."""
-    old = settings.engine
-    configure(engine)
+def using(engine: str, resident: bool | None = None):
+    """``with using("process"): ...``: cells constructed inside run on that engine (and, with
+    ``resident``, library runs inside keep cells resident or not)."""
+    old = settings.engine, settings.resident
+    configure(engine, resident=resident)
     try:
         yield settings
     finally:
-        settings.engine = old
+        settings.engine, settings.resident = old
 
 
 def read_table(t, default: str = DEFAULT_ENGINE) -> str:
@@ -176,6 +204,11 @@ class Worker:
         self._buf = b""
         interrupt.register(self.proc)
         self.seq = 0
+        #: the committed state this worker's instance holds (set by LibraryRunner.committed):
+        #: {"token", "restart", "ident", "plan"}, or None
+        self.held = None
+        #: (token, ResidentPlan) of the last run the worker kept, until its commit confirms it
+        self.kept = None
         self.rss_kb = 0
         self.hwm_kb = 0
         self.runs = 0
@@ -215,11 +248,16 @@ class Worker:
         line, self._buf = self._buf.split(b"\n", 1)
         return json.loads(line)
 
-    def run(self, directory: Path, deck: str, log: str, screen: str, timeout: float | None) -> dict:
+    def run(self, directory: Path, deck: str, log: str, screen: str, timeout: float | None,
+            resume: dict | None = None, keep: str | None = None) -> dict:
+        """Run ``deck`` (or, with ``resume`` = {"file", "token"}, the continuation ``file`` if the instance
+        still holds the state kept under ``token``); ``keep``: a token under which the end state stays
+        in the instance (worker.py)."""
         self.seq += 1
-        self.directory, self.deck = Path(directory), deck     # what it runs (for tests and messages)
+        # what it runs (for tests and messages): the continuation if it resumes a held cell
+        self.directory, self.deck = Path(directory), (resume["file"] if resume else deck)
         req = {"op": "run", "seq": self.seq, "dir": str(Path(directory).resolve()), "deck": deck, "log": log,
-               "screen": screen}
+               "screen": screen, "resume": resume, "keep": keep}
         try:
             self.proc.stdin.write((json.dumps(req) + "\n").encode())
             self.proc.stdin.flush()
@@ -276,16 +314,35 @@ class WorkerPool:
         self.peak_rss_kb = 0          # the largest worker resident size seen at the end of a deck
         self.peak_total_kb = 0        # the largest sum of the workers' resident sizes
         self.evicted = 0
+        self.evicted_resident = 0     # workers closed for memory while holding a resident cell
+        self.resumed = 0              # runs continued in a worker that held their start state
+        self.reloaded = 0             # runs that could have continued but reloaded the committed restart
 
-    def acquire(self) -> Worker:
+    def acquire(self, prefer: Worker | None = None) -> Worker:
+        """A worker for one run: ``prefer`` (the one holding the caller's cell) if it is idle and alive;
+        else an idle one holding no cell; else a new one while the workers' memory, with one more,
+        stays within the budget (so that the cells held by idle workers stay resident); else the
+        least recently used idle worker (its cell is evicted: it reloads from its committed restart
+        when it next runs); a new one if none is idle."""
         with self.lock:
-            while self.idle:
-                w = self.idle.pop()
-                if w.alive():
-                    self.busy.add(w)
-                    return w
+            for w in [x for x in self.idle if not x.alive()]:
+                self.idle.remove(w)
                 w.close()
                 self.replaced += 1
+            w = None
+            if prefer is not None and prefer in self.idle:
+                w = prefer
+            elif self.idle:
+                w = next((x for x in self.idle if x.held is None and x.kept is None), None)
+                if w is None:
+                    total = sum(x.rss_kb for x in self.idle) + sum(x.rss_kb for x in self.busy)
+                    one = max(self.peak_rss_kb, 128 * 1024)
+                    if total + one > settings.memory_budget_mb * 1024.0:
+                        w = self.idle[0]
+            if w is not None:
+                self.idle.remove(w)
+                self.busy.add(w)
+                return w
         w = Worker(settings.library)
         with self.lock:
             self.started += 1
@@ -313,6 +370,7 @@ class WorkerPool:
                     total -= x.rss_kb
                     drop.append(x)
                     self.evicted += 1
+                    self.evicted_resident += x.held is not None or x.kept is not None
         for x in drop:
             x.close(kill=dead)
 
@@ -334,7 +392,9 @@ class WorkerPool:
             return {"workers_started": self.started, "workers_replaced": self.replaced,
                     "workers_peak": self.peak_workers, "workers_closed_for_memory": self.evicted,
                     "worker_peak_rss_mb": self.peak_rss_kb / 1024.0,
-                    "workers_peak_total_rss_mb": self.peak_total_kb / 1024.0}
+                    "workers_peak_total_rss_mb": self.peak_total_kb / 1024.0,
+                    "resident_runs": self.resumed, "resident_reloads": self.reloaded,
+                    "workers_closed_holding_a_cell": self.evicted_resident}
 
 
 pool = WorkerPool()
@@ -355,12 +415,72 @@ def memory_summary() -> dict:
 
 
 # -- the runner ---------------------------------------------------------------------------------------
+def _identity(path) -> tuple | None:
+    """(inode, size, mtime [ns]) of a committed restart: a held state is resumed only while its file is
+    the very one committed (a folder re-created under the same name has other files)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
+
+
 class LibraryRunner(LiggghtsRunner):
-    """:class:`LiggghtsRunner` whose :meth:`run` hands the deck to a library worker."""
+    """:class:`LiggghtsRunner` whose :meth:`run` hands the deck to a library worker.
+
+    One runner per cell (:func:`multiscale.dem.runner.make_runner`), so it remembers the worker that
+    ran the cell's last kept deck (:attr:`worker`): the cell's next run asks the pool for that worker
+    (affinity) and, if its instance still holds the cell's committed state
+    (:meth:`committed` confirmed it) and the new deck has the same set-up
+    (:func:`multiscale.dem.deck.resident_plan`), runs only the continuation, written to
+    ``resume.lmp`` beside the whole deck ``in.lmp``."""
 
     engine = "library"
 
-    def run(self, deck_path: Path, timeout: float | None = None, progress=None) -> tuple[Path, float]:
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.worker: Worker | None = None
+        self.last_resumed = False
+
+    def calculate(self, directory: Path, text: str, timeout: float | None = None, progress=None,
+                  keep: bool = False) -> RunResult:
+        """write_input + run + read_results; ``keep``: the deck's end state is about to be committed
+        (an advance), so its worker may keep it resident until :meth:`committed`."""
+        p = self.write_input(directory, text)
+        plan = resident_plan(text) if settings.resident else None
+        log, dt = self.run(p, timeout, progress, plan=plan, keep=keep and plan is not None)
+        thermo, conv, txt = self.read_results(log)
+        if len(thermo["step"]) == 0:
+            raise DEMError(f"LIGGGHTS printed no thermo rows\ndeck: {p}\nlog tail:\n{log_tail(log)}")
+        if self.last_resumed:
+            first_row_as_from_restart(thermo)
+        return RunResult(p, log, thermo, conv, dt, txt, resumed=self.last_resumed)
+
+    def committed(self, rundir: Path, restart: Path) -> None:
+        """The end state of the run in ``rundir`` is now the committed state ``restart``: if the worker
+        kept it, it holds the cell from now on (its next run may continue in memory)."""
+        w = self.worker
+        if w is None or w.kept is None or not w.alive():
+            return
+        token, plan = w.kept
+        w.kept = None
+        if token.startswith(str((Path(rundir) / self.input_name).resolve()) + "#"):
+            w.held = {"token": token, "restart": str(Path(restart).resolve()), "ident": _identity(restart),
+                      "plan": plan}
+
+    def _resume(self, w: Worker, plan, wd: Path) -> dict | None:
+        """The ``resume`` request for ``w`` if it holds this deck's start state with the same set-up."""
+        h = w.held
+        if plan is None or h is None:
+            return None
+        start = str(Path(plan.start).resolve())
+        if h["restart"] != start or h["ident"] != _identity(start) or h["plan"].signature != plan.signature:
+            return None
+        (wd / "resume.lmp").write_text(plan.continuation(h["plan"]))
+        return {"file": "resume.lmp", "token": h["token"]}
+
+    def run(self, deck_path: Path, timeout: float | None = None, progress=None, plan=None,
+            keep: bool = False) -> tuple[Path, float]:
         deck_path = Path(deck_path)
         wd = deck_path.parent
         log, screen = wd / "log.lammps", wd / "screen.txt"
@@ -368,12 +488,24 @@ class LibraryRunner(LiggghtsRunner):
             raise interrupt.Interrupted(f"run interrupted: {deck_path} not started")
         # (the worker reads and checks the deck itself: the parent reads it only to name a failing command)
         t0 = time.perf_counter()
-        w = pool.acquire()
+        w = pool.acquire(prefer=self.worker)
+        resume = self._resume(w, plan, wd)
+        w.held, w.kept = None, None            # whatever happens now, the instance's state is this run's
+        token = f"{deck_path.resolve()}#{w.seq + 1}" if keep else None
+        self.last_resumed = False
+        if plan is not None:
+            with pool.lock:
+                if resume is not None:
+                    pool.resumed += 1
+                else:
+                    pool.reloaded += 1
         watch = LogWatch(log, progress) if progress is not None else None
         dead = False
         limit = timeout or self.timeout
         try:
-            rep = w.run(wd, deck_path.name, log.name, screen.name, limit)
+            rep = w.run(wd, deck_path.name, log.name, screen.name, limit, resume=resume, keep=token)
+            if token is not None and rep.get("ok") and rep.get("held"):
+                w.kept, self.worker = (token, plan), w       # (before the worker is handed back)
         except TimeoutError:
             dead = True
             w.close(kill=True)
@@ -383,7 +515,8 @@ class LibraryRunner(LiggghtsRunner):
             dead = True
             if interrupt.stopping():
                 raise interrupt.Interrupted(f"run interrupted: {deck_path} killed") from None
-            raise self._died(deck_path, library.deck_commands(deck_path.read_text()), e, log, screen) from None
+            ran = wd / resume["file"] if resume is not None else deck_path
+            raise self._died(ran, library.deck_commands(ran.read_text()), e, log, screen) from None
         except BaseException:      # KeyboardInterrupt while waiting: the worker ends with us
             dead = True
             w.close(kill=True)
@@ -395,6 +528,7 @@ class LibraryRunner(LiggghtsRunner):
         if not rep.get("ok"):
             raise DEMError(f"LIGGGHTS library run failed: {rep.get('error')}\ndeck: {deck_path}\n"
                            f"log tail:\n{log_tail(log)}")
+        self.last_resumed = bool(rep.get("resumed"))
         dt = time.perf_counter() - t0
         text = log.read_text(errors="replace") if log.exists() else ""
         bad = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
@@ -409,7 +543,7 @@ class LibraryRunner(LiggghtsRunner):
         _, k = e.index
         if 0 <= k < len(commands):
             line, cmd = commands[k]
-            where = f"command {k + 1} of {len(commands)} (in.lmp line {line}): {cmd.strip()}"
+            where = f"command {k + 1} of {len(commands)} ({deck_path.name} line {line}): {cmd.strip()}"
         elif k == -1:
             where = "before the first command"
         else:

@@ -114,6 +114,9 @@ class RunResult:
     converged: dict
     wall_time: float
     text: str
+    #: the library engine continued the run in memory (a resident cell): the first thermo row's mesh
+    #: forces are the last ones, not the zeros a run from a restart prints (deck.RESIDENT_FIRST_ROW_ZERO)
+    resumed: bool = False
 
 
 def _thermo_step(line: str) -> int | None:
@@ -289,8 +292,10 @@ class LiggghtsRunner(BinaryRunner):
         text = Path(log).read_text(errors="replace")
         return deck.parse_thermo(text), deck.converged_flags(text), text
 
-    def calculate(self, directory: Path, text: str, timeout: float | None = None, progress=None) -> RunResult:
-        """write_input + run + read_results."""
+    def calculate(self, directory: Path, text: str, timeout: float | None = None, progress=None,
+                  keep: bool = False) -> RunResult:
+        """write_input + run + read_results (``keep`` is for the library engine's resident cells: a
+        process keeps nothing)."""
         p = self.write_input(directory, text)
         log, dt = self.run(p, timeout, progress)
         thermo, conv, txt = self.read_results(log)

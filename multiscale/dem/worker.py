@@ -12,9 +12,15 @@ leave as JSON lines on the file descriptor ``REPLY_FD``:
   ``log`` command), its screen output (C ``stdout``, where an instance opened without ``-screen``
   prints; Open MPI's messages on ``stderr`` too) to ``screen``, as with the ``liggghts`` binary; the
   deck's commands run one by one (:func:`multiscale.dem.library.run_commands`); then the log is
-  closed and ``clear`` drops the cell, so that nothing of it stays between runs. Reply ``{"seq",
-  "ok", "error", "rss_kb", "hwm_kb", "exec_s"}``; ``rss_kb`` is the resident size at the end of the
-  deck, before ``clear`` (the instance holding the cell);
+  closed and ``clear`` drops the cell, so that nothing of it stays between runs. Two optional keys
+  make a cell *resident* (:mod:`multiscale.dem.engine`): ``"keep": TOKEN`` leaves the instance as
+  the deck ended (no ``clear``; the end state of an advance, which the parent is about to commit),
+  and ``"resume": {"file", "token"}`` runs the commands of ``file`` (the continuation that
+  :func:`multiscale.dem.deck.resident_plan` cut from the deck) instead of the deck when the instance
+  still holds the state kept under ``token``; otherwise the deck runs whole, after a ``clear`` of
+  whatever was held. Reply ``{"seq", "ok", "error", "resumed", "held", "rss_kb", "hwm_kb",
+  "exec_s"}``; ``rss_kb`` is the resident size at the end of the deck, before ``clear`` (the
+  instance holding the cell);
 * ``{"op": "quit"}``.
 
 Before each command, its index is written to the shared slot (the file ``SLOT``, mapped: 8 bytes run
@@ -113,6 +119,8 @@ def main(argv):
     inst = lib.open(["-in", rewind, "-log", "none", "-echo", "none"])
     send({"ready": True, "pid": os.getpid(), "rss_kb": _status_kb("VmRSS"), "malloc_tuned": tuned})
     variables: set[str] = set()
+    held = None       # token of the run whose end state the instance holds (a resident cell), or None
+    dirty = False     # the instance holds something (not cleared since its last run)
     for line in sys.stdin:
         req = json.loads(line)
         if req.get("op") == "quit":
@@ -122,9 +130,19 @@ def main(argv):
         t0 = time.perf_counter()
         err = None
         fatal = False
+        resume, keep = req.get("resume"), req.get("keep")
+        resumed = False
         try:
             os.chdir(req["dir"])
-            text = open(req["deck"]).read()
+            if resume and held is not None and resume.get("token") == held:
+                text = open(resume["file"]).read()      # the instance holds this deck's start state
+                resumed = True
+            else:
+                text = open(req["deck"]).read()
+                if dirty:                               # a held (or failed) state: start afresh
+                    inst.command("clear")
+                    dirty = False
+            held = None
             cmds = library.deck_commands(text)
             library.check_deck(cmds)
             for name in sorted(variables):
@@ -139,6 +157,7 @@ def main(argv):
             os.dup2(fd, 2)
             os.close(fd)
             inst.command(f"log {req['log']}")
+            dirty = True
             try:
                 library.run_commands(inst, cmds, at=lambda k: struct.pack_into("q", slot, 8, k))
             except RuntimeError as e:
@@ -152,9 +171,14 @@ def main(argv):
             os.dup2(devnull, 1)
             os.dup2(devnull, 2)
         rss = _status_kb("VmRSS")
-        if not fatal:
-            inst.command("clear")
-        send({"seq": seq, "ok": err is None, "error": err, "fatal": fatal, "rss_kb": rss,
+        if not fatal and dirty:
+            if keep and err is None:
+                held = str(keep)         # the end state stays; the parent resumes it only once committed
+            else:
+                inst.command("clear")
+                dirty = False
+        send({"seq": seq, "ok": err is None, "error": err, "fatal": fatal, "resumed": resumed,
+              "held": held is not None, "rss_kb": rss,
               "hwm_kb": _status_kb("VmHWM"), "rss_after_clear_kb": _status_kb("VmRSS"),
               "exec_s": time.perf_counter() - t0})
         if fatal:

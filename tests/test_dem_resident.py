@@ -1,0 +1,205 @@
+"""Resident cells of the library engine (multiscale.dem.engine, deck.resident_plan): a cell's next deck
+continues in the worker instance that committed its last advance, instead of ``clear`` +
+``read_restart`` + the whole set-up.
+
+Reference: the restart path (``engine.using("library", resident=False)``, itself equal to the process
+engine to the last bit, tests/test_dem_engine.py). Measured: the continued runs give the same records
+and byte-identical committed restarts (no tolerance: the grain state in memory is the state the
+restart holds, the continuation re-issues every variable and servo fix, and each ``run`` rebuilds its
+neighbour lists and forces at set-up as after a restart; the only printed difference, the first thermo
+row's mesh forces, is zeroed as a restart prints it). So the tests assert equality. Each test also
+checks that the path it is about was really taken (the pool's counters), so that it can fail.
+"""
+import os
+import shutil
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from multiscale.dem import DEMCell, DEMParams
+from multiscale.dem import deck as deckmod
+from multiscale.dem import engine
+
+from test_dem_engine import _same
+
+pytestmark = pytest.mark.dem
+
+HAVE = shutil.which("liggghts") is not None
+needs_liggghts = pytest.mark.skipif(not HAVE, reason="liggghts not installed")
+N = 200
+MIXED = (True, True, False)
+
+
+@pytest.fixture(scope="module")
+def cell0(tmp_path_factory):
+    if not HAVE:
+        pytest.skip("liggghts not installed")
+    with engine.using("library", resident=False):
+        return DEMCell.prepare(tmp_path_factory.mktemp("res") / "cell", DEMParams(n_particles=N), seed=4)
+
+
+def _restarts(cell):
+    return [p.read_bytes() for p in sorted((cell.workdir / "states").glob("*.restart"))]
+
+
+def _two_idle_workers():
+    """At least two idle workers, so that two cells run alternately keep one each (the pool hands a
+    cell without a worker of its own the least recently used one)."""
+    ws = [engine.pool.acquire() for _ in range(2)]
+    for w in ws:
+        engine.pool.release(w)
+
+
+def _chain(cell):
+    """advance, stress-path advance, probe, advance, advance_and_probe, advance, triaxial: every record."""
+    out = [cell.advance([0.0, 0.0, -1e-3]),
+           cell.advance([0.0, 0.0, -1.5e-3], stress_controlled=MIXED),
+           cell.probe([0.0, 0.0, -1e-3], stress_controlled=MIXED),
+           cell.advance([2e-4, 2e-4, -1e-3])]
+    out += list(cell.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED))
+    out.append(cell.advance([0.0, 0.0, -1e-3], stress_controlled=MIXED))
+    tri = cell.triaxial(0.002, n_records=5)
+    tri.pop("_meta")
+    out.append(tri)
+    return out
+
+
+@needs_liggghts
+def test_resident_cell_equals_the_restart_path(cell0, tmp_path):
+    runs = {}
+    for resident in (False, True):
+        s0 = engine.pool.stats()
+        with engine.using("library", resident=resident):
+            c = cell0.clone(tmp_path / f"r{int(resident)}")
+            runs[resident] = (_chain(c), _restarts(c), c)
+        s1 = engine.pool.stats()
+        resumed = s1["resident_runs"] - s0["resident_runs"]
+        # resident: the 2nd advance, the probe, the fused run and the triaxial continue in memory (the
+        # 1st advance follows a clone; after a probe or a fused run the committed state is reloaded)
+        assert resumed == (4 if resident else 0), (resident, resumed)
+    (a, ra, ca), (b, rb, cb) = runs[False], runs[True]
+    _same(a, b)
+    # committed restarts: byte for byte where the continued run defined no servo fix; where it did
+    # (the stress-path advance) the fixes' restart sections come in another order (the servo's
+    # move/mesh after the walls), measured 693 bytes of 164,703, all in the fixes' section. The state
+    # itself is equal: every grain's position, velocity, spin and force (forces from the contact
+    # history too) after a `run 0` from each restart, to the last bit.
+    assert len(ra) == len(rb) == 6 and [len(x) for x in ra] == [len(x) for x in rb]
+    assert [x == y for x, y in zip(ra, rb)] == [True, True, False, True, True, True]
+    with engine.using("library", resident=False):
+        for k in range(6):
+            ga, gb = ca.dump_grains(k)[0], cb.dump_grains(k)[0]
+            for col in ga:
+                assert np.array_equal(ga[col], gb[col]), (k, col)
+    assert (cb.workdir / "runs" / "0001_advance" / "resume.lmp").exists()
+    assert not (ca.workdir / "runs" / "0001_advance" / "resume.lmp").exists()
+
+
+@needs_liggghts
+def test_probe_leaves_no_trace_in_a_resident_cell(cell0, tmp_path):
+    """A probe continued in memory from the held committed state: nothing committed, and the next
+    advance reloads the committed restart (it does not continue from the probe's end state) and equals
+    the advance of a clone that was never probed."""
+    with engine.using("library", resident=True):
+        a, b = cell0.clone(tmp_path / "a"), cell0.clone(tmp_path / "b")
+        _two_idle_workers()
+        a.advance([0.0, 0.0, -1e-3])
+        b.advance([0.0, 0.0, -1e-3])
+        before = a.digest()
+        s0 = engine.pool.stats()
+        a.probe([0.0, 0.0, -2e-3], stress_controlled=MIXED)
+        s1 = engine.pool.stats()
+        assert s1["resident_runs"] == s0["resident_runs"] + 1          # the probe did continue in memory
+        assert a.digest() == before
+        ra = a.advance([0.0, 0.0, -1e-3])
+        s2 = engine.pool.stats()
+        assert s2["resident_reloads"] == s1["resident_reloads"] + 1    # ... and the advance reloaded
+        rb = b.advance([0.0, 0.0, -1e-3])
+    _same(ra, rb)
+    assert _restarts(a) == _restarts(b)
+
+
+@needs_liggghts
+def test_killed_worker_holding_a_cell_reloads_from_the_commit(cell0, tmp_path):
+    """kill -9 of the idle worker that holds a cell: the next run starts a new worker, reloads the
+    committed restart and gives the record of an undisturbed run."""
+    with engine.using("library", resident=True):
+        ref, c = cell0.clone(tmp_path / "ref"), cell0.clone(tmp_path / "c")
+        ref.advance([0.0, 0.0, -1e-3])
+        want = ref.advance([0.0, 0.0, -1e-3])
+        c.advance([0.0, 0.0, -1e-3])
+        w = c.runner.worker
+        assert w is not None and w.held is not None and w.held["restart"] == str(c.restart_path.resolve())
+        os.kill(w.pid, signal.SIGKILL)
+        t0 = time.monotonic()
+        while w.alive() and time.monotonic() - t0 < 10:
+            time.sleep(0.01)
+        s0 = engine.pool.stats()
+        got = c.advance([0.0, 0.0, -1e-3])
+        s1 = engine.pool.stats()
+    assert s1["workers_replaced"] >= s0["workers_replaced"] + 1
+    assert s1["resident_runs"] == s0["resident_runs"] and s1["resident_reloads"] == s0["resident_reloads"] + 1
+    _same(got, want)
+    assert _restarts(c) == _restarts(ref)
+
+
+@needs_liggghts
+def test_eviction_under_a_tiny_memory_budget(cell0, tmp_path, monkeypatch):
+    """Beyond the memory budget the idle worker holding a cell is closed (the cell evicted to its
+    committed restart); the next run reloads it and gives the same record."""
+    with engine.using("library", resident=True):
+        ref, c = cell0.clone(tmp_path / "ref"), cell0.clone(tmp_path / "c")
+        ref.advance([0.0, 0.0, -1e-3])
+        want = ref.advance([0.0, 0.0, -1e-3])
+        monkeypatch.setattr(engine.settings, "memory_budget_mb", 1.0)
+        s0 = engine.pool.stats()
+        c.advance([0.0, 0.0, -1e-3])
+        s1 = engine.pool.stats()
+        assert s1["workers_closed_holding_a_cell"] >= s0["workers_closed_holding_a_cell"] + 1
+        assert not engine.pool.idle and not c.runner.worker.alive()
+        got = c.advance([0.0, 0.0, -1e-3])
+        s2 = engine.pool.stats()
+    assert s2["resident_runs"] == s1["resident_runs"] and s2["resident_reloads"] == s1["resident_reloads"] + 1
+    _same(got, want)
+
+
+@needs_liggghts
+def test_changed_setup_is_not_continued(cell0, tmp_path):
+    """A parameter of the kept set-up changed between runs (the friction): the deck's signature differs,
+    so the next run reloads the restart and runs its whole deck, as the restart path does."""
+    with engine.using("library", resident=True):
+        a, b = cell0.clone(tmp_path / "a"), cell0.clone(tmp_path / "b")
+        _two_idle_workers()
+        for c in (a, b):
+            c.advance([0.0, 0.0, -1e-3])
+        b.update_params(mu=0.4)
+        s0 = engine.pool.stats()
+        b.advance([0.0, 0.0, -1e-3])
+        s1 = engine.pool.stats()
+        a.advance([0.0, 0.0, -1e-3])
+        s2 = engine.pool.stats()
+    assert s1["resident_reloads"] == s0["resident_reloads"] + 1 and s2["resident_runs"] == s1["resident_runs"] + 1
+    da, db = (c.workdir / "runs" / "0001_advance" for c in (a, b))
+    pa, pb = (deckmod.resident_plan((d / "in.lmp").read_text()) for d in (da, db))
+    assert pa.signature != pb.signature and "coefficientFriction" in pb.signature
+
+
+def test_resident_plan_of_decks():
+    """Which decks may continue in memory: wall-cell decks from a restart; not read_data, not periodic."""
+    wall = deckmod.cell_deck(title="t", start=deckmod.read_restart_cmd("/s/0001.restart"), skin=1e-4,
+                             materials_block="fix m_mu all property/global coefficientFriction peratomtypepair 2 0.5 0 0 0",
+                             dt=1e-6, walls_block=deckmod.walls(deckmod.WallPlan(lo=np.zeros(3), hi=np.ones(3),
+                                                                                  servo=[1e5, None, None])),
+                             measures_block="thermo 10", run_block="run 5")
+    p = deckmod.resident_plan(wall)
+    assert p.start == "/s/0001.restart" and p.servo_fixes == ["sv_xhi"] and p.run.strip() == "run 5"
+    assert "thermo 10" in p.carry and "reference_point" not in p.signature and "read_restart" not in p.signature
+    q = deckmod.resident_plan(wall.replace("reference_point 0.0", "reference_point 0.25"))
+    assert q.signature == p.signature
+    assert "unfix sv_xhi" in q.continuation(p)
+    assert deckmod.resident_plan(wall.replace("read_restart /s/0001.restart", "read_data data.txt")) is None
+    assert deckmod.resident_plan(deckmod.periodic_deck(
+        title="t", start="read_restart /s/0.restart", skin=1e-4, materials_block="", dt=1e-6,
+        box_block="", measures_block="", run_block="run 1")) is None
