@@ -40,8 +40,8 @@ the *thread* that started a child ends, fires only with this process), lead sess
 and are registered with :mod:`multiscale.interrupt` for their whole life: Ctrl-C kills them with the
 run. The pool grows to the number of cells running at once (the threads of
 :meth:`multiscale.coupling.law.DEMCellLaw._map`) and, with resident cells, to the number of cells
-held within the memory budget (:meth:`WorkerPool.acquire` starts a worker rather than evict a held
-cell while the budget allows one more); after each run, while the workers' resident memory exceeds
+held within the memory budget (:meth:`WorkerPool.acquire` starts a worker for a cell that was
+resident before rather than evict another held cell, while the budget allows one more); after each run, while the workers' resident memory exceeds
 :data:`Settings.memory_budget_mb`, idle workers are closed, the largest first (a new one costs
 ~0.3 s).
 
@@ -318,12 +318,15 @@ class WorkerPool:
         self.resumed = 0              # runs continued in a worker that held their start state
         self.reloaded = 0             # runs that could have continued but reloaded the committed restart
 
-    def acquire(self, prefer: Worker | None = None) -> Worker:
+    def acquire(self, prefer: Worker | None = None, directory: Path | None = None, deck: str | None = None,
+                grow: bool = False) -> Worker:
         """A worker for one run: ``prefer`` (the one holding the caller's cell) if it is idle and alive;
-        else an idle one holding no cell; else a new one while the workers' memory, with one more,
-        stays within the budget (so that the cells held by idle workers stay resident); else the
-        least recently used idle worker (its cell is evicted: it reloads from its committed restart
-        when it next runs); a new one if none is idle."""
+        else an idle one holding no cell; else, with ``grow`` (a cell that was resident before), a new
+        one while the workers' memory, with one more, stays within the budget (so that the cells held
+        by idle workers stay resident); else the least recently used idle worker (its cell is evicted:
+        it reloads from its committed restart when it next runs); a new one if none is idle.
+        ``directory``/``deck``: what it is about to run (set before it counts as busy, for messages
+        and tests)."""
         with self.lock:
             for w in [x for x in self.idle if not x.alive()]:
                 self.idle.remove(w)
@@ -334,16 +337,20 @@ class WorkerPool:
                 w = prefer
             elif self.idle:
                 w = next((x for x in self.idle if x.held is None and x.kept is None), None)
-                if w is None:
+                if w is None and grow:
                     total = sum(x.rss_kb for x in self.idle) + sum(x.rss_kb for x in self.busy)
                     one = max(self.peak_rss_kb, 128 * 1024)
                     if total + one > settings.memory_budget_mb * 1024.0:
                         w = self.idle[0]
+                elif w is None:
+                    w = self.idle[0]
             if w is not None:
                 self.idle.remove(w)
+                w.directory, w.deck = directory, deck
                 self.busy.add(w)
                 return w
         w = Worker(settings.library)
+        w.directory, w.deck = directory, deck
         with self.lock:
             self.started += 1
             self.busy.add(w)
@@ -488,7 +495,13 @@ class LibraryRunner(LiggghtsRunner):
             raise interrupt.Interrupted(f"run interrupted: {deck_path} not started")
         # (the worker reads and checks the deck itself: the parent reads it only to name a failing command)
         t0 = time.perf_counter()
-        w = pool.acquire(prefer=self.worker)
+        # affinity: the worker that holds this cell; a cell that was resident before may have a new
+        # worker rather than evict another held cell (WorkerPool.acquire)
+        prefer = self.worker
+        h = prefer.held if prefer is not None else None
+        mine = h is not None and plan is not None and h["restart"] == str(Path(plan.start).resolve())
+        w = pool.acquire(prefer=prefer if mine else None, directory=wd, deck=deck_path.name,
+                         grow=prefer is not None and plan is not None)
         resume = self._resume(w, plan, wd)
         w.held, w.kept = None, None            # whatever happens now, the instance's state is this run's
         token = f"{deck_path.resolve()}#{w.seq + 1}" if keep else None
