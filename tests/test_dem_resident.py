@@ -44,6 +44,15 @@ def _restarts(cell):
     return [p.read_bytes() for p in sorted((cell.workdir / "states").glob("*.restart"))]
 
 
+def _same_grains(ca, cb, k):
+    """Committed state k of two cells: every grain's columns (deck.GRAIN_COLUMNS) after a `run 0` from
+    its restart (on the restart path), equal to the last bit."""
+    with engine.using("library", resident=False):
+        ga, gb = ca.dump_grains(k)[0], cb.dump_grains(k)[0]
+    for col in ga:
+        assert np.array_equal(ga[col], gb[col]), (k, col)
+
+
 def _two_idle_workers():
     """At least two idle workers, so that two cells run alternately keep one each (the pool hands a
     cell without a worker of its own the least recently used one)."""
@@ -53,13 +62,16 @@ def _two_idle_workers():
 
 
 def _chain(cell):
-    """advance, stress-path advance, probe, advance, advance_and_probe, advance, triaxial: every record."""
+    """advance, stress-path advance, probe, advance, advance_and_probe, advance, two relaxed stress-path
+    advances (x and z servo-controlled, as the shear band's consolidation), triaxial: every record."""
     out = [cell.advance([0.0, 0.0, -1e-3]),
            cell.advance([0.0, 0.0, -1.5e-3], stress_controlled=MIXED),
            cell.probe([0.0, 0.0, -1e-3], stress_controlled=MIXED),
            cell.advance([2e-4, 2e-4, -1e-3])]
     out += list(cell.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED))
     out.append(cell.advance([0.0, 0.0, -1e-3], stress_controlled=MIXED))
+    with cell.temporary_params(advance_skip_relax=False):
+        out += [cell.advance([0.0, -1e-3, 0.0], stress_controlled=(True, False, True)) for _ in range(2)]
     tri = cell.triaxial(0.002, n_records=5)
     tri.pop("_meta")
     out.append(tri)
@@ -76,23 +88,22 @@ def test_resident_cell_equals_the_restart_path(cell0, tmp_path):
             runs[resident] = (_chain(c), _restarts(c), c)
         s1 = engine.pool.stats()
         resumed = s1["resident_runs"] - s0["resident_runs"]
-        # resident: the 2nd advance, the probe, the fused run and the triaxial continue in memory (the
-        # 1st advance follows a clone; after a probe or a fused run the committed state is reloaded)
-        assert resumed == (4 if resident else 0), (resident, resumed)
+        # resident: the 2nd advance, the probe, the fused run, the two relaxed advances and the
+        # triaxial continue in memory (the 1st advance follows a clone; after a probe or a fused run
+        # the committed state is reloaded)
+        assert resumed == (6 if resident else 0), (resident, resumed)
     (a, ra, ca), (b, rb, cb) = runs[False], runs[True]
     _same(a, b)
-    # committed restarts: byte for byte where the continued run defined no servo fix; where it did
-    # (the stress-path advance) the fixes' restart sections come in another order (the servo's
-    # move/mesh after the walls), measured 693 bytes of 164,703, all in the fixes' section. The state
-    # itself is equal: every grain's position, velocity, spin and force (forces from the contact
-    # history too) after a `run 0` from each restart, to the last bit.
-    assert len(ra) == len(rb) == 6 and [len(x) for x in ra] == [len(x) for x in rb]
-    assert [x == y for x, y in zip(ra, rb)] == [True, True, False, True, True, True]
-    with engine.using("library", resident=False):
-        for k in range(6):
-            ga, gb = ca.dump_grains(k)[0], cb.dump_grains(k)[0]
-            for col in ga:
-                assert np.array_equal(ga[col], gb[col]), (k, col)
+    # committed restarts: byte for byte where the committing deck ran whole (prepare, the advances after
+    # a clone, a probe and a fused run); a deck continued in memory re-creates the servo, wall and
+    # integration fixes (in the restart path's order), so LIGGGHTS' helper fixes that they create come
+    # later in its list and the restart's fix sections in another order (same size). The state itself
+    # is equal: every grain's position, velocity, spin and force (forces from the contact history too)
+    # after a `run 0` from each restart, to the last bit.
+    assert len(ra) == len(rb) == 8 and [len(x) for x in ra] == [len(x) for x in rb]
+    assert [ra[k] == rb[k] for k in (0, 1, 3, 5)] == [True] * 4
+    for k in range(8):
+        _same_grains(ca, cb, k)
     assert (cb.workdir / "runs" / "0001_advance" / "resume.lmp").exists()
     assert not (ca.workdir / "runs" / "0001_advance" / "resume.lmp").exists()
 
@@ -118,7 +129,9 @@ def test_probe_leaves_no_trace_in_a_resident_cell(cell0, tmp_path):
         assert s2["resident_reloads"] == s1["resident_reloads"] + 1    # ... and the advance reloaded
         rb = b.advance([0.0, 0.0, -1e-3])
     _same(ra, rb)
-    assert _restarts(a) == _restarts(b)
+    # (b's second advance continued in memory: its restart lists the fixes in another order, see above)
+    assert _restarts(a)[:2] == _restarts(b)[:2]
+    _same_grains(a, b, 2)
 
 
 @needs_liggghts
@@ -142,7 +155,7 @@ def test_killed_worker_holding_a_cell_reloads_from_the_commit(cell0, tmp_path):
     assert s1["workers_replaced"] >= s0["workers_replaced"] + 1
     assert s1["resident_runs"] == s0["resident_runs"] and s1["resident_reloads"] == s0["resident_reloads"] + 1
     _same(got, want)
-    assert _restarts(c) == _restarts(ref)
+    _same_grains(c, ref, 2)
 
 
 @needs_liggghts
@@ -194,11 +207,11 @@ def test_resident_plan_of_decks():
                                                                                   servo=[1e5, None, None])),
                              measures_block="thermo 10", run_block="run 5")
     p = deckmod.resident_plan(wall)
-    assert p.start == "/s/0001.restart" and p.servo_fixes == ["sv_xhi"] and p.run.strip() == "run 5"
+    assert p.start == "/s/0001.restart" and p.refixed == ["sv_xhi", "walls", "integr"] and p.run.strip() == "run 5"
     assert "thermo 10" in p.carry and "reference_point" not in p.signature and "read_restart" not in p.signature
     q = deckmod.resident_plan(wall.replace("reference_point 0.0", "reference_point 0.25"))
     assert q.signature == p.signature
-    assert "unfix sv_xhi" in q.continuation(p)
+    assert "unfix integr\nunfix walls\nunfix sv_xhi\n" in q.continuation(p)
     assert deckmod.resident_plan(wall.replace("read_restart /s/0001.restart", "read_data data.txt")) is None
     assert deckmod.resident_plan(deckmod.periodic_deck(
         title="t", start="read_restart /s/0.restart", skin=1e-4, materials_block="", dt=1e-6,

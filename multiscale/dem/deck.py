@@ -757,21 +757,25 @@ class ResidentPlan:
     """A wall-cell deck cut for a continuation in memory (:func:`resident_plan`).
 
     ``start``: the restart the deck reads; ``signature``: the set-up kept in the instance (every
-    set-up command but comments, ``read_restart``, ``variable``, ``thermo N``, the servo fixes, and
-    the mesh fixes' ``reference_point``, which a restart overrides); ``carry``: the set-up commands
-    re-issued (variables, servo fixes ``sv_*``, ``thermo N``), in deck order; ``servo_fixes``: their
-    IDs, removed before the next continuation; ``run``: the run block."""
+    set-up command but comments, ``read_restart``, ``variable``, ``thermo N`` and the re-created
+    fixes, and the mesh fixes without their ``reference_point``, which the restart overrides);
+    ``carry``: the set-up commands re-issued, in deck order: the variables, ``thermo N``, and the
+    servo fixes ``sv_*`` with every fix after the meshes (``walls``, ``integr``), re-created so that
+    the instance lists its fixes in the restart path's order, the order in which LIGGGHTS calls them
+    within a step (measured: servo fixes re-created after ``integr`` changed the wall positions by
+    ~2e-9 relative over one relaxed stress-path advance); ``refixed``: the IDs of those fixes, removed
+    (last first) before the next continuation; ``run``: the run block."""
     start: str
     signature: str
     carry: list
-    servo_fixes: list
+    refixed: list
     run: str
 
     def continuation(self, held: "ResidentPlan") -> str:
         """The commands that turn an instance holding ``held``'s committed end state into this deck's
         state before its run block, then the run block."""
         lines = ["# multiscale: continued in memory (library engine, resident cell); the whole deck is in.lmp",
-                 *[f"unfix {f}" for f in held.servo_fixes], *self.carry, self.run]
+                 *[f"unfix {f}" for f in reversed(held.refixed)], *self.carry, self.run]
         return "\n".join(lines) + "\n"
 
 
@@ -782,23 +786,31 @@ def resident_plan(text: str) -> ResidentPlan | None:
     if not sep or "fix             walls all wall/gran" not in head:
         return None
     start, sig, carry, servo = None, [], [], []
+    servo_seen = meshes_done = False
     for line in head.splitlines():
         w = line.split()
         if not w or w[0].startswith("#"):
             continue
+        if meshes_done and w[0] == "fix" and "reference_point" not in w:
+            servo_seen = True          # the first fix after the meshes: from here on, re-created
         if w[0] == "read_restart" and len(w) == 2:
             start = w[1]
         elif w[0] == "read_data":
             return None
         elif w[0] == "variable" or (w[0] == "thermo" and len(w) == 2):
             carry.append(line)
-        elif w[0] == "fix" and len(w) > 1 and w[1].startswith("sv_"):
+        elif w[0] == "fix" and len(w) > 1 and (w[1].startswith("sv_") or servo_seen):
+            # the servo fixes and every fix after them are re-created, in deck order: a continued
+            # instance then lists its fixes in the restart path's order (which sets the order in
+            # which LIGGGHTS calls them within a step)
+            servo_seen = True
             carry.append(line)
             servo.append(w[1])
         elif w[0] == "fix" and "reference_point" in w:
             sig.append(" ".join(w[:w.index("reference_point")]))
+            meshes_done = True
         else:
             sig.append(" ".join(w))
     if start is None:
         return None
-    return ResidentPlan(start=start, signature="\n".join(sig), carry=carry, servo_fixes=servo, run=run)
+    return ResidentPlan(start=start, signature="\n".join(sig), carry=carry, refixed=servo, run=run)
