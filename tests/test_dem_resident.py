@@ -213,6 +213,7 @@ def test_resident_plan_of_decks():
     assert q.signature == p.signature
     assert "unfix integr\nunfix walls\nunfix sv_xhi\n" in q.continuation(p)
     assert deckmod.resident_plan(wall.replace("read_restart /s/0001.restart", "read_data data.txt")) is None
+    assert deckmod.resident_plan(wall.replace("tangential history", "tangential history rolling_friction epsd2")) is None
     assert deckmod.resident_plan(deckmod.periodic_deck(
         title="t", start="read_restart /s/0.restart", skin=1e-4, materials_block="", dt=1e-6,
         box_block="", measures_block="", run_block="run 1")) is None

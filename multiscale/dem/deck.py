@@ -763,7 +763,9 @@ class ResidentPlan:
     servo fixes ``sv_*`` with every fix after the meshes (``walls``, ``integr``), re-created so that
     the instance lists its fixes in the restart path's order, the order in which LIGGGHTS calls them
     within a step (measured: servo fixes re-created after ``integr`` changed the wall positions by
-    ~2e-9 relative over one relaxed stress-path advance); ``refixed``: the IDs of those fixes, removed
+    ~2e-9 relative over one relaxed stress-path advance). The re-created wall fix starts without
+    wall-contact history, which the frictionless walls (grain-wall friction 0, :func:`materials`) make
+    irrelevant: measured equal; decks with rolling resistance are not continued. ``refixed``: the IDs of those fixes, removed
     (last first) before the next continuation; ``run``: the run block."""
     start: str
     signature: str
@@ -781,9 +783,14 @@ class ResidentPlan:
 
 def resident_plan(text: str) -> ResidentPlan | None:
     """:class:`ResidentPlan` of a wall-cell deck that starts from a restart; None for any other deck
-    (``read_data``, periodic cells, decks without :data:`RUN_SECTION`)."""
+    (``read_data``, periodic cells, contact models with ``rolling_friction``, decks without
+    :data:`RUN_SECTION`)."""
     head, sep, run = text.partition(RUN_SECTION)
     if not sep or "fix             walls all wall/gran" not in head:
+        return None
+    if "rolling_friction" in head:
+        # the re-created wall fix starts without contact history: exact for the frictionless walls
+        # without rolling resistance measured here; rolling models (with their own histories) reload
         return None
     start, sig, carry, servo = None, [], [], []
     servo_seen = meshes_done = False
