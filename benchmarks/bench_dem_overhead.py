@@ -163,6 +163,9 @@ def main():
     shares = {}
     # the library engine with resident cells (the default) and with every run from the restart
     variants = (("library", True), ("library/restart", False), ("process", None))
+    # one idle worker per library chain, as a run's pool has after its first steps (else the two chains,
+    # run in turn, would take each other's worker and the resident cell would be evicted every time)
+    engine.pool.start(2)
     for inc in (1e-3, 5e-3):
         chains = {}
         for eng, resident in variants:

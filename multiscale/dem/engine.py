@@ -97,6 +97,10 @@ class Settings:
     #: keep a cell in the instance of the worker that committed its last advance, and continue its
     #: next deck there instead of reloading the committed restart (exact: see the module docstring)
     resident: bool = True
+    #: at most this many workers are started to keep cells resident (beyond it a cell without an idle
+    #: worker of its own evicts the least recently used one): a farm of many cells advancing in turn
+    #: would otherwise grow the pool to the memory budget and still evict every run
+    resident_workers: int = 16
 
     def __post_init__(self):
         if not self.memory_budget_mb:
@@ -322,7 +326,8 @@ class WorkerPool:
                 grow: bool = False) -> Worker:
         """A worker for one run: ``prefer`` (the one holding the caller's cell) if it is idle and alive;
         else an idle one holding no cell; else, with ``grow`` (a cell that was resident before), a new
-        one while the workers' memory, with one more, stays within the budget (so that the cells held
+        one while there are fewer than :attr:`Settings.resident_workers` workers and their memory,
+        with one more, stays within the budget (so that the cells held
         by idle workers stay resident); else the least recently used idle worker (its cell is evicted:
         it reloads from its committed restart when it next runs); a new one if none is idle.
         ``directory``/``deck``: what it is about to run (set before it counts as busy, for messages
@@ -337,7 +342,7 @@ class WorkerPool:
                 w = prefer
             elif self.idle:
                 w = next((x for x in self.idle if x.held is None and x.kept is None), None)
-                if w is None and grow:
+                if w is None and grow and len(self.idle) + len(self.busy) < settings.resident_workers:
                     total = sum(x.rss_kb for x in self.idle) + sum(x.rss_kb for x in self.busy)
                     one = max(self.peak_rss_kb, 128 * 1024)
                     if total + one > settings.memory_budget_mb * 1024.0:
@@ -380,6 +385,18 @@ class WorkerPool:
                     self.evicted_resident += x.held is not None or x.kept is not None
         for x in drop:
             x.close(kill=dead)
+
+    def start(self, n: int) -> None:
+        """Start workers until at least ``n`` are idle (each ~0.3 s, once): a warm pool, e.g. for a
+        benchmark that runs cells of both library paths in turn."""
+        with self.lock:
+            k = n - len(self.idle)
+        for _ in range(max(k, 0)):
+            w = Worker(settings.library)
+            with self.lock:
+                self.started += 1
+                self.idle.insert(0, w)
+                self.peak_workers = max(self.peak_workers, len(self.busy) + len(self.idle))
 
     def shutdown(self):
         with self.lock:
