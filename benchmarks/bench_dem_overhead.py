@@ -8,7 +8,9 @@ share of wall time not spent time-stepping (process start, deck, restart I/O, LI
 parsing), for both engines (``process``: one ``liggghts`` process per increment; ``library``, the
 default: decks run in a long-lived worker, :mod:`multiscale.dem.engine`, whose cells stay resident
 between runs; ``library/restart``: the same with ``resident=False``, every deck from the committed
-restart); the last line is that share for 5 committed advances of 1e-3 on the default engine. Usage: python benchmarks/bench_dem_overhead.py [N] [workdir]
+restart); the last line is that share for 5 committed advances of 1e-3 on the default engine, after one
+untimed advance per chain (the clone's first run, a reload, and the worker's first deck are one-time
+costs; printed as "first advance"). Usage: python benchmarks/bench_dem_overhead.py [N] [workdir]
 
 Coupled steps, separate vs fused: ``python benchmarks/bench_dem_overhead.py coupled [N ...] [--steps K]``
 (default N = 300 500, K = 6) prepares one cell per N and runs K coupled steps of 0.2 % (the advance
@@ -172,18 +174,27 @@ def main():
             with engine.using(eng.split("/")[0], resident=resident):
                 chains[eng] = {"cell": cell.clone(cell.workdir.parent / f"{cell.workdir.name}_{eng.replace('/', '-')}_{inc:g}"),
                                "wall": 0.0, "resident": resident}
-        for _ in range(5):
+        # one untimed advance per chain first: the cell's first run after its clone (a reload from the
+        # restart) and the worker's first deck (page faults of a new instance) are one-time costs of a
+        # run, not of its committed advances; they are printed too ("first advance")
+        for k in range(6):
             for eng, ch in chains.items():
                 t0 = time.perf_counter()
                 with engine.using(eng.split("/")[0], resident=ch["resident"]):
                     ch["cell"].advance([0, 0, -inc])
-                ch["wall"] += time.perf_counter() - t0
+                dt = time.perf_counter() - t0
+                if k:
+                    ch["wall"] += dt
+                else:
+                    ch["first"] = dt
         for eng, ch in chains.items():
-            loop = _loop_time(sorted((ch["cell"].workdir / "runs").iterdir()))
+            runs = sorted((ch["cell"].workdir / "runs").iterdir())
+            loop, loop0 = _loop_time(runs[1:]), _loop_time(runs[:1])
             wall = ch["wall"]
             shares[(eng, inc)] = (wall - loop) / wall
             print(f"5 advances of {inc:g}, engine {eng:8s}: wall {wall:.2f} s, time stepping {loop:.2f} s, "
-                  f"everything else {(wall - loop) / wall:.1%} ({(wall - loop) / 5 * 1e3:.0f} ms per advance)")
+                  f"everything else {(wall - loop) / wall:.1%} ({(wall - loop) / 5 * 1e3:.0f} ms per advance); "
+                  f"first advance: {(ch['first'] - loop0) * 1e3:.0f} ms outside {loop0 * 1e3:.0f} ms of stepping")
     print(engine.memory_summary())
     print_coupled([coupled_steps(cell)])
     for eng, _ in variants:
