@@ -23,7 +23,8 @@ and the rest of the set-up. **Exact**: records equal to the last bit and the com
 equal (tests/test_dem_resident.py; the restarts differ only in the order of the fixes' sections when
 the continuation re-creates a servo fix). A probe, a fused advance+probe, a triaxial DNS and every
 failed or uncommitted run leave the instance away from the committed state: nothing is held after
-them, the next run reloads the restart. Only wall cells are continued (periodic decks always reload).
+them, the next run reloads the restart. Only wall cells without rolling resistance are continued
+(periodic decks and rolling models always reload).
 A worker closed for memory (the budget below), killed or dead takes its held cell with it: the next
 run reloads it from its committed restart (an eviction costs one reload, ~10 ms of LIGGGHTS on 500
 grains).
