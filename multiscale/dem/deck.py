@@ -724,3 +724,103 @@ def converged_flags(log_text: str) -> dict[str, int]:
     for m in re.finditer(r"^MULTISCALE converged(\w*) = ([0-9.eE+-]+)", log_text, re.M):
         out[m.group(1)] = int(round(float(m.group(2))))
     return out
+
+
+# -- a wall cell continued in memory (the library engine's resident cells, multiscale.dem.engine) ----
+#
+# After a committed advance the LIGGGHTS instance that ran it holds exactly the committed state, with
+# the deck's set-up still defined (materials, pair style, the six meshes, wall/gran, integration,
+# computes). The next deck of the same cell would rebuild all of that from the committed restart;
+# :func:`resident_plan` cuts a wall-cell deck (``cell.in``) into what must be re-issued when the
+# instance already holds its start state (the continuation) and what may be kept (the signature).
+# Measured (tests/test_dem_resident.py): the continued run gives the restart path's thermo rows, the
+# same committed restarts' grain states and the same next records, to the last bit (the mesh forces
+# of the first thermo row excepted: zero after a restart, the last forces in memory; see
+# :data:`RESIDENT_FIRST_ROW_ZERO`).
+
+#: marks the start of the run block in the templates (``liggghts_templates/cell.in``)
+RUN_SECTION = "# --- the run ---"
+#: thermo columns a run started from a restart prints as 0 in its first row (the mesh forces have not
+#: been evaluated yet) and a continued run prints as the last forces: set to 0 in a continued run's
+#: first row, so that both paths give the same record (DEMCell._record replaces them by the state's)
+RESIDENT_FIRST_ROW_ZERO = ("f_xlo", "f_xhi", "f_ylo", "f_yhi", "f_zlo", "f_zhi")
+
+
+def first_row_as_from_restart(thermo: dict) -> dict:
+    """Set the :data:`RESIDENT_FIRST_ROW_ZERO` columns of a continued run's first thermo row (parsed by
+    :func:`parse_thermo`) to 0, as a run started from a restart prints them; in place, returned."""
+    for k in RESIDENT_FIRST_ROW_ZERO:
+        if k in thermo and len(thermo[k]):
+            thermo[k][0] = 0.0
+    return thermo
+
+
+@dataclass
+class ResidentPlan:
+    """A wall-cell deck cut for a continuation in memory (:func:`resident_plan`).
+
+    ``start``: the restart the deck reads; ``signature``: the set-up kept in the instance (every
+    set-up command but comments, ``read_restart``, ``variable``, ``thermo N`` and the re-created
+    fixes, and the mesh fixes without their ``reference_point``, which the restart overrides);
+    ``carry``: the set-up commands re-issued, in deck order: the variables, ``thermo N``, and the
+    servo fixes ``sv_*`` with every fix after the meshes (``walls``, ``integr``), re-created so that
+    the instance lists its fixes in the restart path's order, the order in which LIGGGHTS calls them
+    within a step (measured: servo fixes re-created after ``integr`` changed the wall positions by
+    ~2e-9 relative over one relaxed stress-path advance). The re-created wall fix starts without
+    wall-contact history, which the frictionless walls (grain-wall friction 0, :func:`materials`) make
+    irrelevant: measured equal; decks with rolling resistance are not continued. ``refixed``: the IDs of those fixes, removed
+    (last first) before the next continuation; ``run``: the run block."""
+    start: str
+    signature: str
+    carry: list
+    refixed: list
+    run: str
+
+    def continuation(self, held: "ResidentPlan") -> str:
+        """The commands that turn an instance holding ``held``'s committed end state into this deck's
+        state before its run block, then the run block."""
+        lines = ["# multiscale: continued in memory (library engine, resident cell); the whole deck is in.lmp",
+                 *[f"unfix {f}" for f in reversed(held.refixed)], *self.carry, self.run]
+        return "\n".join(lines) + "\n"
+
+
+def resident_plan(text: str) -> ResidentPlan | None:
+    """:class:`ResidentPlan` of a wall-cell deck that starts from a restart; None for any other deck
+    (``read_data``, periodic cells, contact models with ``rolling_friction``, decks without
+    :data:`RUN_SECTION`)."""
+    head, sep, run = text.partition(RUN_SECTION)
+    if not sep or "fix             walls all wall/gran" not in head:
+        return None
+    if "rolling_friction" in head:
+        # the re-created wall fix starts without contact history: exact for the frictionless walls
+        # without rolling resistance measured here; rolling models (with their own histories) reload
+        return None
+    start, sig, carry, servo = None, [], [], []
+    servo_seen = meshes_done = False
+    for line in head.splitlines():
+        w = line.split()
+        if not w or w[0].startswith("#"):
+            continue
+        if meshes_done and w[0] == "fix" and "reference_point" not in w:
+            servo_seen = True          # the first fix after the meshes: from here on, re-created
+        if w[0] == "read_restart" and len(w) == 2:
+            start = w[1]
+        elif w[0] == "read_data":
+            return None
+        elif w[0] == "variable" or (w[0] == "thermo" and len(w) == 2):
+            carry.append(line)
+        elif w[0] == "fix" and len(w) > 1 and (w[1].startswith("sv_") or servo_seen):
+            # the servo fixes and every fix after them are re-created, in deck order: a continued
+            # instance then lists its fixes in the restart path's order (which sets the order in
+            # which LIGGGHTS calls them within a step)
+            servo_seen = True
+            carry.append(line)
+            servo.append(w[1])
+        elif w[0] == "fix" and "reference_point" in w:
+            sig.append(" ".join(w[:w.index("reference_point")]))
+            meshes_done = True
+        else:
+            sig.append(" ".join(w))
+    if start is None:
+        return None
+    return ResidentPlan(start=start, signature="\n".join(sig), carry=carry, refixed=servo, run=run)
