@@ -67,7 +67,7 @@ def compare_curves(ref: dict, other: dict, along: str | None = None, *, relative
     interpolated linearly there (:func:`max_difference` ``both_ways``); beyond the end of the shorter curve
     its last value is held, so a drop that one run shows by the common end and the other not yet is counted
     in full (comparing over the common range only would leave it out). ``upto`` cuts both along ``along``
-    (e.g. the reference's peak).
+    (e.g. the reference's peak; records within 1e-4 relative beyond it count as at it).
 
     ``relative_to``: ``"point"``, each difference over |stress_ratio| of ``ref`` at that abscissa;
     ``"peak"``, all over the largest stress ratio of ``ref``. Returns ``max_relative_difference``,
@@ -86,7 +86,9 @@ def compare_curves(ref: dict, other: dict, along: str | None = None, *, relative
             continue
         coverage = float(min(1.0, xb[-1] / xa[-1])) if xa[-1] != 0 else 1.0
         if upto is not None:
-            ka, kb = xa <= upto + 1e-12 * abs(upto), xb <= upto + 1e-12 * abs(upto)
+            # 1e-4 relative, as the common end (_cut): a record of a run whose increments are scaled by
+            # 1 + 1e-6 (a reference ensemble's member) at the same nominal step is the same point, not beyond
+            ka, kb = xa <= upto * (1 + 1e-4 * np.sign(upto)), xb <= upto * (1 + 1e-4 * np.sign(upto))
             xa, ra, xb, rb = xa[ka], ra[ka], xb[kb], rb[kb]
         peak = float(np.max(np.abs(np.asarray(ref["stress_ratio"], float)))) if relative_to == "peak" else None
         d = max_difference(xa, ra, xb, rb, both_ways=True, scale=peak, relative_to_point=relative_to == "point")

@@ -353,6 +353,20 @@ def test_a_failing_cell_stops_the_run_at_its_last_committed_step():
     assert F[1] / G.width == pytest.approx(c["sig_yy"][-1], rel=1e-12)
 
 
+def test_compare_curves_upto_takes_an_ensemble_members_record_at_the_cut():
+    """A reference ensemble's member runs the same steps with increments x (1 + 1e-6): its record at the
+    peak lies 1e-6 relative beyond the reference's. Cut at the reference's peak it is the same point (1e-4
+    relative, as the common end): the distance is the curves' own difference (here 0.01 / 1.6 at the
+    peak), not the member's previous record held against the peak (0.20 / 1.6, what a 1e-12 cut gave on the
+    biaxial ensemble: 0.87 % against 0.01 % for the same two runs)."""
+    from multiscale.curves import compare_curves
+    a = np.array([0.0, 0.02, 0.04, 0.06, 0.08])
+    ref = {"axial_strain": a, "stress_ratio": np.array([1.0, 1.2, 1.4, 1.6, 1.3])}
+    member = {"axial_strain": a * (1 + 1e-6), "stress_ratio": np.array([1.0, 1.2, 1.4, 1.61, 1.3])}
+    d = compare_curves(ref, member, "axial_strain", relative_to="peak", upto=0.06)
+    assert d["max_relative_difference"] == pytest.approx(0.01 / 1.6, rel=1e-4)
+
+
 def test_compare_curves_counts_a_drop_the_other_run_has_not_reached():
     """Two band curves (stress ratio 0.25 rising to a peak, then a drop to 0.18 at slip 1.0 -> 1.1 mm): a run
     that ends (at the same axial strain) before the drop, at slip 0.95 and stress ratio 0.26, differs from
