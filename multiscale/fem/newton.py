@@ -244,7 +244,8 @@ class LoadStepper:
                             f"at t = {t_new:.6g} every step down to {dt:.3g} strains a point by more than "
                             f"max_strain_increment = {limit:.3g} (last: {big:.3g}): the response runs away at fixed "
                             "load (a snap-through, or a snap-back that needs another control variable); use path "
-                            "following (e.g. [loading] control = \"band_slip\"), raise the limit, or lower the "
+                            "following (the fem kind's [path_following] control = \"band_slip\", the shear_band kind's "
+                            "[loading] control = \"band_slip\"), raise the limit, or lower the "
                             "minimum step.")
                     raise ConvergenceError(
                         f"FE Newton failed at t = {t_new:.6g} ({res.reason}) and the step {new:.3g} would be "
