@@ -198,3 +198,42 @@ def test_the_checks_catch_what_they_forbid(tmp_path):
     assert scenarios_imported_below(g) == ["multiscale.lab.x imports multiscale.scenarios.fem"]
     cycles = unit_cycles(g)
     assert len(cycles) == 1 and cycles[0][:2] == ["coupling", "fem"]
+
+
+# --- small functions (issue 18: no function over 80 lines but the commented numeric kernels) -----------
+MAX_FUNCTION_LINES = 80
+#: (module path under multiscale/, function) -> why it is longer; the kernels stay whole on purpose, the
+#: others are still to split (the list only shrinks: a fixed one must leave it)
+LONG_FUNCTIONS = {
+    ("constitutive/drucker_prager.py", "_dp_block"): "kernel: the vectorised return map of one block, commented",
+    ("constitutive/matsuoka_nakai.py", "_eig_sym"): "kernel: closed-form symmetric 3x3 eigen-decomposition",
+    ("constitutive/matsuoka_nakai.py", "_integrate_block"): "kernel: the vectorised MN return map",
+    ("cli.py", "build_parser"): "to split: one sub-parser builder per command (grew with dem-predict)",
+    ("lab/dem_calibrate.py", "calibrate"): "to split: set-up, search loop, reporting",
+    ("lab/dem_predict.py", "predict"): "to split: per-test scenario, run, report",
+    ("dem/worker.py", "main"): "to split: the request loop's resident/reload branches",
+    ("scenarios/fem.py", "_run"): "to split: the path-following switch out of the step loop",
+}
+
+
+def long_functions(root: Path = PKG, limit: int = MAX_FUNCTION_LINES) -> dict:
+    """``{(path relative to root, name): lines}`` of every function (or method) longer than ``limit``."""
+    out = {}
+    for p in sorted(root.rglob("*.py")):
+        for n in ast.walk(ast.parse(p.read_text())):
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.end_lineno - n.lineno + 1 > limit:
+                out[(p.relative_to(root).as_posix(), n.name)] = n.end_lineno - n.lineno + 1
+    return out
+
+
+def test_no_long_function_but_the_listed():
+    found = long_functions()
+    new = {k: v for k, v in found.items() if k not in LONG_FUNCTIONS}
+    assert not new, f"functions over {MAX_FUNCTION_LINES} lines (split them): {new}"
+    gone = [k for k in LONG_FUNCTIONS if k not in found]
+    assert not gone, f"{gone} are {MAX_FUNCTION_LINES} lines or shorter now: remove them from LONG_FUNCTIONS"
+
+
+def test_long_function_check_can_fail(tmp_path):
+    (tmp_path / "m.py").write_text("def f():\n" + "    x = 1\n" * 85 + "\ndef g():\n    return 1\n")
+    assert long_functions(tmp_path) == {("m.py", "f"): 86}
