@@ -186,6 +186,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true",
                    help="also show the log of the libraries (e.g. the compiler lines of FFCx form compilation)")
     sub = p.add_subparsers(dest="cmd", required=True)
+    _add_scenario_commands(sub)
+    _add_lab_commands(sub)
+    _add_dem_commands(sub)
+    return p
+
+
+def _add_scenario_commands(sub):
+    """``run``, ``check``, ``demos``."""
     r = sub.add_parser("run", help="run a scenario file (any kind)")
     r.add_argument("scenario")
     r.add_argument("--out", help="output folder (default results/<scenario name>)")
@@ -199,6 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demos", help="list the shipped demos, with their expected run times")
     d.set_defaults(func=cmd_demos)
 
+
+def _add_lab_commands(sub):
+    """``lab-calibrate``, ``lab-predict`` (the continuum laws of a lab test)."""
     c = sub.add_parser("lab-calibrate", help="calibrate E, nu and the critical-state friction from a test")
     c.add_argument("test", help="test CSV (eps_a_pct, sr, eps_v_pct; compression positive)")
     c.add_argument("--confining", type=float, required=True, help="confining stress magnitude [Pa]")
@@ -226,6 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", required=True)
     q.set_defaults(func=cmd_lab_predict)
 
+
+def _add_dem_commands(sub):
+    """``dem-calibrate``, ``dem-predict`` (DEM cells calibrated to a lab test, and their predictions)."""
     e = sub.add_parser("dem-calibrate", help="fit a DEM cell's mu, rolling resistance and E to one compression "
                                              "test (a few DEM triaxial runs, resumable)")
     e.add_argument("test", help="test CSV (eps_a_pct, sr, eps_v_pct; compression positive)")
@@ -261,7 +275,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also the RMS up to this axial strain (e.g. 0.08: the extension test necks beyond)")
     f.add_argument("--n-particles", type=int, default=None, help="grains per cell (default: the calibrated cell's)")
     f.set_defaults(func=cmd_dem_predict)
-    return p
 
 
 def quiet_logging(verbose: bool):
