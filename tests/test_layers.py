@@ -211,7 +211,6 @@ LONG_FUNCTIONS = {
     ("lab/dem_calibrate.py", "calibrate"): "to split: set-up, search loop, reporting",
     ("lab/dem_predict.py", "predict"): "to split: per-test scenario, run, report",
     ("dem/worker.py", "main"): "to split: the request loop's resident/reload branches",
-    ("scenarios/fem.py", "_run"): "to split: the path-following switch out of the step loop",
 }
 
 

@@ -468,9 +468,46 @@ def _setup(root: Table, out: Path, resume, check_only: bool):
     return r
 
 
+def _open_writer(pb, out: Path, r, o: dict, rows: list, localization, first_row, path_columns):
+    """The XDMF writer (None without ``[output] xdmf``), and the state at the start written: on a fresh run
+    the history's row 0 (``first_row()``, the localization columns, ``path_columns()``) appended to ``rows``."""
+    from ..fem.output import XDMFWriter
+    writer = (XDMFWriter(pb, out / "results.xdmf", r.model_names, resume_t=pb.t if r.resume is not None else None,
+                         extra_units=LOCALIZATION_UNITS if o["localize"] else None)
+              if o["xdmf"] else None)
+    if not rows:
+        ex, cols0 = localization()
+        rows.append({**first_row(), **cols0, **path_columns()})
+        if writer is not None:
+            writer.write(pb.t, ex)
+    elif writer is not None:
+        writer.write(pb.t, localization()[0])
+    return writer
+
+
+def _drive(pb, stepper, pf, steps: int, rows: list, on_step):
+    """Displacement control through the remaining load steps to t = 1; where it fails (after at least one
+    committed step) or the state localizes, with ``[path_following]``, band-slip control from there on
+    (:class:`_PathControl`). ConvergenceError as the controls raise it."""
+    if pf.follower is None:
+        try:
+            targets = [(i + 1) / steps for i in range(steps) if (i + 1) / steps > pb.t + 1e-12]
+            if not pf.localized(rows):
+                for tt in targets:
+                    stepper.advance(tt)
+        except _Switched:
+            pass
+        except ConvergenceError as e:
+            if pf.options is None or stepper.step == 0:
+                raise
+            pf.switch(str(e), rows)
+    if pf.follower is not None:
+        pf.follow(on_step)
+
+
 def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> dict | None:
     from ..fem.newton import LoadStepper
-    from ..fem.output import XDMFWriter, history_row
+    from ..fem.output import history_row
     from ..materials import dp_equivalent
     from ..progress import ProgressLine
     comm = MPI.COMM_WORLD
@@ -504,17 +541,9 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
         log(f"fem: resumed at t = {pb.t:.6g} (step {stepper.step}"
             + (", band-slip control)" if pf.follower is not None else ")"))
     interrupt.committed("fem", stepper.step)
-    writer = (XDMFWriter(pb, out / "results.xdmf", r.model_names, resume_t=pb.t if r.resume is not None else None,
-                         extra_units=LOCALIZATION_UNITS if o["localize"] else None)
-              if o["xdmf"] else None)
     localization = _localization(pb, o["localize"])
-    if not rows:
-        ex, cols0 = localization()
-        rows.append({**history_row(pb, 0, 0.0, 0, axis, r.model_names, dp_eq), **cols0, **pf.columns()})
-        if writer is not None:
-            writer.write(pb.t, ex)
-    elif writer is not None:
-        writer.write(pb.t, localization()[0])
+    writer = _open_writer(pb, out, r, o, rows, localization,
+                          lambda: history_row(pb, 0, 0.0, 0, axis, r.model_names, dp_eq), pf.columns)
 
     def on_step(step, t, res):
         ex, lcols = localization()
@@ -540,20 +569,7 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
     stepper.on_step = on_step
     stopped = None
     try:
-        if pf.follower is None:
-            try:
-                targets = [(i + 1) / steps for i in range(steps) if (i + 1) / steps > pb.t + 1e-12]
-                if not pf.localized(rows):
-                    for tt in targets:
-                        stepper.advance(tt)
-            except _Switched:
-                pass
-            except ConvergenceError as e:
-                if pf.options is None or stepper.step == 0:
-                    raise
-                pf.switch(str(e), rows)
-        if pf.follower is not None:
-            pf.follow(on_step)
+        _drive(pb, stepper, pf, steps, rows, on_step)
     except ConvergenceError as e:
         stopped = e      # the outputs of the committed steps are still written, then the error is raised
     finally:
