@@ -428,10 +428,16 @@ class DEMCell:
             rec["rate_imposed"] = np.asarray(rates_imposed, float)
         return rec
 
+    @property
+    def rate_pressure_floor(self) -> float:
+        """The least pressure [Pa] that sets a motion's strain rate: ``RATE_PRESSURE_FLOOR x confining``,
+        at least 1 Pa (the fused deck applies the same floor in LIGGGHTS)."""
+        return max(1.0, RATE_PRESSURE_FLOOR * self.params.confining)
+
     def rate_pressure(self, pressure: float) -> float:
         """The pressure [Pa, compression positive] that sets a motion's strain rate at mean stress
-        ``pressure``: ``pressure`` floored at ``RATE_PRESSURE_FLOOR x confining`` and at 1 Pa."""
-        return max(float(pressure), 1.0, RATE_PRESSURE_FLOOR * self.params.confining)
+        ``pressure``: ``pressure`` floored at :attr:`rate_pressure_floor`."""
+        return max(float(pressure), self.rate_pressure_floor)
 
     def strain_rate(self, pressure: float | None = None) -> float:
         """Strain rate [1/s] giving ``inertial_target`` at ``pressure`` (default: the state's p, floored
@@ -465,7 +471,7 @@ class DEMCell:
                 servo[i] = float(-ws[i])
         pr = self.rate_pressure(-np.trace(np.array(st["stress"])) / 3.0)
         if not rate:
-            rate = p.inertial_target / (p.d_mean * math.sqrt(p.density / pr))
+            rate = self.strain_rate(pr)
         emax = max([abs(deps[i]) for i in range(3) if not sc[i]] + [0.0])
         if emax > 0:
             _refuse_inertial(rate, p, pr, "increment")
@@ -625,7 +631,7 @@ class DEMCell:
             relax_fraction=p.relax_fraction,
             relax_chunks=p.relax_chunks, stress_tol=p.stress_tol, ufr_tol=p.ufr_tol, ke_tol=p.ke_tol, tag="P",
             skip_if_converged=p.probe_skip_relax, periodic=self.periodic,
-            pressure_floor=self.rate_pressure(0.0))
+            pressure_floor=self.rate_pressure_floor)
         blocks = (self._increment_blocks(a, "R", p.advance_skip_relax)
                   + [params_block, self._commit_restart_cmd(), probe_block])
         res, rundir = self._run("advance_probe", a["plan"],
