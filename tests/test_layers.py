@@ -208,8 +208,6 @@ LONG_FUNCTIONS = {
     ("constitutive/drucker_prager.py", "_dp_block"): "kernel: the vectorised return map of one block, commented",
     ("constitutive/matsuoka_nakai.py", "_eig_sym"): "kernel: closed-form symmetric 3x3 eigen-decomposition",
     ("constitutive/matsuoka_nakai.py", "_integrate_block"): "kernel: the vectorised MN return map",
-    ("lab/dem_calibrate.py", "calibrate"): "to split: set-up, search loop, reporting",
-    ("lab/dem_predict.py", "predict"): "to split: per-test scenario, run, report",
     ("dem/worker.py", "main"): "to split: the request loop's resident/reload branches",
 }
 

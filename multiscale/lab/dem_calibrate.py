@@ -399,15 +399,11 @@ def rms_stress_ratio(test: Curve, dns: Curve) -> float:
     return float(np.sqrt(np.mean((np.interp(test.axial[m], dns.axial, dns.sr) - test.sr[m]) ** 2)))
 
 
-def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | None = None, base: dict | None = None,
-              seed: int = 1, n_records: int = 300, axial_strain: float | None = None, resume: bool = False,
-              progress=print, **settings) -> dict:
-    """``multiscale dem-calibrate``: fit, then write ``out/calibration.json``, ``out/runs.csv``,
-    ``out/dns_vs_test.png``, ``out/cell.toml`` (the ``[cell]`` table of a scenario) and the prepared cell
-    of the best run in ``out/cell/``."""
-    from ..dem.cell import DEMCell
-    from ..output import pyplot, write_csv
-    out = Path(out)
+def _checked_inputs(test_path: Path, confining: float, start: dict | None, base: dict | None, axial_strain,
+                    settings: dict):
+    """Every refusal of ``calibrate`` before any work: the settings, the test (a compression test), the start
+    and the cell settings. Returns the settings, the test's curve, its target features, start, base and the
+    axial strain to run to."""
     unknown = set(settings) - set(SETTINGS)
     if unknown:
         raise CalibrationError(f"unknown calibration setting(s) {sorted(unknown)}; known: {sorted(SETTINGS)}")
@@ -433,14 +429,17 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
         DEMParams.from_dict(dict(base, **start)).check()
     except ParameterError as e:
         raise CalibrationError(f"the cell settings are refused: {e}") from None
-    ax = float(axial_strain or test.axial[-1])
+    return s, tc, target, start, base, float(axial_strain or test.axial[-1])
+
+
+def _open_output(out: Path, setup: dict, resume: bool) -> None:
+    """Create ``out`` and write ``setup.json``; refuse a second calibration in the same folder, a resume of
+    none, and a resume with other settings (only ``max_runs`` may differ)."""
     if out.exists() and (out / "runs").exists() and not resume:
         raise CalibrationError(f"{out} holds a calibration already: continue it with --resume, or give another --out")
     if resume and not (out / "runs").exists():
         raise CalibrationError(f"--resume: {out} holds no calibration (no runs/ folder); start it without --resume")
     out.mkdir(parents=True, exist_ok=True)
-    setup = {"test": str(test_path), "confining": float(confining), "start": start, "base": base, "seed": seed,
-             "n_records": n_records, "axial_strain": ax, "settings": s}
     sf = out / "setup.json"
     if resume and sf.exists():
         old = json.loads(sf.read_text())
@@ -451,6 +450,20 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
             raise CalibrationError(f"--resume: {out} was started with other settings ({sf}); resume with the same "
                                    "command line (only --max-runs may differ), or give another --out")
     sf.write_text(json.dumps(setup, indent=1))
+
+
+def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | None = None, base: dict | None = None,
+              seed: int = 1, n_records: int = 300, axial_strain: float | None = None, resume: bool = False,
+              progress=print, **settings) -> dict:
+    """``multiscale dem-calibrate``: fit, then write ``out/calibration.json``, ``out/runs.csv``,
+    ``out/dns_vs_test.png``, ``out/cell.toml`` (the ``[cell]`` table of a scenario) and the prepared cell
+    of the best run in ``out/cell/``."""
+    from ..dem.cell import DEMCell
+    out = Path(out)
+    s, tc, target, start, base, ax = _checked_inputs(test_path, confining, start, base, axial_strain, settings)
+    setup = {"test": str(test_path), "confining": float(confining), "start": start, "base": base, "seed": seed,
+             "n_records": n_records, "axial_strain": ax, "settings": s}
+    _open_output(out, setup, resume)
     say = (lambda m: progress(f"[dem-calibrate] {m}")) if progress else None
     ev = DEMEvaluator(out, base, seed=seed, confining=confining, axial_strain=ax, n_records=n_records,
                       cv_fraction=s["cv_fraction"], window=s["window"], progress=say)
@@ -481,6 +494,17 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
         "cell_params": ev.params(best["params"]).to_dict()}
     (out / "calibration.json").write_text(json.dumps(report, indent=1))
     write_cell_table(out / "cell.toml", report["cell_params"], test_path, best)
+    _write_runs_csv(out / "runs.csv", ok, runinfo, target)
+    _plot_calibration(out / "dns_vs_test.png", ev, ok, best, tc, dns, rms, test_path)
+    if say:
+        say(f"best run {best['k']}: " + ", ".join(f"{k} = {best['params'][k]:.4g}" for k in PARAMS)
+            + f"; objective {best['objective']:.4g}; RMS sr error {rms:.3f}; stop: {res['stop']}")
+    return report
+
+
+def _write_runs_csv(path: Path, ok: list, runinfo: list, target: dict) -> None:
+    """One row per successful calibration run: its parameters, features, objective and DNS CPU time."""
+    from ..output import write_csv
     cols = {"run": [r["k"] for r in ok]}
     for k in PARAMS:
         cols[k] = [r["params"][k] for r in ok]
@@ -488,9 +512,14 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
         cols[k] = [r["features"][k] for r in ok]
     cols["objective"] = [r["objective"] for r in ok]
     cols["cpu_triaxial_s"] = [i["cpu_triaxial_s"] for i in runinfo]
-    write_csv(out / "runs.csv", cols, ["DEM calibration runs (multiscale dem-calibrate); SI units, E and E50 in Pa",
-                                       "sr = sigma1/sigma3; dilatancy = d eps_v/d eps_a (dilation positive)",
-                                       f"target: " + ", ".join(f"{k} = {target[k]!r}" for k in FEATURES)])
+    write_csv(path, cols, ["DEM calibration runs (multiscale dem-calibrate); SI units, E and E50 in Pa",
+                           "sr = sigma1/sigma3; dilatancy = d eps_v/d eps_a (dilation positive)",
+                           f"target: " + ", ".join(f"{k} = {target[k]!r}" for k in FEATURES)])
+
+
+def _plot_calibration(path: Path, ev, ok: list, best: dict, tc: Curve, dns: Curve, rms: float, test_path) -> None:
+    """The test against the best run's DNS (stress ratio and volumetric strain), the other runs in grey."""
+    from ..output import pyplot
     plt = pyplot()
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
     for r in ok:
@@ -511,9 +540,5 @@ def calibrate(test_path: Path, confining: float, out: Path, *, start: dict | Non
     axs[0].legend(fontsize=7)
     axs[0].set_title(f"RMS sr error {rms:.3f}; grey: other runs", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out / "dns_vs_test.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
-    if say:
-        say(f"best run {best['k']}: " + ", ".join(f"{k} = {best['params'][k]:.4g}" for k in PARAMS)
-            + f"; objective {best['objective']:.4g}; RMS sr error {rms:.3f}; stop: {res['stop']}")
-    return report

@@ -169,15 +169,44 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
     ``calibration`` (:func:`read_cell`) in ``out`` (module doc). ``step``: axial strain per coupled step;
     ``kp``: the servo gain (:data:`DEFAULT_KP`); ``upto``: a second RMS up to this axial strain;
     ``n_particles``: override the calibrated cell's size. Returns the summary (also ``out/summary.json``)."""
-    from ..output import pyplot, read_csv, write_csv, write_summary
-    from ..runners import runner
-    from ..scenario import load
-    from ..dem.params import DEMParams
-    from ..materials import MODELS
+    from ..output import write_summary
     out = Path(out)
     cell, seed, source = read_cell(calibration)
     if n_particles is not None:
         cell["n_particles"] = int(n_particles)
+    _check_settings(step=step, kp=kp, model=model, mode=mode, element=element, upto=upto, tests=tests)
+    plans = _plans(tests, cell, kp, source, step)
+    setup = {"calibration": source, "cell": cell, "seed": seed, "kp": kp, "step": step, "model": model,
+             "element": element, "mode": mode, "upto": upto, "tests": plans}
+    sf = out / "setup.json"
+    if sf.exists() and not resume:
+        raise PredictionError(f"{out} holds a prediction already: continue it with --resume, or give another --out")
+    if resume and not sf.exists():
+        raise PredictionError(f"--resume: {out} holds no prediction (no setup.json); start it without --resume")
+    if resume and json.loads(sf.read_text()) != json.loads(json.dumps(setup)):
+        raise PredictionError(f"--resume: {out} was started with other settings ({sf}); resume with the same "
+                              "command line, or give another --out")
+    titles = _write_scenarios(out, plans, cell, seed=seed, source=source, kp=kp, model=model, element=element,
+                              mode=mode)
+    sf.write_text(json.dumps(setup, indent=1))
+    say = (lambda m: progress(f"[dem-predict] {m}")) if progress else (lambda m: None)
+    results = []
+    prepared = {}       # confining -> the run folder whose prepared cell later tests at that stress share
+    for k, (pl, title) in enumerate(zip(plans, titles), start=1):
+        results.append(_run_test(out / pl["name"], pl, title, prepared, mode=mode, model=model, element=element,
+                                 upto=upto, say=say, label=f"test {k}/{len(plans)}"))
+    _write_rms(out, results, source, upto)
+    summary = {"what": "coupled DEM predictions of lab tests with a calibrated cell (multiscale.lab.dem_predict)",
+               "units": "SI (Pa, m/m, s); sr = sigma1/sigma3; eps_v tension positive (dilation positive); "
+                        "axial strains as magnitudes |eps_zz|",
+               "calibration": source, "setup": setup, "tests": results}
+    write_summary(out / "summary.json", summary)
+    return summary
+
+
+def _check_settings(*, step, kp, model, mode, element, upto, tests) -> None:
+    """Refuse bad prediction settings before any work, naming the setting and what it must be."""
+    from ..materials import MODELS
     if not (isinstance(step, (int, float)) and 0 < step <= 0.05):
         raise PredictionError(f"step (axial strain per coupled step) must be in (0, 0.05], got {step!r}")
     if not (isinstance(kp, (int, float)) and math.isfinite(kp) and kp > 0):
@@ -192,6 +221,12 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
         raise PredictionError(f"upto (axial strain) must be positive, got {upto!r}")
     if not tests:
         raise PredictionError("no test to predict: give at least one FILE:PA")
+
+
+def _plans(tests, cell: dict, kp: float, source: str, step: float) -> list[dict]:
+    """One plan per test (name, file, confining stress [Pa], path, axial strain, steps); every test file read
+    and the cell checked at every confining stress, so a bad file or cell stops before any run."""
+    from ..dem.params import DEMParams
     plans = []
     for path, confining in tests:
         test = read_test(path, confining)               # LabDataError naming the file and row
@@ -207,18 +242,14 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
             raise PredictionError(f"two tests named {name}: give each test once")
         plans.append({"name": name, "test": str(path), "confining": float(confining), "path": kind,
                       "axial_strain": axial, "steps": steps})
-    setup = {"calibration": source, "cell": cell, "seed": seed, "kp": kp, "step": step, "model": model,
-             "element": element, "mode": mode, "upto": upto, "tests": plans}
-    sf = out / "setup.json"
-    if sf.exists() and not resume:
-        raise PredictionError(f"{out} holds a prediction already: continue it with --resume, or give another --out")
-    if resume and not sf.exists():
-        raise PredictionError(f"--resume: {out} holds no prediction (no setup.json); start it without --resume")
-    if resume and json.loads(sf.read_text()) != json.loads(json.dumps(setup)):
-        raise PredictionError(f"--resume: {out} was started with other settings ({sf}); resume with the same "
-                              "command line, or give another --out")
-    # every scenario is written and read by the kind's own reader before any DEM run (a key the kind
-    # refuses stops here, not after the first test's run)
+    return plans
+
+
+def _write_scenarios(out: Path, plans: list, cell: dict, *, seed, source, kp, model, element, mode) -> list[str]:
+    """Write every test's ``scenario.toml`` and read it with the kind's own reader before any DEM run (a key
+    the kind refuses stops here, not after the first test's run). Returns the titles."""
+    from ..runners import runner
+    from ..scenario import load
     texts = []
     for pl in plans:
         title = (f"{pl['name']} predicted with the DEM cell of {Path(source).name} ({pl['path']}, "
@@ -232,68 +263,78 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
         (out / pl["name"] / "scenario.toml").write_text(text)
         runner("dem_multiscale_triaxial")(load(out / pl["name"] / "scenario.toml"), out / pl["name"] / "run",
                                           resume=None, check_only=True)
-    sf.write_text(json.dumps(setup, indent=1))
-    say = (lambda m: progress(f"[dem-predict] {m}")) if progress else (lambda m: None)
-    results = []
-    prepared = {}       # confining -> the run folder whose prepared cell later tests at that stress share
-    for k, (pl, (title, _)) in enumerate(zip(plans, texts), start=1):
-        d = out / pl["name"]
-        scen = d / "scenario.toml"
-        run = d / "run"
-        shared = prepared.get(pl["confining"])
-        if shared is not None and not run.exists():
-            # the same grains at the same confining stress: the first such test's prepared cell (preparation
-            # is deterministic, so this is the cell a new preparation would give, without its cost)
-            from ..dem.cell import DEMCell
-            DEMCell.load(shared / "prepared").clone(run / "prepared")
-            (run / "prepared_from.txt").write_text(f"{shared / 'prepared'}\n")
-            say(f"{pl['name']}: prepared cell shared with {shared}")
-        again = run.exists()
-        say(f"test {k}/{len(plans)} {pl['name']}: coupled triaxial {pl['path']} at {pl['confining']:g} Pa to "
-            f"{pl['axial_strain']:.4g} in {pl['steps']} steps ({'resumed' if again else 'new'} in {run})")
-        t0 = time.perf_counter()
-        s = runner("dem_multiscale_triaxial")(load(scen), run, resume=run if again else None)
-        wall = time.perf_counter() - t0
-        prepared.setdefault(pl["confining"], run)
-        ext = pl["path"] == "extension"
-        lab = curve_of_test(read_test(pl["test"], pl["confining"]))
-        dns = _strictly_increasing(curve_of_history(read_csv(run / "dns" / "history.csv"), pl["confining"],
-                                                    extension=ext))
-        cpl = _strictly_increasing(curve_of_coupled(read_csv(run / mode / "history.csv"), pl["confining"], ext))
-        res = {"name": pl["name"], "test": pl["test"], "path": pl["path"], "confining": pl["confining"],
-               "axial_strain": pl["axial_strain"], "steps": pl["steps"], "scenario": str(scen), "run": str(run),
-               "coupled": errors(lab, cpl), "dns": errors(lab, dns),
-               "peak_stress_ratio": {"test": float(lab.sr.max()), "coupled": float(cpl.sr.max()),
-                                     "dns": float(dns.sr.max())},
-               "end_stress_ratio": {"test": float(lab.sr[-1]), "coupled": float(cpl.sr[-1]),
-                                    "dns": float(dns.sr[-1])},
-               "prepared_cell_shared_with": ((run / "prepared_from.txt").read_text().strip()
-                                             if (run / "prepared_from.txt").exists() else None),
-               "wall_time_s": wall, "scenario_wall_time_s": s.get("wall_time_s"),
-               "prepare_wall_time_s": s.get("prepare_wall_time_s"), "dns_wall_time_s": s["dns"]["wall_time_s"],
-               "coupled_wall_time_s": s[mode]["wall_time_s"],
-               "coupled_wall_time_per_step_s": s[mode]["wall_time_s"] / pl["steps"],
-               "elastic": s["elastic"], "critical_friction": s["critical_friction"]}
-        if upto is not None:
-            res["coupled_upto"] = errors(lab, cpl, upto)
-            res["dns_upto"] = errors(lab, dns, upto)
-        results.append(res)
-        cols = {"axial_strain": lab.axial, "test_sr": lab.sr, "test_eps_v": lab.eps_v}
-        for tag, c in (("dns", dns), ("coupled", cpl)):
-            cols[f"{tag}_sr"] = np.interp(lab.axial, c.axial, c.sr, right=np.nan)
-            cols[f"{tag}_eps_v"] = np.interp(lab.axial, c.axial, c.eps_v, right=np.nan)
-        write_csv(d / "curves.csv", cols, [
-            f"{title}: the lab test, the DEM DNS and the coupled run ({mode}, {model} {element}) at the test's "
-            "axial strains", "units: SI (m/m); axial_strain = |eps_zz| (shortening in compression, stretching "
-            "in extension); sr = sigma1/sigma3 (effective, >= 1; sigma1 radial in extension)",
-            "eps_v = tr(eps), tension positive (dilation positive); nan beyond a run's end",
-            f"RMS sr error: coupled {res['coupled']['rms_stress_ratio']:.4f}, "
-            f"DNS {res['dns']['rms_stress_ratio']:.4f}"])
-        _plot(pyplot(), d / "curves.png", [(pl["name"], lab, dns, cpl, res)])
-        say(f"{pl['name']}: RMS sigma1/sigma3 coupled {res['coupled']['rms_stress_ratio']:.3f}, DNS "
-            f"{res['dns']['rms_stress_ratio']:.3f} (run {wall:.0f} s, {res['coupled_wall_time_per_step_s']:.2f} "
-            "s per coupled step)")
-        results[-1]["_curves"] = (lab, dns, cpl)
+    return [t for t, _ in texts]
+
+
+def _run_test(d: Path, pl: dict, title: str, prepared: dict, *, mode, model, element, upto, say, label) -> dict:
+    """Run (or resume) one test's coupled scenario in ``d/run`` (sharing the prepared cell of an earlier test at
+    the same confining stress, recorded in ``prepared``), then write its ``curves.csv`` and ``curves.png``.
+    Returns its result (errors of the coupled run and of the DNS against the test; ``_curves`` for the
+    summary's figure)."""
+    from ..output import pyplot, read_csv, write_csv
+    from ..runners import runner
+    from ..scenario import load
+    scen = d / "scenario.toml"
+    run = d / "run"
+    shared = prepared.get(pl["confining"])
+    if shared is not None and not run.exists():
+        # the same grains at the same confining stress: the first such test's prepared cell (preparation
+        # is deterministic, so this is the cell a new preparation would give, without its cost)
+        from ..dem.cell import DEMCell
+        DEMCell.load(shared / "prepared").clone(run / "prepared")
+        (run / "prepared_from.txt").write_text(f"{shared / 'prepared'}\n")
+        say(f"{pl['name']}: prepared cell shared with {shared}")
+    again = run.exists()
+    say(f"{label} {pl['name']}: coupled triaxial {pl['path']} at {pl['confining']:g} Pa to "
+        f"{pl['axial_strain']:.4g} in {pl['steps']} steps ({'resumed' if again else 'new'} in {run})")
+    t0 = time.perf_counter()
+    s = runner("dem_multiscale_triaxial")(load(scen), run, resume=run if again else None)
+    wall = time.perf_counter() - t0
+    prepared.setdefault(pl["confining"], run)
+    ext = pl["path"] == "extension"
+    lab = curve_of_test(read_test(pl["test"], pl["confining"]))
+    dns = _strictly_increasing(curve_of_history(read_csv(run / "dns" / "history.csv"), pl["confining"],
+                                                extension=ext))
+    cpl = _strictly_increasing(curve_of_coupled(read_csv(run / mode / "history.csv"), pl["confining"], ext))
+    res = {"name": pl["name"], "test": pl["test"], "path": pl["path"], "confining": pl["confining"],
+           "axial_strain": pl["axial_strain"], "steps": pl["steps"], "scenario": str(scen), "run": str(run),
+           "coupled": errors(lab, cpl), "dns": errors(lab, dns),
+           "peak_stress_ratio": {"test": float(lab.sr.max()), "coupled": float(cpl.sr.max()),
+                                 "dns": float(dns.sr.max())},
+           "end_stress_ratio": {"test": float(lab.sr[-1]), "coupled": float(cpl.sr[-1]),
+                                "dns": float(dns.sr[-1])},
+           "prepared_cell_shared_with": ((run / "prepared_from.txt").read_text().strip()
+                                         if (run / "prepared_from.txt").exists() else None),
+           "wall_time_s": wall, "scenario_wall_time_s": s.get("wall_time_s"),
+           "prepare_wall_time_s": s.get("prepare_wall_time_s"), "dns_wall_time_s": s["dns"]["wall_time_s"],
+           "coupled_wall_time_s": s[mode]["wall_time_s"],
+           "coupled_wall_time_per_step_s": s[mode]["wall_time_s"] / pl["steps"],
+           "elastic": s["elastic"], "critical_friction": s["critical_friction"]}
+    if upto is not None:
+        res["coupled_upto"] = errors(lab, cpl, upto)
+        res["dns_upto"] = errors(lab, dns, upto)
+    cols = {"axial_strain": lab.axial, "test_sr": lab.sr, "test_eps_v": lab.eps_v}
+    for tag, c in (("dns", dns), ("coupled", cpl)):
+        cols[f"{tag}_sr"] = np.interp(lab.axial, c.axial, c.sr, right=np.nan)
+        cols[f"{tag}_eps_v"] = np.interp(lab.axial, c.axial, c.eps_v, right=np.nan)
+    write_csv(d / "curves.csv", cols, [
+        f"{title}: the lab test, the DEM DNS and the coupled run ({mode}, {model} {element}) at the test's "
+        "axial strains", "units: SI (m/m); axial_strain = |eps_zz| (shortening in compression, stretching "
+        "in extension); sr = sigma1/sigma3 (effective, >= 1; sigma1 radial in extension)",
+        "eps_v = tr(eps), tension positive (dilation positive); nan beyond a run's end",
+        f"RMS sr error: coupled {res['coupled']['rms_stress_ratio']:.4f}, "
+        f"DNS {res['dns']['rms_stress_ratio']:.4f}"])
+    _plot(pyplot(), d / "curves.png", [(pl["name"], lab, dns, cpl, res)])
+    say(f"{pl['name']}: RMS sigma1/sigma3 coupled {res['coupled']['rms_stress_ratio']:.3f}, DNS "
+        f"{res['dns']['rms_stress_ratio']:.3f} (run {wall:.0f} s, {res['coupled_wall_time_per_step_s']:.2f} "
+        "s per coupled step)")
+    res["_curves"] = (lab, dns, cpl)
+    return res
+
+
+def _write_rms(out: Path, results: list, source: str, upto) -> None:
+    """``rms.csv`` (one row per test) and ``prediction.png`` (all tests); drops the results' ``_curves``."""
+    from ..output import pyplot, write_csv
     rows = {"test": [r["name"] for r in results], "confining": [r["confining"] for r in results],
             "rms_sr_coupled": [r["coupled"]["rms_stress_ratio"] for r in results],
             "rms_sr_dns": [r["dns"]["rms_stress_ratio"] for r in results],
@@ -310,12 +351,6 @@ def predict(calibration, tests, out, *, step: float = 0.005, kp: float = DEFAULT
     _plot(pyplot(), out / "prediction.png", [(r["name"], *r["_curves"], r) for r in results])
     for r in results:
         del r["_curves"]
-    summary = {"what": "coupled DEM predictions of lab tests with a calibrated cell (multiscale.lab.dem_predict)",
-               "units": "SI (Pa, m/m, s); sr = sigma1/sigma3; eps_v tension positive (dilation positive); "
-                        "axial strains as magnitudes |eps_zz|",
-               "calibration": source, "setup": setup, "tests": results}
-    write_summary(out / "summary.json", summary)
-    return summary
 
 
 def _plot(plt, path: Path, panels):
