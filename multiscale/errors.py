@@ -49,6 +49,27 @@ class ServoError(DEMError):
         return (type(self), (str(self),), self.__dict__)
 
 
+class CellCollapseError(DEMError):
+    """A DEM cell that lost its confinement under an imposed increment: after the motion a wall carries
+    less than ``limit`` [Pa] (``kind = "open_wall"``, checked when a coupling asks for it), or a
+    stress-controlled axis was asked to hold a non-compressive stress (``kind = "non_compressive"``).
+    ``axis`` is ``"x"``, ``"y"`` or ``"z"``; ``wall_stress`` [Pa, compression positive]. Nothing was
+    committed. Pickles with its fields (as :class:`ServoError`)."""
+
+    FIELDS = ("kind", "axis", "wall_stress", "limit")
+
+    def __init__(self, message: str = "", **fields):
+        super().__init__(message)
+        unknown = set(fields) - set(self.FIELDS)
+        if unknown:
+            raise TypeError(f"CellCollapseError: unknown fields {sorted(unknown)}; known: {self.FIELDS}")
+        for k in self.FIELDS:
+            setattr(self, k, fields.get(k))
+
+    def __reduce__(self):
+        return (type(self), (str(self),), self.__dict__)
+
+
 class ContactModelError(DEMError):
     """A DEM cell folder prepared with another contact model string than its parameters run now (found
     before any LIGGGHTS run; a restart cannot change the contact-history model)."""

@@ -32,6 +32,10 @@ kind's table has and some defaults differ, because the specimens differ (:data:`
   ``[grains]``: in ``fem`` and ``shear_band``; the triaxial kind's cell, seed and engine are its DNS's
   top-level ``seed`` and ``[cell]`` (and its ``[coupling] workers`` counts concurrent modes: its own key).
 
+The collapse policy (``on_collapse``: ``"stop"``, the default, or ``"hold"``; with ``"hold"`` also
+``collapse_fraction`` (0.01) and ``max_holds`` (3); :mod:`multiscale.coupling.law`) is a key of the
+``fem`` kind's LIGGGHTS cells only.
+
 Common to all: ``mode`` (``fem``, ``shear_band``; the triaxial kind runs ``modes``), ``probe_scale``
 (1.0) and the dilatancy estimator's keys (:func:`multiscale.coupling.law.estimator_options`).
 Messages name the file, the table and the key.
@@ -58,11 +62,11 @@ ESTIMATOR_KEYS = ("dilatancy", "moduli", "unloading_probe", "elastic_pressure", 
 #: cell of issue 16 is wired into the fem kind's regions only).
 KIND_DEFAULTS = {
     "fem": dict(mappings={"mapping": "element"}, initial_probe=(0.0, 0.0, -1e-3), stress_axes=("x", "y"),
-                driven_axis=None, cells=True, modes=True, cell_engine=True),
+                driven_axis=None, cells=True, modes=True, cell_engine=True, collapse=True),
     "shear_band": dict(mappings={"inside": "element", "outside": "region"}, initial_probe=(0.0, -1e-3, 0.0),
-                       stress_axes=("x",), driven_axis="y", cells=True, modes=True, cell_engine=False),
+                       stress_axes=("x",), driven_axis="y", cells=True, modes=True, cell_engine=False, collapse=False),
     "dem_multiscale_triaxial": dict(mappings={}, initial_probe=None, stress_axes=("x", "y"), driven_axis=None,
-                                    cells=False, modes=False, cell_engine=False),
+                                    cells=False, modes=False, cell_engine=False, collapse=False),
 }
 
 
@@ -102,6 +106,9 @@ class DEMCoupling:
     modulus_uncertainty: float = 0.1
     beta_tolerance: float = 0.05
     min_plastic_fraction: float = 0.1
+    on_collapse: str = "stop"                # the collapse policy (multiscale.coupling.law; fem kind only)
+    collapse_fraction: float = 0.01
+    max_holds: int = 3
 
     def error(self, key: str, msg: str) -> ScenarioError:
         """An error naming the file, this table and ``key`` (as :meth:`multiscale.scenario.Table.error`)."""
@@ -125,7 +132,29 @@ class DEMCoupling:
         """Keyword arguments of :class:`multiscale.coupling.law.CellLawConfig` (beside model, mode,
         critical_friction, elastic): stress_axes, probe_scale, workers and the estimator's."""
         return {"stress_axes": tuple(self.stress_axes), "probe_scale": self.probe_scale,
-                "workers": self.workers, "frame_warning_deg": self.frame_warning_deg, **self.estimator()}
+                "workers": self.workers, "frame_warning_deg": self.frame_warning_deg, **self.estimator(),
+                "on_collapse": self.on_collapse, "collapse_fraction": self.collapse_fraction,
+                "max_holds": self.max_holds}
+
+
+COLLAPSE_KEYS = ("collapse_fraction", "max_holds")
+
+
+def _collapse(t, cell_engine: str) -> dict:
+    """``on_collapse`` ("stop" or "hold") and, with "hold" only, ``collapse_fraction`` and ``max_holds``."""
+    from .law import ON_COLLAPSE
+    policy = t.string("on_collapse", "stop", choices=ON_COLLAPSE)
+    if policy == "stop":
+        for key in COLLAPSE_KEYS:
+            if t.has(key):
+                raise t.error(key, "only used with on_collapse = \"hold\" (the default \"stop\" ends the run at "
+                                   "a cell's failure)")
+        return {"on_collapse": policy}
+    if cell_engine != "liggghts":
+        raise t.error("on_collapse", f"\"hold\" is for LIGGGHTS cells (cell_engine = \"liggghts\"), not {cell_engine!r}")
+    return {"on_collapse": policy,
+            "collapse_fraction": t.number("collapse_fraction", 0.01, positive=True, hi=0.5),
+            "max_holds": t.integer("max_holds", 3, lo=1)}
 
 
 def _stress_axes(t, default: tuple, driven: str | None) -> tuple:
@@ -205,4 +234,6 @@ def read_coupling(t, kind: str, base: Path = Path("."), *, regions=(), cell_defa
     kw["stress_axes"] = _stress_axes(t, spec["stress_axes"], spec["driven_axis"])
     kw["probe_scale"] = t.number("probe_scale", 1.0, positive=True)
     kw.update(estimator_options(t))   # dilatancy, moduli, acceptance, ... (coupling.dilatancy_estimate)
+    if spec["collapse"]:
+        kw.update(_collapse(t, kw.get("cell_engine", "liggghts")))
     return DEMCoupling(kind=kind, source=t.source, path=t.path, **kw)

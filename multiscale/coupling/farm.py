@@ -44,7 +44,7 @@ import numpy as np
 
 from .. import parallel
 from ..clock import cpu_s, register_live_children
-from ..errors import DEMError, ParameterError
+from ..errors import CellCollapseError, DEMError, ParameterError, ServoError
 
 
 HISTORY = 64   # FarmStats kept in CellFarm.history
@@ -110,7 +110,10 @@ def fill_estimates(estimates, grains) -> np.ndarray:
 class Job:
     """One cell run: ``op`` is "advance" (args: the principal increment), "advance_probe" (advance,
     probe increment, stress-controlled flags) or "probe" (increment, flags); ``estimate`` [s] (nan if
-    unknown); ``label`` names the cell in error messages."""
+    unknown); ``label`` names the cell in error messages. ``hold`` (the coupling's ``on_collapse =
+    "hold"``): a failure of a known kind (:data:`HELD_ERRORS`) is returned as a :class:`CellFailure`
+    instead of stopping the run, and not retried; ``min_wall_stress`` [Pa]: the advance's end state
+    must carry at least this on every wall (:meth:`multiscale.dem.cell.DEMCell.advance`)."""
 
     workdir: str
     op: str
@@ -118,6 +121,42 @@ class Job:
     estimate: float = float("nan")
     grains: int = 1
     label: str = ""
+    hold: bool = False
+    min_wall_stress: float | None = None
+
+
+#: The failures a ``hold`` job returns instead of raising: the cell lost a wall or its servo could not
+#: hold its target. Anything else (a LIGGGHTS error, a timeout, an incomplete log) stops the run as before.
+HELD_ERRORS = (CellCollapseError, ServoError)
+
+
+@dataclass
+class CellFailure:
+    """A ``hold`` job's known failure (nothing committed: the cell keeps its committed state).
+    ``kind``: "open_wall", "non_compressive" (:class:`multiscale.errors.CellCollapseError`),
+    "servo_chatter" or "servo_not_converged" (:class:`multiscale.errors.ServoError`); ``axis``;
+    ``wall_stress`` and ``limit`` [Pa, compression positive; for a servo failure the servo's target as
+    the limit] where known (else nan); ``message``: the error's text."""
+
+    kind: str
+    axis: str
+    wall_stress: float
+    limit: float
+    message: str
+
+    @classmethod
+    def of(cls, e: DEMError) -> "CellFailure":
+        def num(v):
+            return float("nan") if v is None else float(v)
+        if isinstance(e, ServoError):
+            kind = "servo_chatter" if e.kind == "chatter" else "servo_not_converged"
+            return cls(kind, str(e.axis), num(e.wall_stress), num(e.target), str(e))
+        return cls(str(e.kind), str(e.axis), num(e.wall_stress), num(e.limit), str(e))
+
+    @property
+    def summary(self) -> str:
+        """One line: the first line of the message."""
+        return self.message.splitlines()[0] if self.message else self.kind
 
 
 @dataclass
@@ -144,12 +183,14 @@ class FarmStats:
         return sorted({j["rank"] for j in self.jobs})
 
 
-def execute(cell, op: str, args):
-    """Run one job on a :class:`multiscale.dem.cell.DEMCell` (commits as the operation does)."""
+def execute(cell, op: str, args, min_wall_stress: float | None = None):
+    """Run one job on a :class:`multiscale.dem.cell.DEMCell` (commits as the operation does);
+    ``min_wall_stress`` (an advance's least wall stress, Pa) is passed on only when given."""
+    kw = {} if min_wall_stress is None else {"min_wall_stress": float(min_wall_stress)}
     if op == "advance":
-        return cell.advance(args[0])
+        return cell.advance(args[0], **kw)
     if op == "advance_probe":
-        return cell.advance_and_probe(args[0], args[1], args[2])
+        return cell.advance_and_probe(args[0], args[1], args[2], **kw)
     if op == "probe":
         return cell.probe(args[0], args[1])
     raise ParameterError(f"unknown cell operation {op!r}")
@@ -186,13 +227,16 @@ def run_jobs(todo, workers: int, retries: int, rank: int) -> dict:
     """Run ``todo`` = ``[(g, descriptor, cell or None)]`` (longest first) on ``workers`` threads of this
     rank: ``{g: (ok, value or error message, cost_s, slot)}``, slot = ``rank * workers + thread``. A
     cell given is run in place; otherwise it is loaded from its folder. A failed run is retried
-    ``retries`` times from its committed state; the last failure becomes the message."""
+    ``retries`` times from its committed state; the last failure becomes the message. A ``hold`` job's
+    known failure (:data:`HELD_ERRORS`) is not retried (the same deck from the same restart repeats
+    it) and comes back as ``(True, CellFailure, cost_s, slot)``."""
     outcomes = {}
     counter = itertools.count()
     local = threading.local()
 
     def one(item):
-        g, (wd, op, args, _, _, label), cell = item
+        g, (wd, op, args, _, _, label, *opts), cell = item
+        hold, min_wall = (bool(opts[0]), opts[1]) if opts else (False, None)
         if not hasattr(local, "thread"):
             local.thread = next(counter)
         slot = rank * workers + local.thread
@@ -208,10 +252,13 @@ def run_jobs(todo, workers: int, retries: int, rank: int) -> dict:
             return
         for attempt in range(retries + 1):
             try:
-                val = execute(cell, op, args)
+                val = execute(cell, op, args, min_wall)
                 outcomes[g] = (True, val, time.perf_counter() - ta, slot)
                 return
             except DEMError as e:
+                if hold and isinstance(e, HELD_ERRORS):
+                    outcomes[g] = (True, CellFailure.of(e), time.perf_counter() - ta, slot)
+                    return
                 if attempt == retries:
                     msg = (f"cell {label or g} ({wd}) failed {attempt + 1} times; the run stops at its last "
                            f"committed step. Last error:\n{e}")
@@ -275,7 +322,8 @@ class CellFarm:
         this rank's jobs in order. ``cells[i]`` (optional): this rank's cell object of job i, run in
         place when the job is assigned here and refreshed from disk when it ran elsewhere."""
         comm = self.comm
-        mine = [(j.workdir, j.op, j.args, float(j.estimate), int(j.grains), j.label) for j in jobs]
+        mine = [(j.workdir, j.op, j.args, float(j.estimate), int(j.grains), j.label)
+                + ((True, j.min_wall_stress) if j.hold else ()) for j in jobs]
         every = comm.allgather(mine) if comm is not None else [mine]
         glob = [(r, i, d) for r, lst in enumerate(every) for i, d in enumerate(lst)]
         est = fill_estimates([d[3] for _, _, d in glob], [d[4] for _, _, d in glob])

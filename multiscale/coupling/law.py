@@ -40,6 +40,17 @@ friction that is too high for the cell's current state cannot freeze them elasti
 from its committed state (a DEM failure leaves that state intact); a second failure stops the run with
 the cell's error (deck path and log tail).
 
+A cell that loses its confinement under the continuum's increment (``on_collapse = "hold"``; default
+``"stop"``, the behaviour above): its advance's end state must carry at least ``collapse_fraction`` x
+its consolidation pressure on every wall (else :class:`multiscale.errors.CellCollapseError`,
+``"open_wall"``), and such a failure, a non-compressive stress to hold or a servo that cannot hold its
+target (:class:`multiscale.errors.ServoError`) *holds* the cell for that update instead of stopping the
+run: nothing is committed (its committed state stays the last successful one), its points keep their
+previous friction and dilatancy (as inadmissible pairs do), the increment it was given is dropped (the
+next update gives it the next increment of its points), and the event is recorded (``CellLog.held``).
+Such a failure is not retried (the same deck from the same restart repeats it). A cell held in more
+than ``max_holds`` consecutive updates stops the run; any other failure stops it as before.
+
 Adaptive groups (``grouping``, an :class:`multiscale.coupling.adaptive.AdaptiveGrouping`): before the
 cells run in a step, the grouping is revisited with the step's converged strains; a point (or a set of
 points) that leaves its group gets a new cell, a clone of the group cell's committed state (the state
@@ -63,8 +74,8 @@ import numpy as np
 
 from ..constitutive import invariants as inv
 from ..constitutive.tensors import from_mandel, to_mandel
-from ..errors import ParameterError
-from .farm import CellFarm, Job, as_path
+from ..errors import DEMError, ParameterError
+from .farm import CellFailure, CellFarm, Job, as_path
 from .frame import frame_angle
 from .dilatancy_estimate import (SCALINGS, accept, alignment, compliance_from_probes, estimate, mean_pressure,
                                  path_moduli, unloading_probe)
@@ -139,8 +150,18 @@ class CellLawConfig:
     beta_tolerance: float = 0.05            # largest accepted half range of beta
     frame_warning_deg: float = 10.0         # warn (once per region) when a principal-axis cell's frame is
                                             # this far from its increment's principal frame (multiscale.coupling.frame)
+    on_collapse: str = "stop"               # "stop": a failed cell stops the run; "hold": a cell that loses a
+                                            # wall or whose servo fails keeps its state and its points' parameters
+    collapse_fraction: float = 0.01         # hold: a wall below this x the cell's consolidation pressure is lost
+    max_holds: int = 3                      # hold: consecutive holds of one cell before the run stops
 
     def __post_init__(self):
+        if self.on_collapse not in ON_COLLAPSE:
+            raise ParameterError(f"on_collapse must be one of {ON_COLLAPSE}, got {self.on_collapse!r}")
+        if not 0.0 < self.collapse_fraction < 1.0:
+            raise ParameterError(f"collapse_fraction must be in (0, 1), got {self.collapse_fraction!r}")
+        if int(self.max_holds) != self.max_holds or self.max_holds < 1:
+            raise ParameterError(f"max_holds must be an integer >= 1, got {self.max_holds!r}")
         if not 0.0 <= self.frame_warning_deg <= 90.0:
             raise ParameterError(f"frame_warning_deg must be in [0, 90] degrees, got {self.frame_warning_deg!r}")
         if self.dilatancy not in DILATANCY_ESTIMATES:
@@ -159,6 +180,7 @@ class CellLawConfig:
 
 
 DILATANCY_ESTIMATES = ("plastic", "total", "paper")
+ON_COLLAPSE = ("stop", "hold")
 
 
 def farm_runs_per_update(cfg: CellLawConfig) -> int:
@@ -203,6 +225,13 @@ class CellLog:
     # per cell (in cell order): the angle [degrees] between the cell's frame and the principal frame of the
     # increment it was given (multiscale.coupling.frame.frame_angle); a sheared cell takes the whole increment
     frame_angles: list = field(default_factory=list)
+    # on_collapse = "hold": the cells held in the update (nothing committed, parameters kept), one dict each
+    hold: bool = False              # the policy is "hold" (the held count is then a history column)
+    held: list = field(default_factory=list)
+
+    @property
+    def n_held(self) -> int:
+        return len(self.held)
 
     def columns(self) -> dict:
         """Mean probe diagnostics of the step (history columns; nan when nothing was probed)."""
@@ -218,6 +247,8 @@ class CellLog:
                    dem_cells_advanced_only=float(self.n_advanced - self.n_probed),
                    dem_imbalance=float(self.imbalance), dem_makespan_s=float(self.makespan_s),
                    dem_farm_wall_s=float(self.farm_wall_s), dem_slots=float(self.slots))
+        if self.hold:
+            out["dem_cells_held"] = float(self.n_held)
         return out
 
 
@@ -261,6 +292,9 @@ class DEMCellLaw:
         # multiscale.coupling.farm); the cost estimate of each cell is its last measured run [s]
         self.farm = farm if farm is not None else CellFarm(None, cfg.workers, cfg.retries)
         self.cost = np.full(len(self.cells), np.nan)
+        # on_collapse = "hold": per cell, consecutive updates held (0: its last run committed) and all holds
+        self.held_streak = np.zeros(len(self.cells), int)
+        self.held_total = np.zeros(len(self.cells), int)
 
     # -- the law interface --------------------------------------------------------------------------
     def initial(self, n):
@@ -304,13 +338,15 @@ class DEMCellLaw:
                 # is committed, so a retry repeats both
                 jobs.append(self._job(i, "advance_probe", (vals, self.cfg.probe_scale * vals, self._control(None))))
         out = self._map(jobs)
-        compliance = self._unloading_compliance(jobs, out) if self._measures_moduli() else [None] * len(jobs)
+        held = {i: o for i, o in enumerate(out) if isinstance(o, CellFailure)}
+        compliance = (self._unloading_compliance(jobs, out, held) if self._measures_moduli()
+                      else [None] * len(jobs))
         times = np.zeros((len(self.cells), 2))
         res = []
         for i, (j, o) in enumerate(zip(jobs, out)):
             c = self.cost[i]
-            if j.op == "advance":
-                times[i, 0] = c
+            if j.op == "advance" or i in held:
+                times[i, 0 if j.op == "advance" else 1] = c
                 res.append(None)
             else:
                 times[i, 1] = c
@@ -337,10 +373,12 @@ class DEMCellLaw:
                          "beta_half_range": float(rec.get("beta_half_range", np.nan)),
                          "measured": bool(rec.get("measured", True)),
                          "stress_ratio": float(inv.stress_ratio(to_mandel(np.asarray(rec["stress"]))[None])[0])})
-        self.log = CellLog(n_advanced=len(self.cells), n_probed=len(recs), n_cells=len(self.cells), n_new=n_new,
-                           probes=recs,
+        held_recs = self._hold(held, jobs, fr, di)
+        self.log = CellLog(n_advanced=len(self.cells) - len(held), n_probed=len(recs), n_cells=len(self.cells),
+                           n_new=n_new, probes=recs,
                            advance_s=float(times[:, 0].sum()), advance_probe_s=float(times[:, 1].sum()),
-                           frame_angles=angles, **self._farm_log())
+                           frame_angles=angles, hold=self.cfg.on_collapse == "hold", held=held_recs,
+                           **self._farm_log())
         self.records.append(recs)
         self.prev_strain = strain.copy()
         self.prev_gamma = np.asarray(gamma_p, float).copy()
@@ -350,6 +388,37 @@ class DEMCellLaw:
     # -- internals ----------------------------------------------------------------------------------
     #: the cell takes principal values only (LIGGGHTS); a sheared cell's law says False
     principal_only = True
+
+    def _hold(self, held: dict, jobs, fr, di) -> list[dict]:
+        """The records of the cells held in this update (``on_collapse = "hold"``): their points keep
+        the friction and dilatancy they had (``fr``, ``di`` are left as given), their committed state is
+        untouched (the failed run committed nothing). Counts the consecutive holds; a cell held in more
+        than ``max_holds`` consecutive updates stops the run (DEMError)."""
+        n = len(self.cells)
+        for a in ("held_streak", "held_total"):   # cells created by adaptive splits start at 0
+            v = getattr(self, a)
+            if v.size < n:
+                setattr(self, a, np.concatenate([v, np.zeros(n - v.size, int)]))
+        ok = np.ones(n, bool)
+        ok[list(held)] = False
+        self.held_streak[ok] = 0
+        recs = []
+        for i, e in sorted(held.items()):
+            self.held_streak[i] += 1
+            self.held_total[i] += 1
+            g = self.groups[i]
+            recs.append({"cell": i, "workdir": str(self.cells[i].workdir), "op": jobs[i].op, "kind": e.kind,
+                         "axis": e.axis, "wall_stress": e.wall_stress, "limit": e.limit,
+                         "friction": float(np.mean(fr[g])), "dilatancy": float(np.mean(di[g])),
+                         "increment": [float(v) for v in jobs[i].args[0]], "streak": int(self.held_streak[i]),
+                         "message": e.summary})
+        over = [r for r in recs if r["streak"] > self.cfg.max_holds]
+        if over:
+            r = over[0]
+            raise DEMError(f"cell {r['cell']} ({r['workdir']}) was held in {r['streak']} consecutive updates "
+                           f"(on_collapse = \"hold\", max_holds = {self.cfg.max_holds}); the run stops at its last "
+                           f"committed step. Last failure ({r['kind']}):\n{held[r['cell']].message}")
+        return recs
 
     def _cell_increment(self, d6, points):
         """What the cell is advanced by for the mean Mandel increment ``d6`` of its ``points``: its
@@ -393,8 +462,12 @@ class DEMCellLaw:
 
     def _job(self, i, op, args) -> Job:
         c = self.cells[i]
-        return Job(workdir=as_path(c.workdir), op=op, args=args, estimate=float(self.cost[i]),
-                   grains=int(c.params.n_particles), label=str(i))
+        job = Job(workdir=as_path(c.workdir), op=op, args=args, estimate=float(self.cost[i]),
+                  grains=int(c.params.n_particles), label=str(i))
+        if self.cfg.on_collapse == "hold" and op in ("advance", "advance_probe"):
+            # the continuum's increment must leave every wall at least this loaded (CellCollapseError)
+            job.hold, job.min_wall_stress = True, self.cfg.collapse_fraction * float(c.params.confining)
+        return job
 
     def _map(self, jobs):
         """Run the cells' jobs (one per cell, in cell order) on the farm: every rank's cells of this update
@@ -415,17 +488,18 @@ class DEMCellLaw:
     def _measures_moduli(self) -> bool:
         return self.cfg.plastic() and self.cfg.moduli == "unloading"
 
-    def _unloading_compliance(self, jobs, out):
+    def _unloading_compliance(self, jobs, out, held=()):
         """Per probed cell, the compliance (3, 3) of its new committed state from three uncommitted
         all-strain-controlled unloading probes, one per axis (dilatancy_estimate.compliance_from_probes);
         None for cells not probed. The farm's statistics and cost estimates stay those of the main runs."""
         last, cost = self.farm.last, self.cost.copy()
-        probed = [j.op == "advance_probe" for j in jobs]
+        probed = [j.op == "advance_probe" and i not in held for i, j in enumerate(jobs)]
         recs = [[None] * 3 for _ in jobs]
         for k in range(3):
             kj = []
             for i, (j, o) in enumerate(zip(jobs, out)):
-                st = (o[0] if j.op == "advance_probe" else o)["stress"]
+                # a held cell (nothing committed) is probed from its committed state; the result is not used
+                st = (self.cells[i].state if i in held else o[0] if j.op == "advance_probe" else o)["stress"]
                 kj.append(self._job(i, "probe", (unloading_probe(st, self.cfg.unloading_probe, k),
                                                  (False, False, False))))
             for i, r in enumerate(self._map(kj)):
@@ -500,6 +574,8 @@ class DEMCellLaw:
             extra = {f"grouping_{k}": v for k, v in self.grouping.state().items()}
         if self.p0 is not None:
             extra["p0"] = np.array(self.p0)
+        if self.cfg.on_collapse == "hold":
+            extra.update(held_streak=self.held_streak, held_total=self.held_total)
         np.savez(folder / "law.npz", prev_strain=self.prev_strain, prev_gamma=self.prev_gamma, beta=self.beta,
                  prev_ratio=self.prev_ratio, **extra)
         for i, c in enumerate(self.cells):
@@ -517,6 +593,9 @@ class DEMCellLaw:
         self.prev_ratio = d["prev_ratio"]
         if "p0" in d.files:
             self.p0 = float(d["p0"])
+        # a snapshot of a run without on_collapse = "hold" (or of older code): no cell was ever held
+        self.held_streak = d["held_streak"].astype(int) if "held_streak" in d.files else np.zeros(0, int)
+        self.held_total = d["held_total"].astype(int) if "held_total" in d.files else np.zeros(0, int)
         info = json.loads((folder / "law.json").read_text())
         if self.grouping is not None:
             from .adaptive import AdaptiveGrouping

@@ -23,6 +23,11 @@
     engine = "library"           # or "process": how the decks run (multiscale.dem.engine), run-level
     cell_engine = "liggghts"     # or "yade": sheared cells given the whole increment (multiscale.coupling.sheared_law)
     frame_warning_deg = 10.0     # warn once when a principal-axis cell's frame angle exceeds this (degrees)
+    on_collapse = "stop"         # or "hold": a cell that loses a wall (or whose servo fails) under the
+                                 # continuum's increment keeps its committed state and its points their
+                                 # parameters for that update (multiscale.coupling.law); recorded in held.csv
+    collapse_fraction = 0.01     # hold only: a wall below this x the consolidation pressure is lost
+    max_holds = 3                # hold only: a cell held in more consecutive updates stops the run
     [material.band.dem.cell]     # DEMParams of the prepared cell (if it is prepared here)
     n_particles = 300
     [material.band.dem.grains]   # optional: VTK files of these cells' grains in OUT/grains/ (multiscale.dem.vtk)
@@ -55,7 +60,10 @@ Cell log: after every update rank 0 appends a row to ``OUT/cells/REGION/cells.cs
 existence, new cells, cells run, cells probed, DEM seconds summed over ranks; the farm's slots, ranks
 that ran cells, load imbalance and makespan), one row per cell run to ``OUT/cells/REGION/costs.csv``
 (owner, where it ran, estimate, measured seconds) and prints one line ``[dem REGION] update k: ...,
-farm X s on N slots (imbalance I)``.
+farm X s on N slots (imbalance I)``. With ``on_collapse = "hold"`` the row has ``cells_held``, the line
+says how many cells were held, each held cell gets a line of its own and a row of
+``OUT/cells/REGION/held.csv`` (update, rank, cell, what failed, the wall stress and its limit, the
+parameters its points kept, its consecutive holds), and :meth:`collapse_summary` goes to summary.json.
 
 Resume: with every FE checkpoint the scenario calls :meth:`DEMRegionLaw.save` (a snapshot of this
 rank's cells' committed states, the law's state and the cell log); ``--resume`` sets ``resuming``
@@ -81,6 +89,14 @@ from .law import CellLawConfig, farm_runs_per_update
 from .sheared_law import CellEngine
 from .mapping import groups as make_groups
 
+
+HELD_COLUMNS = ("update", "rank", "cell", "folder", "op", "kind", "axis", "wall_stress_pa", "limit_pa", "friction",
+                "dilatancy", "streak")
+HELD_HEADER = ("DEM cells of region {region} held (on_collapse = \"hold\"): the cell's run failed in a known way "
+               "(kind: open_wall = a wall below limit_pa after the increment, non_compressive, servo_chatter, "
+               "servo_not_converged: limit_pa = the servo's target), nothing was committed (the cell keeps its "
+               "last committed state), its points kept friction and dilatancy (the model's units) for that "
+               "update; streak = consecutive updates held; stresses in Pa, compression positive")
 
 COSTS_HEADER = ("DEM cell runs of region {region}, one row per cell and update: owner = the rank owning the cell's "
                 "points, index = the cell's number on that rank, rank/slot = where it ran (slot = rank x workers + "
@@ -283,6 +299,10 @@ class DEMRegionLaw:
         if log is not None:
             loc[:] = (log.n_cells, log.n_new, log.n_advanced, log.n_probed, log.advance_s, log.advance_probe_s)
         tot = np.asarray(self.comm.allreduce(loc)) if self.comm.size > 1 else loc
+        hold = self.cfg.on_collapse == "hold"
+        if hold:   # every rank's held cells, to rank 0 (collective)
+            mine = [dict(r, rank=self.comm.rank) for r in (log.held if log is not None else [])]
+            held = [r for lst in self.comm.allgather(mine) for r in lst] if self.comm.size > 1 else mine
         fmax = float(ang.max()) if ang.size else float("nan")
         fsum = np.array([ang.sum(), ang.size], float)
         if self.comm.size > 1:
@@ -299,6 +319,8 @@ class DEMRegionLaw:
                "dem_slots": st.n_slots, "dem_ranks_used": len(st.ranks_used()), "dem_imbalance": st.imbalance,
                "dem_planned_imbalance": st.planned_imbalance, "dem_makespan_s": st.makespan_s,
                "dem_farm_wall_s": st.wall_s, "frame_angle_max_deg": fmax, "frame_angle_mean_deg": fmean}
+        if hold:
+            row["cells_held"] = len(held)
         grouping = getattr(self.inner, "grouping", None)
         if grouping is not None:   # adaptive: what the grouping did (the stop rules' holds, the deviation left)
             for key in ("splits_wanted", "held_by_growth", "held_by_budget", "max_deviation"):
@@ -316,6 +338,8 @@ class DEMRegionLaw:
                    " frame_angle_*_deg = largest and mean angle over the cells between a cell's frame and the"
                    f" principal frame of its increment (multiscale.coupling.frame; cells: {self.cells.name})"])
         self._append_costs(root / "costs.csv", cost_rows(st, k))
+        if hold:
+            self._report_held(root, k, held)
         lim = self.cfg.frame_warning_deg
         if self.cells.law.principal_only and not self._frame_warned and fmax > lim:
             self._frame_warned = True   # once per region and run
@@ -325,7 +349,41 @@ class DEMRegionLaw:
                   f" {root / 'cells.csv'})", flush=True)
         print(f"[dem {self.name}] update {k}: cells {row['cells']} (+{row['new_cells']} new), ran {row['cells_run']}"
               f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s, farm {st.wall_s:.2f} s on"
-              f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})", flush=True)
+              f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})"
+              + (f", {len(held)} held" if hold else ""), flush=True)
+
+    def _report_held(self, root: Path, k: int, held: list):
+        """Rank 0, on_collapse = "hold": one line per held cell and its row of held.csv (appended; a
+        fresh file or update 1 starts with the header)."""
+        for r in held:
+            print(f"[dem {self.name}] update {k}: cell {r['cell']} ({Path(r['workdir']).name}) held ({r['kind']}, "
+                  f"{r['streak']} of at most {self.cfg.max_holds} in a row): {r['message']}; nothing committed, its "
+                  f"points keep friction {r['friction']:.6g} and dilatancy {r['dilatancy']:.6g}", flush=True)
+        path = root / "held.csv"
+        fresh = not path.exists() or k == 1
+        if not held and not fresh:
+            return
+        with open(path, "w" if fresh else "a", newline="") as f:
+            if fresh:
+                f.write(f"# {HELD_HEADER.format(region=self.name)}\n" + ",".join(HELD_COLUMNS) + "\n")
+            for r in held:
+                vals = (k, r["rank"], r["cell"], Path(r["workdir"]).name, r["op"], r["kind"], r["axis"],
+                        r["wall_stress"], r["limit"], r["friction"], r["dilatancy"], r["streak"])
+                f.write(",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in vals) + "\n")
+
+    def collapse_summary(self) -> dict | None:
+        """For summary.json (rank 0; None unless on_collapse = "hold"): the policy, the number of holds,
+        the updates with holds and the holds per cell folder, from held.csv."""
+        if self.cfg.on_collapse != "hold":
+            return None
+        rows = _read_held(self.out / "cells" / self.name / "held.csv")
+        per = {}
+        for r in rows:
+            per[r["folder"]] = per.get(r["folder"], 0) + 1
+        return {"on_collapse": "hold", "collapse_fraction": self.cfg.collapse_fraction,
+                "max_holds": self.cfg.max_holds, "holds": len(rows),
+                "updates_with_holds": sorted({int(r["update"]) for r in rows}), "holds_per_cell": per,
+                "kinds": sorted({r["kind"] for r in rows}), "record": str(Path("cells") / self.name / "held.csv")}
 
     def _append_costs(self, path: Path, rows: dict):
         """Append one update's rows to costs.csv (rank 0; appended, not rewritten: it grows with cells x
@@ -406,4 +464,17 @@ class DEMRegionLaw:
         self._shared_params = (z["shared_friction"], z["shared_dilatancy"])
         if self.comm.rank == 0:
             self.cell_log = json.loads((d / "cell_log.json").read_text())
-            self._truncate_costs(self.out / "cells" / self.name / "costs.csv", len(self.cell_log.get("update", [])))
+            n_up = len(self.cell_log.get("update", []))
+            self._truncate_costs(self.out / "cells" / self.name / "costs.csv", n_up)
+            self._truncate_costs(self.out / "cells" / self.name / "held.csv", n_up)
+
+
+def _read_held(path: Path) -> list[dict]:
+    """The rows of a held.csv (:meth:`DEMRegionLaw._report_held`) as dicts of strings ([] if none)."""
+    if not path.exists():
+        return []
+    lines = [ln for ln in path.read_text().splitlines() if ln and not ln.startswith("#")]
+    if not lines:
+        return []
+    cols = lines[0].split(",")
+    return [dict(zip(cols, ln.split(","))) for ln in lines[1:]]

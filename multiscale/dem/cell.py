@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ContactModelError, DEMError, ServoError
+from ..errors import CellCollapseError, ContactModelError, DEMError, ServoError
 from ..output import write_csv, HISTORY_HEADER
 from . import deck, measures as M
 from .boundary import BOUNDARIES, Boundary, boundary_of  # noqa: F401  (BOUNDARIES: part of the API)
@@ -467,7 +467,8 @@ class DEMCell:
         for i in range(3):
             if sc[i]:
                 if ws[i] >= 0:
-                    raise DEMError(f"axis {'xyz'[i]} cannot hold a non-compressive stress ({ws[i]:g} Pa)")
+                    raise CellCollapseError(f"axis {'xyz'[i]} cannot hold a non-compressive stress ({ws[i]:g} Pa)",
+                                            kind="non_compressive", axis="xyz"[i], wall_stress=float(-ws[i]))
                 servo[i] = float(-ws[i])
         pr = self.rate_pressure(-np.trace(np.array(st["stress"])) / 3.0)
         if not rate:
@@ -519,7 +520,8 @@ class DEMCell:
                                      f"(now {s['vmax']:.3g} m/s)\ndeck: {res.deck}\nlog tail:\n{log_tail(res.log)}",
                                      kind="chatter", axis=ax, chatter_index=float(ch["index"]),
                                      chatter_limit=float(M.SERVO_CHATTER_LIMIT), amplitude=float(ch["amplitude"]),
-                                     drift=float(ch["drift"]), kp=float(s["kp"]), vel_max=float(s["vmax"]))
+                                     drift=float(ch["drift"]), target=float(s["servo"][i]), kp=float(s["kp"]),
+                                     vel_max=float(s["vmax"]))
                 if err > max(5 * p.stress_tol, 0.02):
                     raise ServoError(f"servo on axis {'xyz'[i]} did not converge: wall stress "
                                      f"{-rec['wall_stress'][i]:.6g} Pa vs target {s['servo'][i]:.6g} Pa "
@@ -571,12 +573,14 @@ class DEMCell:
 
     # -- operations ----------------------------------------------------------------------------------
     def advance(self, deps_principal, *, rate: float | None = None,
-                stress_controlled=(False, False, False)) -> dict:
+                stress_controlled=(False, False, False), min_wall_stress: float | None = None) -> dict:
         """Impose a principal log strain increment on all three axes and commit the new state.
         Axes flagged in ``stress_controlled`` hold the committed wall stress instead, as in :meth:`probe`
         (their entry of ``deps_principal`` is ignored): a committed stress path, e.g. an anisotropic
-        consolidation."""
+        consolidation. ``min_wall_stress`` [Pa, compression positive]: if given, a new state with a wall
+        stress below it is not committed (:class:`multiscale.errors.CellCollapseError`, ``"open_wall"``)."""
         rec, rundir = self._increment_run("advance", deps_principal, stress_controlled, rate)
+        self._check_walls(rec, min_wall_stress, rundir)
         self._finish_probe(rec, None)
         self._commit(rundir, rec, "advance")
         return rec
@@ -600,7 +604,8 @@ class DEMCell:
         return rec
 
     def advance_and_probe(self, deps_advance, deps_probe, stress_controlled=(False, False, False), *,
-                          elastic=None, rate: float | None = None) -> tuple[dict, dict]:
+                          elastic=None, rate: float | None = None,
+                          min_wall_stress: float | None = None) -> tuple[dict, dict]:
         """``advance(deps_advance)`` then ``probe(deps_probe, stress_controlled)`` from the new state,
         in ONE LIGGGHTS process: returns ``(advance_record, probe_record)``.
 
@@ -619,6 +624,8 @@ class DEMCell:
         Failure: if anything fails (LIGGGHTS error, timeout, a servo that does not converge in the
         advance or the probe, a non-compressive wall stress to hold) **nothing is committed**; the
         committed state is the one before the call, so the call can simply be retried.
+        ``min_wall_stress`` [Pa]: as in :meth:`advance`, checked on the advance's end state before
+        the probe's record (a cell that lost a wall: :class:`multiscale.errors.CellCollapseError`).
         """
         p = self.params
         st = self.state
@@ -645,6 +652,7 @@ class DEMCell:
             raise DEMError(f"fused advance+probe: incomplete log or missing restart\ndeck: {res.deck}\n"
                            f"log tail:\n{log_tail(res.log)}")
         rec_a = self._increment_record(th_a, res.converged.get("R"), a, st, rundir, res)
+        self._check_walls(rec_a, min_wall_stress, rundir)
         self._finish_probe(rec_a, None)
         # the probe's start state, exactly as states/NNNN.json would hold it after the commit
         from ..output import _jsonable
@@ -668,6 +676,20 @@ class DEMCell:
         rec_p["fused"] = True
         self._commit(rundir, rec_a, "advance")
         return rec_a, rec_p
+
+    @staticmethod
+    def _check_walls(rec: dict, limit: float | None, rundir: Path):
+        """Refuse (nothing committed) an end state whose least wall stress [Pa, compression positive]
+        is below ``limit`` (None: no check): the cell's grains lost that wall under the increment."""
+        if limit is None:
+            return
+        ws = -np.asarray(rec["wall_stress"], float)
+        i = int(np.argmin(ws))
+        if ws[i] < limit:
+            raise CellCollapseError(f"the cell lost its confinement on axis {'xyz'[i]}: wall stress {ws[i]:.4g} Pa "
+                                    f"after the increment, below {limit:.4g} Pa (wall stresses {ws[0]:.4g}, "
+                                    f"{ws[1]:.4g}, {ws[2]:.4g} Pa)\nrun: {rundir}",
+                                    kind="open_wall", axis="xyz"[i], wall_stress=float(ws[i]), limit=float(limit))
 
     @staticmethod
     def _finish_probe(rec, elastic):
