@@ -5,8 +5,9 @@ band cell g00043 opened in x at step 26 and its servo chattered: two failures, t
 every wall at least ``collapse_fraction`` x its consolidation pressure; a cell that loses a wall (or
 whose servo fails) keeps its committed state, its points keep their previous friction and dilatancy, and
 the event is recorded; any other failure stops the run as before. Checked on a real 150-grain cell
-driven by a large lateral extension (10 % in x, measured to leave every wall below 0.2 Pa of the 100 kPa
-of consolidation: 0.061 / 0.072 / 0.115 Pa, relaxation not converged), through the fem kind's region
+driven by a large lateral extension (10 % in x with 0.2 % of axial compression: the walls are left at
+0.556 / 0.863 / 0.829 Pa of the 100 kPa of consolidation, measured; on today's code the probe's x servo
+then chatters, index 23.1, and the run stops after two attempts), through the fem kind's region
 law: parameters kept bit for bit, the committed restart byte for byte, the records, the next update
 committing normally, and a resume from the snapshot after the event repeating that next update bit for
 bit (LIGGGHTS is deterministic for a given restart and deck).
@@ -82,7 +83,7 @@ def test_a_cell_that_opens_is_held_keeps_everything_and_resumes(cell150, tmp_pat
     assert type(cell).load(cell.workdir).meta["state"] == s0
     (h,) = law.log.held
     assert (h["kind"], h["axis"], h["op"], h["streak"]) == ("open_wall", "x", "advance_probe", 1)
-    assert h["limit"] == 0.01 * 1e5 and 0.0 <= h["wall_stress"] < 1.0   # measured 0.061 Pa
+    assert h["limit"] == 0.01 * 1e5 and 0.0 <= h["wall_stress"] < h["limit"]   # measured 0.556 Pa
     assert law.log.n_probed == 0 and law.log.n_advanced == 0
     text = capsys.readouterr().out
     assert "update 1: cells 1 (+0 new), ran 0 (0 probed)" in text and ", 1 held" in text
