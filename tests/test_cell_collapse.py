@@ -95,7 +95,7 @@ def test_a_cell_that_opens_is_held_keeps_everything_and_resumes(cell150, tmp_pat
     assert held_rows[0].startswith("# DEM cells of region sand held") and len(held_rows) == 3
     assert held_rows[2].startswith("1,0,0,g00000,advance_probe,open_wall,x,")
     summ = law.collapse_summary()
-    assert summ["holds"] == 1 and summ["updates_with_holds"] == [1] and summ["holds_per_cell"] == {"g00000": 1}
+    assert summ["holds"] == 1 and summ["updates_with_holds"] == [1] and summ["holds_per_cell"] == {"rank0/g00000": 1}
     snap = tmp_path / "snap"
     law.save(snap)
 

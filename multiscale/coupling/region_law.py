@@ -378,8 +378,9 @@ class DEMRegionLaw:
             return None
         rows = _read_held(self.out / "cells" / self.name / "held.csv")
         per = {}
-        for r in rows:
-            per[r["folder"]] = per.get(r["folder"], 0) + 1
+        for r in rows:   # keyed by the cell's folder under cells/REGION/ (unique over the ranks)
+            key = f"rank{r['rank']}/{r['folder']}"
+            per[key] = per.get(key, 0) + 1
         return {"on_collapse": "hold", "collapse_fraction": self.cfg.collapse_fraction,
                 "max_holds": self.cfg.max_holds, "holds": len(rows),
                 "updates_with_holds": sorted({int(r["update"]) for r in rows}), "holds_per_cell": per,
