@@ -176,6 +176,24 @@ def test_chatter_detected_when_forced(cell, tmp_path):
 
 @pytest.mark.dem
 @needs_liggghts
+def test_dns_flags_a_chattering_lateral_servo(cell, tmp_path):
+    """A triaxial DNS is a measurement (not committed, not refused), so a chattering lateral servo is flagged:
+    index per axis in ``_meta``, a WARNING line in the history's header. Found on the 1000-grain TC 100
+    calibration (stiff grains, E 5.5-10 GPa at kp 10: lateral walls 40 % from the Love-Weber stress, index
+    0.9-1.5). Same forcing as above (kp 100: index 3.6 in a probe); at the default gain no flag and no line."""
+    c = cell.clone(tmp_path / "c")
+    quiet = c.triaxial(0.002, n_records=40, history=tmp_path / "quiet.csv")["_meta"]
+    assert not quiet["servo_chatters"] and quiet["servo_chatter"] == [0.0, 0.0]
+    assert "WARNING" not in (tmp_path / "quiet.csv").read_text()
+    c.params.kp = 100.0
+    loud = c.triaxial(0.002, n_records=40, history=tmp_path / "loud.csv")["_meta"]
+    assert loud["servo_chatters"] and max(loud["servo_chatter"]) > 4 * SERVO_CHATTER_LIMIT, loud["servo_chatter"]
+    head = [ln for ln in (tmp_path / "loud.csv").read_text().splitlines() if ln.startswith("#")]
+    assert any("WARNING: the lateral servo chatters" in ln and "lower kp (now 100," in ln for ln in head)
+
+
+@pytest.mark.dem
+@needs_liggghts
 def test_non_quasi_static_motions_refused(cell, tmp_path):
     c = cell.clone(tmp_path / "c")
     p = c.params

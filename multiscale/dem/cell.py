@@ -497,6 +497,26 @@ class DEMCell:
         return blocks + [self.boundary.converge(tag, s["chunk"], self.params.relax_chunks, s["servo"],
                                                 check_first=skip_if_converged and s["n_move"] > 0)]
 
+    def _dns_chatter(self, th: dict, s: dict, confining: float, vmax: float, kp: float) -> dict:
+        """Chatter of the DNS's lateral servos (:func:`measures.servo_chatter` on x and y): ``index`` per
+        axis, ``chatters`` (any axis), and a ``warning`` (also printed to stderr) saying what it means: the
+        lateral walls' stresses swing with the limit cycle while the grains' Love-Weber stress does not, so
+        wall-based sigma1/sigma3 (``curve_of_history``) is not the grains'. A DNS is a measurement, not a
+        commit, so it is kept and flagged rather than refused."""
+        idx = []
+        for ax in "xy":
+            ch = M.servo_chatter(-s[f"wall_{ax}{ax}"] / confining - 1.0, th[f"{ax}hi"] - th[f"{ax}lo"], s["time"],
+                                 vmax, kp)
+            idx.append(float(ch["index"]) if ch["chatter"] else 0.0)
+        out = {"index": idx, "chatters": any(i > 0 for i in idx), "warning": ""}
+        if out["chatters"]:
+            out["warning"] = (f"WARNING: the lateral servo chatters (chatter index x {idx[0]:.3g}, y {idx[1]:.3g} > "
+                              f"{M.SERVO_CHATTER_LIMIT:g}): the wall stresses swing, the wall-based sigma1/sigma3 is "
+                              f"not the grains'; rerun with a lower kp (now {self.params.kp:g}, servo gain {kp:.4g})")
+            import sys
+            print(f"[dem triaxial {self.workdir.name}] {out['warning']}", file=sys.stderr, flush=True)
+        return out
+
     def _increment_record(self, th: dict, converged, s: dict, st: dict, rundir: Path, res) -> dict:
         p = self.params
         rec = self._record(th, s["L0"], s["rates"], ref_state=st)
@@ -747,14 +767,17 @@ class DEMCell:
         cols["servo_error_x"] = np.abs(-s["wall_xx"] / c - 1.0)
         cols["servo_error_y"] = np.abs(-s["wall_yy"] / c - 1.0)
         cols["quasi_static"] = (s["inertial_number"] <= QUASI_STATIC_I).astype(int)
+        chatter = self._dns_chatter(res.thermo, s, c, vmax, plan.kp)
         if history is not None:
             write_csv(history, cols, HISTORY_HEADER + [
                 self.boundary.history_note(),
                 f"confining = {c!r} Pa, axial log strain rate = {rate!r} 1/s, dt = {dt!r} s"
                 + (" (triaxial extension: z stretched, eps_zz > 0)" if extension else ""),
-                "beta = d eps_v / d eps_s between rows; quasi_static = inertial number <= 1e-3"])
+                "beta = d eps_v / d eps_s between rows; quasi_static = inertial number <= 1e-3"]
+                + ([chatter["warning"]] if chatter["chatters"] else []))
         cols["_meta"] = {"confining": c, "rate": rate, "dt": dt, "rundir": str(rundir), "steps": n,
-                         "extension": bool(extension),
+                         "extension": bool(extension), "servo_chatter": chatter["index"],
+                         "servo_chatters": chatter["chatters"],
                          "wall_time": res.wall_time, "ke_trans": s["ke_trans"], "ke_rot": s["ke_rot"],
                          "cpu": float(res.thermo["cpu"][-1])}
         return cols

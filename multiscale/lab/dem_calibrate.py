@@ -352,7 +352,11 @@ class DEMEvaluator:
                 "cpu_triaxial_s": meta["cpu"], "steps": meta["steps"], "dt": meta["dt"],
                 "ke_rot_over_trans_max": float(np.max(rot[1:])),
                 "ke_ratio_max": float(np.max(h["ke_ratio"][1:])),
-                "solid_fraction": float(cell.state["record"]["solid_fraction"])}
+                "solid_fraction": float(cell.state["record"]["solid_fraction"]),
+                "servo_chatter": meta["servo_chatter"], "servo_chatters": meta["servo_chatters"]}
+        if meta["servo_chatters"] and self.progress:
+            self.progress(f"  {d.name}: WARNING: its lateral servo chatters (index {max(meta['servo_chatter']):.3g}): "
+                          "the features come from swinging wall stresses; lower kp (--cell kp=2.5)")
         tmp = d / "features.json.tmp"
         tmp.write_text(json.dumps(info, indent=1))
         tmp.replace(d / "features.json")
