@@ -98,7 +98,7 @@ def main(argv=None):
     ap.add_argument("--rate-factors", default="1,0.25", help="multiples of the cell's own strain rate")
     ap.add_argument("--kp", type=float, default=None, help="servo gain of the DNS (default: the cell's; 2.5 is "
                     "dem-predict's default for stiff calibrated grains, whose lateral servo chatters at 10)")
-    ap.add_argument("--set", default="", help="cell settings overriding a calibration's, e.g. rolling=0.1,mu=0.5")
+    ap.add_argument("--set", default="", help="cell settings overriding a calibration's, e.g. rolling=0.1,mu=0.5,boundary=periodic")
     ap.add_argument("--tests", default=None, help="TC.csv,TE.csv lab tests at --confining (peak ratio)")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
@@ -116,14 +116,16 @@ def main(argv=None):
     overrides = {}
     for kv in filter(None, a.set.split(",")):
         k, _, v = kv.partition("=")
+        if not v:
+            raise SystemExit(f"--set: {kv!r} is not KEY=VALUE")
         try:
             overrides[k.strip()] = int(v) if v.strip().isdigit() else float(v)
         except ValueError:
-            raise SystemExit(f"--set: {kv!r} is not KEY=NUMBER") from None
+            overrides[k.strip()] = v.strip()          # a word, e.g. boundary=periodic
     a.out.mkdir(parents=True, exist_ok=True)
     base, what = open_cell(a.source, a.confining, a.out / "prepared", a.kp, overrides)
     if overrides:
-        what += " with " + ", ".join(f"{k} = {v:g}" for k, v in overrides.items())
+        what += " with " + ", ".join(f"{k} = {v}" for k, v in overrides.items())
     rate0 = base.strain_rate(a.confining)
     print(f"[extension-strength] cell {what}: {base.params.n_particles} grains, mu {base.params.mu:.4g}, "
           f"rolling {base.params.rolling:.4g}; own rate {rate0:.4g} 1/s (inertial target "
