@@ -58,18 +58,24 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--legacy-tree", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench_band_engines")
+    ap.add_argument("--variants", default="library,process,legacy",
+                    help="comma-separated subset of library,process,legacy to run (default: all; the first is the "
+                         "histories' reference)")
     a = ap.parse_args(argv)
     from multiscale.output import read_csv
     from multiscale.curves import compare_curves
     variants = [("library", "library", None), ("process", "process", None)]
     if a.legacy_tree is not None:
         variants.append(("legacy", None, a.legacy_tree.resolve()))
+    wanted = a.variants.split(",")
+    variants = sorted((v for v in variants if v[0] in wanted), key=lambda v: wanted.index(v[0]))
     res = {}
     for name, engine, tree in variants:
         res[name] = run(name, variant_file(a.out, name, engine, tree), a.out, tree)
-    base = "legacy" if "legacy" in res else "process"
-    mesh = next(iter(sorted((a.out / "library").glob("history_*elements.csv")))).name
-    ref = read_csv(a.out / "library" / mesh)
+    base = "legacy" if "legacy" in res else "process" if "process" in res else first
+    first = variants[0][0]
+    mesh = next(iter(sorted((a.out / first).glob("history_*elements.csv")))).name
+    ref = read_csv(a.out / first / mesh)
     print(f"\nshear band with DEM cells ({mesh}); CPU ratios against '{base}'")
     print(f"{'variant':<9} {'DEM CPU [s]':>12} {'run CPU [s]':>12} {'DEM CPU / ' + base:>16} "
           f"{'slip dist':>10} {'axial dist':>10}")
@@ -79,7 +85,7 @@ def main(argv=None):
         axial = compare_curves(ref, h, along="axial_strain", relative_to="peak")["max_relative_difference"]
         print(f"{name:<9} {s['dem_cpu_time_s']:12.1f} {s['cpu_time_s']:12.1f} "
               f"{res[base]['dem_cpu_time_s'] / s['dem_cpu_time_s']:15.2f}x {slip:10.2e} {axial:10.2e}")
-    print("(distances: compare_curves of each history against the library run, relative to the peak)")
+    print(f"(distances: compare_curves of each history against the {first} run, relative to the peak)")
 
 
 if __name__ == "__main__":

@@ -20,6 +20,19 @@ stress, as multiscale.coupling does) four times from the same state, in lockstep
 relaxation always run (the code before) or skipped when the motion already ends in equilibrium
 (``DEMParams.advance_skip_relax``). Prints the wall time per coupled step, LIGGGHTS loop time and
 DEM steps per coupled step. The main benchmark ends with this comparison at its N.
+
+Fused coupled steps on the three engine paths: ``python benchmarks/bench_dem_overhead.py fused [N]
+[--steps K] [--rounds R]`` (default N = 500, K = 8, R = 2) runs, from one prepared cell, chains of K
+fused coupled steps of 0.2 % (``advance_and_probe``, as the coupling runs them) on the library engine
+with resident cells (after each fused run its worker restores the committed state in memory while the
+parent parses and commits, so the next step continues there), the same with ``resident=False`` (every
+deck from the committed restart) and the process engine; each chain on a fresh clone after one untimed
+step, the three in turn, R rounds in alternating order. Each step waits for its restore (``settle``), so
+that its CPU is the step's: in this benchmark the restore is on the critical path (a coupled run does other
+work meanwhile). Prints per coupled step the wall time, CPU time (this process and its children, the live
+library workers included: ``multiscale.clock.cpu_s``), the LIGGGHTS loop time and the wall time outside it,
+medians over the steps of all rounds, and their ratios to the process engine and to the restart path; and
+the library workers' CPU in the deck outside its ``run`` commands (the critical path) and in the restore.
 """
 from __future__ import annotations
 
@@ -133,9 +146,92 @@ def main_coupled(argv):
     print_coupled(rows)
 
 
+FUSED_VARIANTS = (("library", True), ("library/restart", False), ("process", None))
+
+
+def fused_chain(cell: DEMCell, name: str, eng: str, resident, steps: int) -> dict:
+    """One chain of ``steps`` fused coupled steps on a fresh clone of ``cell`` after one untimed step:
+    per step wall [s], CPU [s] (``clock.cpu_s``, the pending restore settled at the end) and loop [s]."""
+    from multiscale.clock import cpu_s, self_cpu_s
+    keys = ("worker_cpu_decks_s", "worker_cpu_run_s", "worker_cpu_restores_s")
+    with engine.using(eng.split("/")[0], resident=resident):
+        c = cell.clone(cell.workdir.parent / name)
+        c.advance_and_probe(COUPLED_DEPS, COUPLED_DEPS, COUPLED_SC)
+        if getattr(c.runner, "worker", None) is not None:
+            c.runner.worker.settle()
+        s0 = engine.pool.stats()
+        out = {k: [] for k in ("wall", "cpu", "parent", "deck_outside", "restore")}
+        for _ in range(steps):
+            t0, c0, p0, w0 = time.perf_counter(), cpu_s(), self_cpu_s(), engine.pool.stats()
+            c.advance_and_probe(COUPLED_DEPS, COUPLED_DEPS, COUPLED_SC)
+            if getattr(c.runner, "worker", None) is not None:
+                c.runner.worker.settle()   # (its restore's CPU belongs to this step; waits for it: in the wall)
+            w1 = engine.pool.stats()
+            out["wall"].append(time.perf_counter() - t0)
+            out["cpu"].append(cpu_s() - c0)
+            out["parent"].append(self_cpu_s() - p0)
+            d = {k: w1[k] - w0[k] for k in keys}
+            out["deck_outside"].append(d["worker_cpu_decks_s"] - d["worker_cpu_run_s"])
+            out["restore"].append(d["worker_cpu_restores_s"])
+        s1 = engine.pool.stats()
+    runs = sorted((c.workdir / "runs").iterdir())[1:]
+    out["loop"] = [_loop_time([d]) for d in runs]
+    out["resident_runs"] = s1["resident_runs"] - s0["resident_runs"]
+    out["restores"] = s1["resident_restores"] - s0["resident_restores"]
+    return out
+
+
+def main_fused(argv):
+    import statistics as st
+    opt = {"--steps": 8, "--rounds": 2}
+    for k in list(opt):
+        if k in argv:
+            i = argv.index(k)
+            opt[k] = int(argv[i + 1])
+            argv = argv[:i] + argv[i + 2:]
+    n = int(argv[0]) if argv else 500
+    root = Path(tempfile.mkdtemp(prefix="bench_dem_fused_"))
+    t0 = time.perf_counter()
+    cell = DEMCell.prepare(root / "cell", DEMParams(n_particles=n), seed=1)
+    print(f"prepare N={n}: {time.perf_counter() - t0:.2f} s; load {os.getloadavg()[0]:.1f}", flush=True)
+    engine.pool.start(2)
+    series = ("wall", "cpu", "loop", "parent", "deck_outside", "restore")
+    got = {eng: dict({k: [] for k in series}, resident_runs=0, restores=0) for eng, _ in FUSED_VARIANTS}
+    for r in range(opt["--rounds"]):
+        order = FUSED_VARIANTS if r % 2 == 0 else FUSED_VARIANTS[::-1]
+        for eng, resident in order:
+            ch = fused_chain(cell, f"r{r}_{eng.replace('/', '-')}", eng, resident, opt["--steps"])
+            for k in series:
+                got[eng][k] += ch[k]
+            got[eng]["resident_runs"] += ch["resident_runs"]
+            got[eng]["restores"] += ch["restores"]
+        print(f"round {r + 1}/{opt['--rounds']} done; load {os.getloadavg()[0]:.1f}", flush=True)
+    med = {eng: {k: st.median(g[k]) for k in series} for eng, g in got.items()}
+    for eng, g in got.items():
+        med[eng]["outside"] = st.median([w - lp for w, lp in zip(g["wall"], g["loop"])])
+    print(f"fused coupled step {COUPLED_DEPS} + mixed probe, N = {n}, {opt['--steps']} steps x {opt['--rounds']} "
+          f"rounds per path, medians per step:")
+    print(f"{'path':16s} {'wall [s]':>9s} {'CPU [s]':>9s} {'loop [s]':>9s} {'outside loop [ms]':>17s} "
+          f"{'process/path (wall, CPU)':>25s} {'restart/path (wall, CPU)':>25s} {'resident runs':>13s} {'restores':>8s}")
+    P, R = med["process"], med["library/restart"]
+    for eng, m in med.items():
+        print(f"{eng:16s} {m['wall']:9.3f} {m['cpu']:9.3f} {m['loop']:9.3f} {1e3 * m['outside']:17.1f} "
+              f"{P['wall'] / m['wall']:12.3f} {P['cpu'] / m['cpu']:12.3f} {R['wall'] / m['wall']:12.3f} "
+              f"{R['cpu'] / m['cpu']:12.3f} {got[eng]['resident_runs']:13d} {got[eng]['restores']:8d}")
+    print("library workers' CPU per step [ms] (medians; process engine: not measured): in the deck outside its `run` "
+          "commands (on the critical path), in the restore (off it); the parent's own CPU")
+    for eng in ("library", "library/restart"):
+        m = med[eng]
+        print(f"{eng:16s} deck outside run {1e3 * m['deck_outside']:7.2f}   restore {1e3 * m['restore']:7.2f}   "
+              f"together {1e3 * (m['deck_outside'] + m['restore']):7.2f}   parent {1e3 * m['parent']:7.2f}")
+    print(f"load at the end {os.getloadavg()[0]:.1f}")
+
+
 def main():
     if len(sys.argv) > 1 and sys.argv[1] == "coupled":
         return main_coupled(sys.argv[2:])
+    if len(sys.argv) > 1 and sys.argv[1] == "fused":
+        return main_fused(sys.argv[2:])
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 500
     wd = Path(sys.argv[2]) if len(sys.argv) > 2 else Path(tempfile.mkdtemp(prefix="bench_dem_")) / "cell"
     t0 = time.perf_counter()

@@ -88,31 +88,61 @@ def test_resident_cell_equals_the_restart_path(cell0, tmp_path):
             runs[resident] = (_chain(c), _restarts(c), c)
         s1 = engine.pool.stats()
         resumed = s1["resident_runs"] - s0["resident_runs"]
-        # resident: the 2nd advance, the probe, the fused run, the two relaxed advances and the
-        # triaxial continue in memory (the 1st advance follows a clone; after a probe or a fused run
-        # the committed state is reloaded)
-        assert resumed == (6 if resident else 0), (resident, resumed)
+        restored = s1["resident_restores"] - s0["resident_restores"]
+        # resident: every run but the 1st advance (it follows a clone) continues in memory: after the
+        # probe and after the fused run the worker restored the committed state (2 restores)
+        assert (resumed, restored) == ((8, 2) if resident else (0, 0)), (resident, resumed, restored)
+        assert s1["resident_restores_failed"] == s0["resident_restores_failed"]
     (a, ra, ca), (b, rb, cb) = runs[False], runs[True]
     _same(a, b)
-    # committed restarts: byte for byte where the committing deck ran whole (prepare, the advances after
-    # a clone, a probe and a fused run); a deck continued in memory re-creates the servo, wall and
+    # committed restarts: byte for byte where the committing deck ran whole (the clone's state 0 and the
+    # advance after the clone); a deck continued in memory re-creates the servo, wall and
     # integration fixes (in the restart path's order), so LIGGGHTS' helper fixes that they create come
     # later in its list and the restart's fix sections in another order (same size). The state itself
     # is equal: every grain's position, velocity, spin and force (forces from the contact history too)
     # after a `run 0` from each restart, to the last bit.
     assert len(ra) == len(rb) == 8 and [len(x) for x in ra] == [len(x) for x in rb]
-    assert [ra[k] == rb[k] for k in (0, 1, 3, 5)] == [True] * 4
+    assert [ra[k] == rb[k] for k in (0, 1)] == [True] * 2
     for k in range(8):
         _same_grains(ca, cb, k)
     assert (cb.workdir / "runs" / "0001_advance" / "resume.lmp").exists()
     assert not (ca.workdir / "runs" / "0001_advance" / "resume.lmp").exists()
+    # the restores ran the set-up of the probe's and the fused run's deck; their links are gone
+    rundirs = sorted((cb.workdir / "runs").iterdir())
+    assert [d.name[5:] for d in rundirs if (d / "restore.lmp").exists()] == ["probe", "advance_probe"]
+    assert not list((cb.workdir / "runs").glob("*/restore.restart"))
+
+
+@needs_liggghts
+def test_fused_steps_keep_the_commit_resident(cell0, tmp_path):
+    """The coupling's pattern: fused advance+probe steps in a row. After each, the worker restores the
+    committed state (the restart the fused deck wrote, through a hard link, while the parent parses and
+    commits), so every step but the first continues in memory; records and committed grain states
+    equal the restart path's to the last bit."""
+    runs = {}
+    for resident in (False, True):
+        s0 = engine.pool.stats()
+        with engine.using("library", resident=resident):
+            c = cell0.clone(tmp_path / f"f{int(resident)}")
+            out = []
+            for k in range(3):
+                out += list(c.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED))
+            runs[resident] = (out, c)
+        s1 = engine.pool.stats()
+        got = tuple(s1[k] - s0[k] for k in ("resident_runs", "resident_reloads", "resident_restores",
+                                             "resident_restores_failed"))
+        assert got == ((2, 1, 3, 0) if resident else (0, 0, 0, 0)), (resident, got)
+    (a, ca), (b, cb) = runs[False], runs[True]
+    _same(a, b)
+    for k in range(1, 4):
+        _same_grains(ca, cb, k)
 
 
 @needs_liggghts
 def test_probe_leaves_no_trace_in_a_resident_cell(cell0, tmp_path):
-    """A probe continued in memory from the held committed state: nothing committed, and the next
-    advance reloads the committed restart (it does not continue from the probe's end state) and equals
-    the advance of a clone that was never probed."""
+    """A probe continued in memory from the held committed state: nothing committed; after it the worker
+    restores the committed state, and the next advance continues from that (not from the probe's end
+    state) and equals the advance of a clone that was never probed."""
     with engine.using("library", resident=True):
         a, b = cell0.clone(tmp_path / "a"), cell0.clone(tmp_path / "b")
         _two_idle_workers()
@@ -123,13 +153,16 @@ def test_probe_leaves_no_trace_in_a_resident_cell(cell0, tmp_path):
         a.probe([0.0, 0.0, -2e-3], stress_controlled=MIXED)
         s1 = engine.pool.stats()
         assert s1["resident_runs"] == s0["resident_runs"] + 1          # the probe did continue in memory
+        assert s1["resident_restores"] == s0["resident_restores"] + 1  # ... and its worker restores the commit
         assert a.digest() == before
         ra = a.advance([0.0, 0.0, -1e-3])
         s2 = engine.pool.stats()
-        assert s2["resident_reloads"] == s1["resident_reloads"] + 1    # ... and the advance reloaded
+        # ... from which the advance continued
+        assert s2["resident_restores_failed"] == s1["resident_restores_failed"]
+        assert s2["resident_runs"] == s1["resident_runs"] + 1 and s2["resident_reloads"] == s1["resident_reloads"]
         rb = b.advance([0.0, 0.0, -1e-3])
     _same(ra, rb)
-    # (b's second advance continued in memory: its restart lists the fixes in another order, see above)
+    # (the second advances continued in memory: their restarts list the fixes in another order, see above)
     assert _restarts(a)[:2] == _restarts(b)[:2]
     _same_grains(a, b, 2)
 
@@ -217,3 +250,23 @@ def test_resident_plan_of_decks():
     assert deckmod.resident_plan(deckmod.periodic_deck(
         title="t", start="read_restart /s/0.restart", skin=1e-4, materials_block="", dt=1e-6,
         box_block="", measures_block="", run_block="run 1")) is None
+
+
+@needs_liggghts
+def test_a_wasted_restore_backs_off(cell0, tmp_path, monkeypatch):
+    """Two cells taking turns on one worker (the pool may not grow: resident_workers = 1): each restore
+    is evicted by the other cell before its own next run, so it is counted wasted and the cell skips its
+    next restores (engine.RESTORE_BACKOFF) instead of restoring for nothing."""
+    with engine.using("library", resident=True):
+        a, b = cell0.clone(tmp_path / "a"), cell0.clone(tmp_path / "b")
+        engine.pool.shutdown()                       # no idle worker: both cells share the next one
+        monkeypatch.setattr(engine.settings, "resident_workers", 1)
+        s0 = engine.pool.stats()
+        for c in (a, b, a, b):
+            c.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED)
+        s1 = engine.pool.stats()
+    got = {k: s1[k] - s0[k] for k in ("resident_restores", "resident_restores_wasted", "resident_restores_skipped",
+                                      "resident_runs", "workers_started")}
+    assert got == {"resident_restores": 2, "resident_restores_wasted": 2, "resident_restores_skipped": 2,
+                   "resident_runs": 0, "workers_started": 1}, got
+    assert a.runner.restore_skip == engine.RESTORE_BACKOFF - 1 and a.runner.worker is None

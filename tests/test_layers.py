@@ -210,7 +210,6 @@ LONG_FUNCTIONS = {
     ("constitutive/matsuoka_nakai.py", "_integrate_block"): "kernel: the vectorised MN return map",
     ("lab/dem_calibrate.py", "calibrate"): "to split: set-up, search loop, reporting",
     ("lab/dem_predict.py", "predict"): "to split: per-test scenario, run, report",
-    ("dem/worker.py", "main"): "to split: the request loop's resident/reload branches",
 }
 
 

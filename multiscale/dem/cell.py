@@ -52,6 +52,10 @@ QUASI_STATIC_I = 1.0e-3
 #: most sqrt(1 / 0.01) = 10 times slower than at the consolidation pressure, and its inertial number at its
 #: own pressure (recorded) exceeds the target
 RATE_PRESSURE_FLOOR = 0.01
+#: the runs after which the library engine's worker restores the committed state in memory
+#: (:meth:`multiscale.dem.engine.LibraryRunner.calculate`): a probe (from its own start, still
+#: committed) and a fused advance+probe (from the restart it commits)
+RESTORE = {"probe": "start", "advance_probe": "commit"}
 
 
 def _refuse_inertial(rate: float, p: DEMParams, pressure: float, what: str) -> float:
@@ -378,8 +382,11 @@ class DEMCell:
         there when the run may be committed); ``op`` is the operation ("prepare", "advance", "probe",
         "advance_probe", "triaxial", "grains", "contacts"); ``total`` the step count if known (progress).
         Returns the parsed :class:`RunResult`; raises DEMError on any failure (nothing committed)."""
-        # an advance's end state is committed next: the library engine may keep it in its worker
-        return self.runner.calculate(rundir, text, progress=self._progress(op, total), keep=op == "advance")
+        # an advance's end state is committed next: the library engine may keep it in its worker; after a
+        # probe or a fused advance+probe its worker restores the committed state in memory (off the
+        # critical path), so that the next deck continues there too
+        return self.runner.calculate(rundir, text, progress=self._progress(op, total), keep=op == "advance",
+                                     restore=RESTORE.get(op))
 
     def _record(self, th: dict, L_ref, rates_imposed=None, ref_state=None) -> dict:
         """Per-row series and the final-row summary of one run.

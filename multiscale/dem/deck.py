@@ -824,3 +824,22 @@ def resident_plan(text: str) -> ResidentPlan | None:
     if start is None:
         return None
     return ResidentPlan(start=start, signature="\n".join(sig), carry=carry, refixed=servo, run=run)
+
+
+def restore_deck(text: str, restart: str) -> str:
+    """The set-up of the wall-cell deck ``text`` (everything before :data:`RUN_SECTION`) reading
+    ``restart`` instead of its own start, and no run: run after a probe or a fused advance+probe in the
+    library engine's worker (off the critical path), it brings the instance back to the committed state
+    ``restart`` holds, with the set-up a restart-path deck would issue, so that the cell's next deck
+    runs only its continuation (:meth:`ResidentPlan.continuation`, as after a committed advance).
+    For decks that can be continued (:func:`resident_plan` not None); the restored instance's plan is
+    that deck's plan with another start (same signature and re-created fixes)."""
+    head = text.partition(RUN_SECTION)[0]
+    lines = []
+    for line in head.splitlines():
+        w = line.split()
+        lines.append(read_restart_cmd(restart) if len(w) == 2 and w[0] == "read_restart" else line)
+    return "\n".join(["# multiscale: the committed state restored in memory (library engine, resident cell):",
+                      "# the set-up of in.lmp from the committed restart, no run", *lines,
+                      RUN_SECTION + " (none)"]) + "\n"
+

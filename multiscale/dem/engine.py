@@ -21,10 +21,18 @@ variable re-issued, ``thermo N``, the run block); otherwise the worker ``clear``
 deck from the committed restart, as before. Skipped: ``clear``, ``read_restart``, the six STL meshes
 and the rest of the set-up. **Exact**: records equal to the last bit and the committed grain states
 equal (tests/test_dem_resident.py; the restarts differ only in the order of the fixes' sections when
-the continuation re-creates a servo fix). A probe, a fused advance+probe, a triaxial DNS and every
-failed or uncommitted run leave the instance away from the committed state: nothing is held after
-them, the next run reloads the restart. Only wall cells without rolling resistance are continued
-(periodic decks and rolling models always reload).
+the continuation re-creates a servo fix). A probe and a fused advance+probe (the coupling's step) end
+away from the committed state: after replying, their worker is sent a **restore**
+(:meth:`LibraryRunner._restore`, :func:`multiscale.dem.deck.restore_deck`: ``clear`` and the deck's
+set-up from the committed restart, no run; for the fused deck the restart it wrote, through a hard link
+so that the commit's rename cannot race it) and runs it while the parent parses, commits and goes on;
+the reply is taken (:meth:`Worker.settle`) before the worker's next run, and the cell's next deck then
+continues from the restored state as after a committed advance (exact: the same records and committed
+grain states as the restart path, tests/test_dem_resident.py). A restore whose cell could not use it
+(another cell took the worker first) makes that cell skip its next :data:`RESTORE_BACKOFF` restores,
+so that a farm with more cells in turn than workers does not restore for nothing. A triaxial DNS and
+every failed or uncommitted run leave nothing held: the next run reloads the restart. Only wall cells
+without rolling resistance are continued (periodic decks and rolling models always reload).
 A worker closed for memory (the budget below), killed or dead takes its held cell with it: the next
 run reloads it from its committed restart (an eviction costs one reload, ~10 ms of LIGGGHTS on 500
 grains).
@@ -53,6 +61,7 @@ make_runner`).
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import json
 import os
 import queue
@@ -72,7 +81,7 @@ from .. import interrupt
 from ..clock import process_cpu_s, register_live_children
 from ..errors import DEMError
 from . import library
-from .deck import first_row_as_from_restart, resident_plan
+from .deck import first_row_as_from_restart, resident_plan, restore_deck
 from .runner import LiggghtsRunner, LogWatch, RunResult, child_env, die_with_parent, failure_report, log_tail
 
 ENGINES = ("library", "process")
@@ -214,6 +223,9 @@ class Worker:
         self.held = None
         #: (token, ResidentPlan) of the last run the worker kept, until its commit confirms it
         self.kept = None
+        #: a restore request sent without waiting for its reply (:meth:`submit`): (seq, link to
+        #: remove once done or None), settled (:meth:`settle`) before the worker runs anything else
+        self.pending = None
         self.rss_kb = 0
         self.hwm_kb = 0
         self.runs = 0
@@ -253,14 +265,9 @@ class Worker:
         line, self._buf = self._buf.split(b"\n", 1)
         return json.loads(line)
 
-    def run(self, directory: Path, deck: str, log: str, screen: str, timeout: float | None,
-            resume: dict | None = None, keep: str | None = None) -> dict:
-        """Run ``deck`` (or, with ``resume`` = {"file", "token"}, the continuation ``file`` if the instance
-        still holds the state kept under ``token``); ``keep``: a token under which the end state stays
-        in the instance (worker.py)."""
+    def _send(self, directory: Path, deck: str, log: str, screen: str, resume: dict | None,
+              keep: str | None) -> None:
         self.seq += 1
-        # what it runs (for tests and messages): the continuation if it resumes a held cell
-        self.directory, self.deck = Path(directory), (resume["file"] if resume else deck)
         req = {"op": "run", "seq": self.seq, "dir": str(Path(directory).resolve()), "deck": deck, "log": log,
                "screen": screen, "resume": resume, "keep": keep}
         try:
@@ -269,11 +276,63 @@ class Worker:
         except (BrokenPipeError, OSError):
             self.proc.wait()
             raise WorkerDied(self.proc.returncode, self.index()) from None
-        rep = self._reply(timeout)
+
+    def _account(self, rep: dict, restore: bool = False) -> dict:
+        with pool.lock:      # the workers' CPU [s]: decks (in their `run` commands) and restores
+            if restore:
+                pool.cpu_restores_s += float(rep.get("cpu_s", 0.0))
+            else:
+                pool.cpu_decks_s += float(rep.get("cpu_s", 0.0))
+                pool.cpu_run_s += float(rep.get("cpu_run_s", 0.0))
         self.runs += 1
         self.rss_kb, self.hwm_kb = int(rep.get("rss_kb", 0)), max(self.hwm_kb, int(rep.get("hwm_kb", 0)))
         self.rss_after_clear_kb = int(rep.get("rss_after_clear_kb", 0))
         return rep
+
+    def run(self, directory: Path, deck: str, log: str, screen: str, timeout: float | None,
+            resume: dict | None = None, keep: str | None = None) -> dict:
+        """Run ``deck`` (or, with ``resume`` = {"file", "token"}, the continuation ``file`` if the instance
+        still holds the state kept under ``token``); ``keep``: a token under which the end state stays
+        in the instance (worker.py). A restore still pending (:meth:`submit`) is settled first."""
+        if self.pending is not None and not self.settle(timeout):
+            raise WorkerDied(self.proc.returncode, self.index())
+        # what it runs (for tests and messages): the continuation if it resumes a held cell
+        self.directory, self.deck = Path(directory), (resume["file"] if resume else deck)
+        self._send(directory, deck, log, screen, resume, keep)
+        return self._account(self._reply(timeout))
+
+    def submit(self, directory: Path, deck: str, log: str, screen: str, keep: str, link: Path | None = None):
+        """Send the run of ``deck`` (a restore: :func:`multiscale.dem.deck.restore_deck`) with ``keep`` and
+        return at once: the worker runs it while the parent goes on; :meth:`settle` takes its reply.
+        ``link``: a file to remove once it ran (the hard link to the restart it reads)."""
+        self._send(directory, deck, log, screen, None, keep)
+        self.pending = (self.seq, link)
+
+    def settle(self, timeout: float | None = None) -> bool:
+        """Wait for the reply of a pending restore (:meth:`submit`), usually there already: on success
+        the instance holds what :attr:`held` / :attr:`kept` say; otherwise they are cleared (the next
+        run reloads). False if the worker died or timed out (then it is closed)."""
+        if self.pending is None:
+            return self.alive()
+        _, link = self.pending
+        self.pending = None
+        try:
+            rep = self._account(self._reply(timeout), restore=True)
+        except (WorkerDied, TimeoutError):
+            rep = None
+        if link is not None:
+            try:
+                os.unlink(link)
+            except OSError:
+                pass
+        if rep is None or not rep.get("ok") or not rep.get("held"):
+            self.held = self.kept = None
+            with pool.lock:
+                pool.restores_failed += 1
+        if rep is None:
+            self.close(kill=True)
+            return False
+        return True
 
     def close(self, kill: bool = False):
         if getattr(self, "_closed", False):
@@ -322,6 +381,13 @@ class WorkerPool:
         self.evicted_resident = 0     # workers closed for memory while holding a resident cell
         self.resumed = 0              # runs continued in a worker that held their start state
         self.reloaded = 0             # runs that could have continued but reloaded the committed restart
+        self.restores = 0             # committed states restored in a worker after a probe or a fused run
+        self.restores_failed = 0      # ... of which the worker did not end holding the state
+        self.restores_wasted = 0      # ... of which the cell's next run could not continue (worker taken)
+        self.restores_skipped = 0     # restores not sent: the cell's last one was wasted (RESTORE_BACKOFF)
+        self.cpu_decks_s = 0.0        # the workers' CPU seconds in decks (replies' cpu_s) ...
+        self.cpu_run_s = 0.0          # ... of which in their `run` commands (time stepping, run set-up)
+        self.cpu_restores_s = 0.0     # ... and in restores (off the critical path)
 
     def acquire(self, prefer: Worker | None = None, directory: Path | None = None, deck: str | None = None,
                 grow: bool = False) -> Worker:
@@ -419,6 +485,11 @@ class WorkerPool:
                     "worker_peak_rss_mb": self.peak_rss_kb / 1024.0,
                     "workers_peak_total_rss_mb": self.peak_total_kb / 1024.0,
                     "resident_runs": self.resumed, "resident_reloads": self.reloaded,
+                    "resident_restores": self.restores, "resident_restores_failed": self.restores_failed,
+                    "resident_restores_wasted": self.restores_wasted,
+                    "resident_restores_skipped": self.restores_skipped,
+                    "worker_cpu_decks_s": self.cpu_decks_s, "worker_cpu_run_s": self.cpu_run_s,
+                    "worker_cpu_restores_s": self.cpu_restores_s,
                     "workers_closed_holding_a_cell": self.evicted_resident}
 
 
@@ -450,6 +521,10 @@ def _identity(path) -> tuple | None:
     return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
+#: restore opportunities a cell skips after a wasted restore (:attr:`LibraryRunner.restore_skip`)
+RESTORE_BACKOFF = 7
+
+
 class LibraryRunner(LiggghtsRunner):
     """:class:`LiggghtsRunner` whose :meth:`run` hands the deck to a library worker.
 
@@ -466,14 +541,25 @@ class LibraryRunner(LiggghtsRunner):
         super().__init__(*a, **kw)
         self.worker: Worker | None = None
         self.last_resumed = False
+        #: a restore was sent after this cell's last run (:meth:`_restore`): its next run tells whether
+        #: it was used (continued) or wasted (the worker was taken by another cell meanwhile)
+        self.restore_sent = False
+        #: restore opportunities to skip: after a wasted restore, the next RESTORE_BACKOFF are skipped
+        #: (a farm with more cells in turn than workers would otherwise restore every cell for nothing)
+        self.restore_skip = 0
 
     def calculate(self, directory: Path, text: str, timeout: float | None = None, progress=None,
-                  keep: bool = False) -> RunResult:
+                  keep: bool = False, restore: str | None = None) -> RunResult:
         """write_input + run + read_results; ``keep``: the deck's end state is about to be committed
-        (an advance), so its worker may keep it resident until :meth:`committed`."""
+        (an advance), so its worker may keep it resident until :meth:`committed`. ``restore``: the deck
+        ends away from the committed state; after it, the worker restores the committed state in
+        memory while the parent goes on (:meth:`_restore`): ``"start"`` (a probe: the restart the deck
+        read is still the committed state) or ``"commit"`` (a fused advance+probe: the ``out.restart``
+        it wrote, once :meth:`committed` confirms it)."""
         p = self.write_input(directory, text)
         plan = resident_plan(text) if settings.resident else None
-        log, dt = self.run(p, timeout, progress, plan=plan, keep=keep and plan is not None)
+        log, dt = self.run(p, timeout, progress, plan=plan, keep=keep and plan is not None,
+                           restore=restore if plan is not None else None, text=text)
         thermo, conv, txt = self.read_results(log)
         if len(thermo["step"]) == 0:
             raise DEMError(f"LIGGGHTS printed no thermo rows\ndeck: {p}\nlog tail:\n{log_tail(log)}")
@@ -487,11 +573,14 @@ class LibraryRunner(LiggghtsRunner):
         w = self.worker
         if w is None or w.kept is None or not w.alive():
             return
-        token, plan = w.kept
-        w.kept = None
-        if token.startswith(str((Path(rundir) / self.input_name).resolve()) + "#"):
-            w.held = {"token": token, "restart": str(Path(restart).resolve()), "ident": _identity(restart),
-                      "plan": plan}
+        with pool.lock:      # not if another cell's run has taken the worker meanwhile
+            if w not in pool.idle or w.kept is None:
+                return
+            token, plan = w.kept
+            w.kept = None
+            if token.startswith(str((Path(rundir) / self.input_name).resolve()) + "#"):
+                w.held = {"token": token, "restart": str(Path(restart).resolve()), "ident": _identity(restart),
+                          "plan": plan}
 
     def _resume(self, w: Worker, plan, wd: Path) -> dict | None:
         """The ``resume`` request for ``w`` if it holds this deck's start state with the same set-up."""
@@ -504,8 +593,42 @@ class LibraryRunner(LiggghtsRunner):
         (wd / "resume.lmp").write_text(plan.continuation(h["plan"]))
         return {"file": "resume.lmp", "token": h["token"]}
 
+    def _restore(self, w: Worker, plan, deck_path: Path, text: str, how: str) -> None:
+        """Send ``w`` the restore of the committed state (:func:`multiscale.dem.deck.restore_deck` of the
+        deck just run) without waiting: ``how`` = "start" (the deck's own start, still committed: held at
+        once) or "commit" (its ``out.restart``, read through a hard link ``restore.restart`` so that the
+        commit's rename cannot race the worker; held once :meth:`committed` confirms the commit)."""
+        wd = deck_path.parent
+        link = None
+        if how == "commit":
+            src, link = wd / "out.restart", wd / "restore.restart"
+            try:
+                if link.exists():
+                    link.unlink()
+                os.link(src, link)
+            except OSError:
+                return
+            start = str(link.resolve())
+        else:
+            start = str(Path(plan.start).resolve())
+        (wd / "restore.lmp").write_text(restore_deck(text, start))
+        rplan = dataclasses.replace(plan, start=start, run="")   # the restored set-up: the deck's own
+        token = f"{deck_path.resolve()}#r{w.seq + 1}"
+        try:
+            w.submit(wd, "restore.lmp", "restore.log", "restore_screen.txt", keep=token, link=link)
+        except WorkerDied:
+            return
+        if how == "commit":
+            w.kept = (token, rplan)
+        else:
+            w.held = {"token": token, "restart": start, "ident": _identity(start), "plan": rplan}
+        self.worker = w
+        self.restore_sent = True
+        with pool.lock:
+            pool.restores += 1
+
     def run(self, deck_path: Path, timeout: float | None = None, progress=None, plan=None,
-            keep: bool = False) -> tuple[Path, float]:
+            keep: bool = False, restore: str | None = None, text: str | None = None) -> tuple[Path, float]:
         deck_path = Path(deck_path)
         wd = deck_path.parent
         log, screen = wd / "log.lammps", wd / "screen.txt"
@@ -520,7 +643,16 @@ class LibraryRunner(LiggghtsRunner):
         mine = h is not None and plan is not None and h["restart"] == str(Path(plan.start).resolve())
         w = pool.acquire(prefer=prefer if mine else None, directory=wd, deck=deck_path.name,
                          grow=prefer is not None and plan is not None)
+        if not w.settle(timeout or self.timeout):   # a restore it was still running (usually done)
+            pool.release(w, dead=True)
+            w = pool.acquire(directory=wd, deck=deck_path.name)
         resume = self._resume(w, plan, wd)
+        if self.restore_sent and plan is not None:      # was the restore after the last run used?
+            self.restore_sent = False
+            if resume is None:
+                self.restore_skip = RESTORE_BACKOFF
+                with pool.lock:
+                    pool.restores_wasted += 1
         w.held, w.kept = None, None            # whatever happens now, the instance's state is this run's
         token = f"{deck_path.resolve()}#{w.seq + 1}" if keep else None
         self.last_resumed = False
@@ -537,6 +669,14 @@ class LibraryRunner(LiggghtsRunner):
             rep = w.run(wd, deck_path.name, log.name, screen.name, limit, resume=resume, keep=token)
             if token is not None and rep.get("ok") and rep.get("held"):
                 w.kept, self.worker = (token, plan), w       # (before the worker is handed back)
+            elif restore is not None and text is not None and rep.get("ok") and not rep.get("fatal"):
+                if self.restore_skip > 0:
+                    self.restore_skip -= 1
+                    self.worker = None                       # nothing of this cell stays: no affinity
+                    with pool.lock:
+                        pool.restores_skipped += 1
+                else:
+                    self._restore(w, plan, deck_path, text, restore)   # (before the worker is handed back)
         except TimeoutError:
             dead = True
             w.close(kill=True)

@@ -293,9 +293,9 @@ class LiggghtsRunner(BinaryRunner):
         return deck.parse_thermo(text), deck.converged_flags(text), text
 
     def calculate(self, directory: Path, text: str, timeout: float | None = None, progress=None,
-                  keep: bool = False) -> RunResult:
-        """write_input + run + read_results (``keep`` is for the library engine's resident cells: a
-        process keeps nothing)."""
+                  keep: bool = False, restore: str | None = None) -> RunResult:
+        """write_input + run + read_results (``keep`` and ``restore`` are for the library engine's
+        resident cells: a process keeps nothing)."""
         p = self.write_input(directory, text)
         log, dt = self.run(p, timeout, progress)
         thermo, conv, txt = self.read_results(log)

@@ -87,18 +87,10 @@ def keep_freed_memory(libc) -> bool:
         return False
 
 
-def main(argv):
-    slot_path, reply_fd, libpath = argv[0], int(argv[1]), argv[2]
-    reply = os.fdopen(reply_fd, "w", buffering=1)
-
-    def send(obj):
-        reply.write(json.dumps(obj) + "\n")
-        reply.flush()
-
+def _quiet_stdio(libc) -> int:
+    """C ``stdout`` line-buffered (LIGGGHTS' screen: a line printed right before an abort is kept), file
+    descriptors 1 and 2 to ``/dev/null`` between runs; returns that descriptor."""
     devnull = os.open(os.devnull, os.O_WRONLY)
-    libc = _libc()
-    tuned = keep_freed_memory(libc)
-    # LIGGGHTS' screen is C stdout: line-buffered, so that a line printed right before an abort is kept
     try:
         stdout_p = ctypes.c_void_p.in_dll(libc, "stdout")
         libc.setvbuf.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_size_t]
@@ -107,6 +99,116 @@ def main(argv):
         pass
     os.dup2(devnull, 1)
     os.dup2(devnull, 2)
+    return devnull
+
+
+class _Cell:
+    """The worker's instance and what it holds between runs (see the module docstring)."""
+
+    def __init__(self, inst, libc, slot, devnull: int):
+        self.inst, self.libc, self.slot, self.devnull = inst, libc, slot, devnull
+        self.variables: set[str] = set()
+        self.held = None       # token of the run whose end state the instance holds (a resident cell), or None
+        self.dirty = False     # the instance holds something (not cleared since its last run)
+        self.resumed = False   # the current run continues the held state
+        self.cpu_run = 0.0     # CPU seconds of the current run's `run` commands
+
+    def _commands(self, req: dict):
+        """The commands to run for ``req``: the continuation if it resumes the held state, else the deck
+        (after a ``clear`` of whatever is held); :attr:`resumed` says which."""
+        resume = req.get("resume")
+        if resume and self.held is not None and resume.get("token") == self.held:
+            text = open(resume["file"]).read()      # the instance holds this deck's start state
+            self.resumed = True
+        else:
+            text = open(req["deck"]).read()
+            if self.dirty:                          # a held (or failed) state: start afresh
+                self.inst.command("clear")
+                self.dirty = False
+        self.held = None
+        cmds = library.deck_commands(text)
+        library.check_deck(cmds)
+        return cmds
+
+    def _execute(self, req: dict, cmds) -> tuple[str | None, bool]:
+        """Run ``cmds`` with the run's screen and log files; (error, fatal)."""
+        inst = self.inst
+        for name in sorted(self.variables):
+            inst.command(f"variable {name} delete")
+        for _, c in cmds:
+            w = library._first_words(c)
+            if len(w) >= 2 and w[0] == "variable":
+                self.variables.add(w[1])
+        fd = os.open(req["screen"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self.libc.fflush(None)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+        inst.command(f"log {req['log']}")
+        self.dirty = True
+        err, fatal = None, False
+        # CPU seconds inside the `run` commands (time stepping and each run's set-up), for the replies
+        is_run = [library._first_words(c)[:1] == ["run"] for _, c in cmds]
+        clock = [None, 0.0]              # command being executed, its start [CPU s]
+
+        def at(k):
+            struct.pack_into("q", self.slot, 8, k)
+            t = time.process_time()
+            if clock[0] is not None and is_run[clock[0]]:
+                self.cpu_run += t - clock[1]
+            clock[0], clock[1] = k, t
+        try:
+            library.run_commands(inst, cmds, at=at)
+        except RuntimeError as e:
+            err, fatal = str(e), True    # LIGGGHTS is still scanning for a label: replace the worker
+        at(-2)
+        inst.command("log none")
+        return err, fatal
+
+    def run(self, req: dict) -> dict:
+        """One ``run`` request: the reply."""
+        seq = int(req["seq"])
+        struct.pack_into("qq", self.slot, 0, seq, -1)
+        t0 = time.perf_counter()
+        err, fatal = None, False
+        self.resumed = False
+        self.cpu_run = 0.0
+        c0 = time.process_time()
+        try:
+            os.chdir(req["dir"])
+            cmds = self._commands(req)
+            err, fatal = self._execute(req, cmds)
+        except (OSError, ValueError) as e:
+            err = str(e)
+        finally:
+            self.libc.fflush(None)
+            os.dup2(self.devnull, 1)
+            os.dup2(self.devnull, 2)
+        rss = _status_kb("VmRSS")
+        keep = req.get("keep")
+        if not fatal and self.dirty:
+            if keep and err is None:
+                self.held = str(keep)    # the end state stays; the parent resumes it only once committed
+            else:
+                self.inst.command("clear")
+                self.dirty = False
+        return {"seq": seq, "ok": err is None, "error": err, "fatal": fatal, "resumed": self.resumed,
+                "held": self.held is not None, "rss_kb": rss,
+                "hwm_kb": _status_kb("VmHWM"), "rss_after_clear_kb": _status_kb("VmRSS"),
+                "exec_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "cpu_run_s": self.cpu_run}
+
+
+def main(argv):
+    slot_path, reply_fd, libpath = argv[0], int(argv[1]), argv[2]
+    reply = os.fdopen(reply_fd, "w", buffering=1)
+
+    def send(obj):
+        reply.write(json.dumps(obj) + "\n")
+        reply.flush()
+
+    libc = _libc()
+    tuned = keep_freed_memory(libc)
+    devnull = _quiet_stdio(libc)
     with open(slot_path, "r+b") as f:
         slot = mmap.mmap(f.fileno(), SLOT_SIZE)
     try:
@@ -118,70 +220,14 @@ def main(argv):
     open(rewind, "w").close()
     inst = lib.open(["-in", rewind, "-log", "none", "-echo", "none"])
     send({"ready": True, "pid": os.getpid(), "rss_kb": _status_kb("VmRSS"), "malloc_tuned": tuned})
-    variables: set[str] = set()
-    held = None       # token of the run whose end state the instance holds (a resident cell), or None
-    dirty = False     # the instance holds something (not cleared since its last run)
+    cell = _Cell(inst, libc, slot, devnull)
     for line in sys.stdin:
         req = json.loads(line)
         if req.get("op") == "quit":
             break
-        seq = int(req["seq"])
-        struct.pack_into("qq", slot, 0, seq, -1)
-        t0 = time.perf_counter()
-        err = None
-        fatal = False
-        resume, keep = req.get("resume"), req.get("keep")
-        resumed = False
-        try:
-            os.chdir(req["dir"])
-            if resume and held is not None and resume.get("token") == held:
-                text = open(resume["file"]).read()      # the instance holds this deck's start state
-                resumed = True
-            else:
-                text = open(req["deck"]).read()
-                if dirty:                               # a held (or failed) state: start afresh
-                    inst.command("clear")
-                    dirty = False
-            held = None
-            cmds = library.deck_commands(text)
-            library.check_deck(cmds)
-            for name in sorted(variables):
-                inst.command(f"variable {name} delete")
-            for _, c in cmds:
-                w = library._first_words(c)
-                if len(w) >= 2 and w[0] == "variable":
-                    variables.add(w[1])
-            fd = os.open(req["screen"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-            libc.fflush(None)
-            os.dup2(fd, 1)
-            os.dup2(fd, 2)
-            os.close(fd)
-            inst.command(f"log {req['log']}")
-            dirty = True
-            try:
-                library.run_commands(inst, cmds, at=lambda k: struct.pack_into("q", slot, 8, k))
-            except RuntimeError as e:
-                err, fatal = str(e), True    # LIGGGHTS is still scanning for a label: replace the worker
-            struct.pack_into("q", slot, 8, -2)
-            inst.command("log none")
-        except (OSError, ValueError) as e:
-            err = str(e)
-        finally:
-            libc.fflush(None)
-            os.dup2(devnull, 1)
-            os.dup2(devnull, 2)
-        rss = _status_kb("VmRSS")
-        if not fatal and dirty:
-            if keep and err is None:
-                held = str(keep)         # the end state stays; the parent resumes it only once committed
-            else:
-                inst.command("clear")
-                dirty = False
-        send({"seq": seq, "ok": err is None, "error": err, "fatal": fatal, "resumed": resumed,
-              "held": held is not None, "rss_kb": rss,
-              "hwm_kb": _status_kb("VmHWM"), "rss_after_clear_kb": _status_kb("VmRSS"),
-              "exec_s": time.perf_counter() - t0})
-        if fatal:
+        rep = cell.run(req)
+        send(rep)
+        if rep["fatal"]:
             return 4
     return 0
 
