@@ -160,7 +160,7 @@ def fused_chain(cell: DEMCell, name: str, eng: str, resident, steps: int) -> dic
         if getattr(c.runner, "worker", None) is not None:
             c.runner.worker.settle()
         s0 = engine.pool.stats()
-        out = {k: [] for k in ("wall", "cpu", "parent", "deck_outside", "restore")}
+        out = {k: [] for k in ("wall", "cpu", "parent", "deck_outside", "restore", "in_run")}
         for _ in range(steps):
             t0, c0, p0, w0 = time.perf_counter(), cpu_s(), self_cpu_s(), engine.pool.stats()
             c.advance_and_probe(COUPLED_DEPS, COUPLED_DEPS, COUPLED_SC)
@@ -173,6 +173,7 @@ def fused_chain(cell: DEMCell, name: str, eng: str, resident, steps: int) -> dic
             d = {k: w1[k] - w0[k] for k in keys}
             out["deck_outside"].append(d["worker_cpu_decks_s"] - d["worker_cpu_run_s"])
             out["restore"].append(d["worker_cpu_restores_s"])
+            out["in_run"].append(d["worker_cpu_run_s"])
         s1 = engine.pool.stats()
     runs = sorted((c.workdir / "runs").iterdir())[1:]
     out["loop"] = [_loop_time([d]) for d in runs]
@@ -195,7 +196,7 @@ def main_fused(argv):
     cell = DEMCell.prepare(root / "cell", DEMParams(n_particles=n), seed=1)
     print(f"prepare N={n}: {time.perf_counter() - t0:.2f} s; load {os.getloadavg()[0]:.1f}", flush=True)
     engine.pool.start(2)
-    series = ("wall", "cpu", "loop", "parent", "deck_outside", "restore")
+    series = ("wall", "cpu", "loop", "parent", "deck_outside", "restore", "in_run")
     got = {eng: dict({k: [] for k in series}, resident_runs=0, restores=0) for eng, _ in FUSED_VARIANTS}
     for r in range(opt["--rounds"]):
         order = FUSED_VARIANTS if r % 2 == 0 else FUSED_VARIANTS[::-1]
@@ -222,8 +223,10 @@ def main_fused(argv):
           "commands (on the critical path), in the restore (off it); the parent's own CPU")
     for eng in ("library", "library/restart"):
         m = med[eng]
-        print(f"{eng:16s} deck outside run {1e3 * m['deck_outside']:7.2f}   restore {1e3 * m['restore']:7.2f}   "
-              f"together {1e3 * (m['deck_outside'] + m['restore']):7.2f}   parent {1e3 * m['parent']:7.2f}")
+        print(f"{eng:16s} in run {1e3 * m['in_run']:7.1f}   deck outside run {1e3 * m['deck_outside']:7.2f}   "
+              f"restore {1e3 * m['restore']:7.2f}   together {1e3 * (m['deck_outside'] + m['restore']):7.2f}   "
+              f"parent {1e3 * m['parent']:7.2f}   share of the step's CPU in run "
+              f"{m['in_run'] / m['cpu']:.1%}")
     print(f"load at the end {os.getloadavg()[0]:.1f}")
 
 

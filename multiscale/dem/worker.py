@@ -19,8 +19,11 @@ leave as JSON lines on the file descriptor ``REPLY_FD``:
   :func:`multiscale.dem.deck.resident_plan` cut from the deck) instead of the deck when the instance
   still holds the state kept under ``token``; otherwise the deck runs whole, after a ``clear`` of
   whatever was held. Reply ``{"seq", "ok", "error", "resumed", "held", "rss_kb", "hwm_kb",
-  "exec_s"}``; ``rss_kb`` is the resident size at the end of the deck, before ``clear`` (the
-  instance holding the cell);
+  "exec_s", "cpu_s", "cpu_run_s"}``; ``rss_kb`` is the resident size at the end of the deck, before
+  ``clear`` (the instance holding the cell); ``cpu_s`` the worker's CPU seconds for the request,
+  ``cpu_run_s`` those inside the deck's ``run`` commands. A *restore* (the committed state set up
+  again after a probe, :func:`multiscale.dem.deck.restore_deck`) is an ordinary run with ``keep``,
+  which the parent sends without waiting for its reply;
 * ``{"op": "quit"}``.
 
 Before each command, its index is written to the shared slot (the file ``SLOT``, mapped: 8 bytes run
