@@ -169,6 +169,11 @@ def main():
     ap.add_argument("--fig", type=Path, default=Path("docs/figures/farm_scaling"))
     ap.add_argument("--repeat", type=int, default=1, help="pool measurements (1 and 2 workers alternating)")
     ap.add_argument("--skip-pool", action="store_true")
+    ap.add_argument("--autogroup-nice", type=int, default=None,
+                    help="pool: start 16 library workers first and set their scheduler autogroups' nice to this "
+                         "(Linux with sched_autogroup: each worker leads its own session, so plain nice does not "
+                         "reach it; a negative value needs root): on a machine shared with other jobs, so that "
+                         "the 1 against 2 workers ratio measures the farm rather than the other jobs")
     ap.add_argument("--skip-ranks", action="store_true")
     ap.add_argument("--ranks-child", nargs=2, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -180,6 +185,14 @@ def main():
         if not (a.skip_pool and a.skip_ranks):
             base = make_base(tmp, a.n)
         if not a.skip_pool:
+            if a.autogroup_nice is not None:
+                from multiscale.dem import engine
+                engine.pool.start(16)
+                for w in engine.pool.idle:
+                    with open(f"/proc/{w.pid}/autogroup", "w") as f:
+                        f.write(str(a.autogroup_nice))
+                print(f"   16 workers started, their autogroups at nice {a.autogroup_nice}; load "
+                      f"{os.getloadavg()[0]:.1f}", flush=True)
             ratios = []
             for rep in range(a.repeat):     # 1 and 2 workers alternate, so a change of load hits both
                 t1, _ = pool(base, tmp / f"rep{rep}", a.cells, 1)
