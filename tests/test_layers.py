@@ -203,12 +203,11 @@ def test_the_checks_catch_what_they_forbid(tmp_path):
 # --- small functions (issue 18: no function over 80 lines but the commented numeric kernels) -----------
 MAX_FUNCTION_LINES = 80
 #: (module path under multiscale/, function) -> why it is longer; the kernels stay whole on purpose, the
-#: others are still to split (the list only shrinks: a fixed one must leave it)
+#: list only shrinks: a function split below the limit must leave it
 LONG_FUNCTIONS = {
     ("constitutive/drucker_prager.py", "_dp_block"): "kernel: the vectorised return map of one block, commented",
     ("constitutive/matsuoka_nakai.py", "_eig_sym"): "kernel: closed-form symmetric 3x3 eigen-decomposition",
     ("constitutive/matsuoka_nakai.py", "_integrate_block"): "kernel: the vectorised MN return map",
-    ("dem/worker.py", "main"): "to split: the request loop's resident/reload branches",
 }
 
 
