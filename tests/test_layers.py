@@ -227,6 +227,12 @@ def test_no_long_function_but_the_listed():
     assert not new, f"functions over {MAX_FUNCTION_LINES} lines (split them): {new}"
     gone = [k for k in LONG_FUNCTIONS if k not in found]
     assert not gone, f"{gone} are {MAX_FUNCTION_LINES} lines or shorter now: remove them from LONG_FUNCTIONS"
+    # the standard: a long numeric kernel says why in its own code, not only in this list
+    for (path, name) in LONG_FUNCTIONS:
+        tree = ast.parse((PKG / path).read_text())
+        fn = next(n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name == name)
+        head = "\n".join((PKG / path).read_text().splitlines()[fn.lineno - 1:fn.lineno + 8])
+        assert "over 80 lines on purpose" in head, f"{path}:{name}: no comment saying why it is long"
 
 
 def test_long_function_check_can_fail(tmp_path):

@@ -102,6 +102,8 @@ class _Work:
 # iteration; split into functions it would allocate temporaries per call; timed by bench_return_maps.py).
 def _dp_block(K, G, S, sn, de, eta, beta, A, work, o_stress, o_deps_p, o_dgam, o_plastic, o_apex, o_C):
     """Drucker-Prager return of one block of points (arrays (k, 6) and (k,)), written into the o_* views.
+    (A numeric kernel kept in one piece, over 80 lines on purpose: the smooth, apex and tangent branches share
+    the block's work arrays in place; split, each part would copy them.)
 
     Smooth points scale the trial deviator by q/q_tr = 1 - 3G dg/q_tr and shift p by -K beta dg;
     elastic points keep the trial state; apex points go to zero.

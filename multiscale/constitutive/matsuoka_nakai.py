@@ -270,6 +270,9 @@ class MatsuokaNakai(PlasticityModel):
     # points (trial state, local Newton on the principal values, consistent tangent) shares its arrays
     # between the stages; splitting it would pass a dozen (k, 3) / (k, 3, 3) arrays between functions.
     def _integrate_block(self, stress_n, deps, phi, psi, tangent, Ct=None) -> StressUpdate:
+        # A numeric kernel kept in one piece, over 80 lines on purpose: the vectorised spectral return map
+        # (trial, local Newton in principal space, apex, consistent tangent) over one block of points, whose
+        # stages share the block's principal arrays.
         el = self.elastic
         K, G, lam = el.K, el.G, el.lame
         n = stress_n.shape[0]
@@ -432,6 +435,8 @@ def _rho(delta, alpha, b, c0, rho=None):
 # many symmetric 3x3 tensors at once, with the repeated-eigenvalue branches inline (vectorised masks).
 def _eig_sym(sT):
     """Eigen-decomposition of symmetric tensors given as Mandel components (6, k).
+    (A numeric kernel kept in one piece, over 80 lines on purpose: the closed-form roots and the eigenvector
+    cases for distinct, double and triple eigenvalues read as one derivation.)
 
     Returns eigenvalues ascending (3, k) and eigenvectors V (3, 3, k) with V[:, a] the a-th (unit)
     eigenvector; repeated eigenvalues get an orthonormal basis of their eigenspace.
