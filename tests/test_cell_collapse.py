@@ -16,9 +16,13 @@ import hashlib
 import json
 import pickle
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+
+from conftest import ROOT, mpirun_cmd, mpirun_env
 
 from multiscale.coupling.farm import CellFailure, CellFarm, Job
 from multiscale.coupling.law import CellLawConfig, DEMCellLaw
@@ -173,6 +177,43 @@ def test_consecutive_holds_are_bounded():
     law._hold(fail, jobs, fr, di)
     assert law._hold({}, jobs, fr, di) == [] and law.held_streak.tolist() == [0, 0]
     assert law.held_total.tolist() == [0, 4]
+
+
+def test_a_max_holds_stop_is_raised_on_every_rank(tmp_path):
+    """Under the region law the stop is kept (``defer_stop``), not raised inside one rank's update, and
+    reaches every rank through the region's collective log (review s5: a one-rank raise left the other
+    ranks waiting in the log's allreduce until MPI aborted the job). Under ``mpirun -n 2`` a stop on rank 1
+    only is the message of both ranks; none on either gives ''."""
+    law = DEMCellLaw.__new__(DEMCellLaw)
+    law.cfg = CellLawConfig(model="drucker_prager", on_collapse="hold", max_holds=1)
+    law.cells, law.groups = [_Cell(0)], [np.array([0])]
+    law.held_streak, law.held_total = np.zeros(1, int), np.zeros(1, int)
+    law.defer_stop = True
+    jobs = [Job("a", "advance_probe", (np.array([0.1, 0.0, 0.0]),))]
+    fail = {0: CellFailure("open_wall", "x", 0.01, 1e3, "lost x\nrun: r")}
+    fr, di = np.array([0.5]), np.array([0.1])
+    law._hold(fail, jobs, fr, di)
+    assert law.pending_stop is None
+    law._hold(fail, jobs, fr, di)                    # the second hold in a row: kept, not raised
+    assert "held in 2 consecutive updates" in str(law.pending_stop)
+    script = tmp_path / "stop.py"
+    script.write_text(
+        "from mpi4py import MPI\n"
+        "from multiscale.coupling.region_law import DEMRegionLaw\n"
+        "from multiscale.errors import DEMError\n"
+        "c = MPI.COMM_WORLD\n"
+        "class Inner:\n"
+        "    pending_stop = DEMError('cell 3 held in 2 consecutive updates') if c.rank == 1 else None\n"
+        "r = DEMRegionLaw.__new__(DEMRegionLaw)\n"
+        "r.comm, r.inner = c, Inner()\n"
+        "first = r._collective_stop()\n"
+        "second = r._collective_stop()\n"
+        "print(f'rank {c.rank}: {first!r} then {second!r}', flush=True)\n")
+    p = subprocess.run(mpirun_cmd(2) + [sys.executable, str(script)], cwd=ROOT, env=mpirun_env(),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    for rank in (0, 1):
+        assert f"rank {rank}: 'cell 3 held in 2 consecutive updates' then ''" in p.stdout, p.stdout
 
 
 def test_collapse_keys_are_checked_before_any_work(tmp_path):

@@ -183,7 +183,10 @@ def test_dns_flags_a_chattering_lateral_servo(cell, tmp_path):
     0.9-1.5). Same forcing as above (kp 100: index 3.6 in a probe); at the default gain no flag and no line."""
     c = cell.clone(tmp_path / "c")
     quiet = c.triaxial(0.002, n_records=40, history=tmp_path / "quiet.csv")["_meta"]
-    assert not quiet["servo_chatters"] and quiet["servo_chatter"] == [0.0, 0.0]
+    assert not quiet["servo_chatters"]
+    # the index is recorded as measured, flagged or not: 0.0143 / 0.0150 here (seed 3; a regression check of
+    # this code's value, like the probes' 0.010 above); 0.05 leaves 3x for other platforms, 10x below the limit
+    assert 0.0 < max(quiet["servo_chatter"]) < 0.1 * SERVO_CHATTER_LIMIT, quiet["servo_chatter"]
     assert "WARNING" not in (tmp_path / "quiet.csv").read_text()
     c.params.kp = 100.0
     loud = c.triaxial(0.002, n_records=40, history=tmp_path / "loud.csv")["_meta"]

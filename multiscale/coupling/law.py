@@ -388,6 +388,10 @@ class DEMCellLaw:
     # -- internals ----------------------------------------------------------------------------------
     #: the cell takes principal values only (LIGGGHTS); a sheared cell's law says False
     principal_only = True
+    #: a stop for too many consecutive holds is kept in ``pending_stop`` instead of raised, for a caller that
+    #: must raise it on every MPI rank at once (:class:`multiscale.coupling.region_law.DEMRegionLaw`)
+    defer_stop = False
+    pending_stop = None
 
     def _hold(self, held: dict, jobs, fr, di) -> list[dict]:
         """The records of the cells held in this update (``on_collapse = "hold"``): their points keep
@@ -415,9 +419,12 @@ class DEMCellLaw:
         over = [r for r in recs if r["streak"] > self.cfg.max_holds]
         if over:
             r = over[0]
-            raise DEMError(f"cell {r['cell']} ({r['workdir']}) was held in {r['streak']} consecutive updates "
+            err = DEMError(f"cell {r['cell']} ({r['workdir']}) was held in {r['streak']} consecutive updates "
                            f"(on_collapse = \"hold\", max_holds = {self.cfg.max_holds}); the run stops at its last "
                            f"committed step. Last failure ({r['kind']}):\n{held[r['cell']].message}")
+            if not self.defer_stop:
+                raise err
+            self.pending_stop = err    # raised on every rank by the region law, after its collective log
         return recs
 
     def _cell_increment(self, d6, points):

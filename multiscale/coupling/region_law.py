@@ -81,7 +81,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import DEMError, ScenarioError
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
 from .farm import CellFarm, cost_rows
@@ -256,6 +256,8 @@ class DEMRegionLaw:
         return cell
 
     def update(self, strain, stress, gamma_p, friction, dilatancy):
+        if self.inner is not None:
+            self.inner.defer_stop = True   # a max_holds stop is raised on every rank, in _log_step
         if self.gathered:
             f, d = self._update_gathered(strain, stress, gamma_p, friction, dilatancy)
         elif self.shared:
@@ -310,7 +312,10 @@ class DEMRegionLaw:
             fmax = max(vals) if vals else float("nan")
             fsum = np.asarray(self.comm.allreduce(fsum))
         fmean = float(fsum[0] / fsum[1]) if fsum[1] else float("nan")
+        stop = self._collective_stop()
         if self.comm.rank != 0:
+            if stop:
+                raise DEMError(stop)
             return
         k = len(self.cell_log.get("update", [])) + 1
         st = self.farm.last
@@ -351,6 +356,19 @@ class DEMRegionLaw:
               f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s, farm {st.wall_s:.2f} s on"
               f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})"
               + (f", {len(held)} held" if hold else ""), flush=True)
+        if stop:
+            raise DEMError(stop)
+
+    def _collective_stop(self) -> str:
+        """The message of a ``max_holds`` stop kept by this update on any rank ('' if none), the same on
+        every rank (collective), so that all ranks stop together after the update's log is written."""
+        err = getattr(self.inner, "pending_stop", None)
+        if self.inner is not None:
+            self.inner.pending_stop = None
+        mine = str(err) if err is not None else ""
+        if self.comm.size > 1:
+            return next((m for m in self.comm.allgather(mine) if m), "")
+        return mine
 
     def _report_held(self, root: Path, k: int, held: list):
         """Rank 0, on_collapse = "hold": one line per held cell and its row of held.csv (appended; a

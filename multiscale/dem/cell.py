@@ -506,16 +506,18 @@ class DEMCell:
 
     def _dns_chatter(self, th: dict, s: dict, confining: float, vmax: float, kp: float) -> dict:
         """Chatter of the DNS's lateral servos (:func:`measures.servo_chatter` on x and y): ``index`` per
-        axis, ``chatters`` (any axis), and a ``warning`` (also printed to stderr) saying what it means: the
+        axis (always the measured value), ``chatters`` (any axis flagged: index above the limit and no
+        drift), and a ``warning`` (also printed to stderr) saying what it means: the
         lateral walls' stresses swing with the limit cycle while the grains' Love-Weber stress does not, so
         wall-based sigma1/sigma3 (``curve_of_history``) is not the grains'. A DNS is a measurement, not a
         commit, so it is kept and flagged rather than refused."""
-        idx = []
+        idx, flags = [], []
         for ax in "xy":
             ch = M.servo_chatter(-s[f"wall_{ax}{ax}"] / confining - 1.0, th[f"{ax}hi"] - th[f"{ax}lo"], s["time"],
                                  vmax, kp)
-            idx.append(float(ch["index"]) if ch["chatter"] else 0.0)
-        out = {"index": idx, "chatters": any(i > 0 for i in idx), "warning": ""}
+            idx.append(float(ch["index"]))
+            flags.append(bool(ch["chatter"]))
+        out = {"index": idx, "chatters": any(flags), "warning": ""}
         if out["chatters"]:
             out["warning"] = (f"WARNING: the lateral servo chatters (chatter index x {idx[0]:.3g}, y {idx[1]:.3g} > "
                               f"{M.SERVO_CHATTER_LIMIT:g}): the wall stresses swing, the wall-based sigma1/sigma3 is "
