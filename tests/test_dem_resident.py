@@ -270,3 +270,24 @@ def test_a_wasted_restore_backs_off(cell0, tmp_path, monkeypatch):
     assert got == {"resident_restores": 2, "resident_restores_wasted": 2, "resident_restores_skipped": 2,
                    "resident_runs": 0, "workers_started": 1}, got
     assert a.runner.restore_skip == engine.RESTORE_BACKOFF - 1 and a.runner.worker is None
+
+
+@needs_liggghts
+def test_a_cell_opened_for_one_run_sends_no_restore(cell0, tmp_path):
+    """A farm job whose cell object is opened from its folder (another rank's cell, ``run_jobs`` with no
+    cell) sends no restore after its probe: the object is dropped, and the next opening's fresh runner has no
+    affinity, so the restore could only be wasted, uncounted (review s5). The same probe on a cell run in
+    place (the owner's object) does restore."""
+    from multiscale.coupling.farm import run_jobs
+    with engine.using("library", resident=True):
+        a, b = cell0.clone(tmp_path / "a"), cell0.clone(tmp_path / "b")
+        desc = lambda c: (str(c.workdir), "probe", ([0.0, 0.0, -1e-3], MIXED), 1.0, 1, "x")
+        s0 = engine.pool.stats()
+        out = run_jobs([(0, desc(a), None)], 1, 0, 0)
+        s1 = engine.pool.stats()
+        assert out[0][0], out
+        assert s1["resident_restores"] == s0["resident_restores"]        # opened: nothing sent
+        out = run_jobs([(0, desc(b), b)], 1, 0, 0)
+        s2 = engine.pool.stats()
+        assert out[0][0], out
+        assert s2["resident_restores"] == s1["resident_restores"] + 1    # in place: the commit restored

@@ -242,7 +242,10 @@ def run_jobs(todo, workers: int, retries: int, rank: int) -> dict:
         slot = rank * workers + local.thread
         ta = time.perf_counter()
         try:
-            cell = cell if cell is not None else _open(wd)
+            if cell is None:    # a cell of another rank, opened for this one run
+                cell = _open(wd)
+                if hasattr(cell.runner, "restores"):
+                    cell.runner.restores = False    # no later run of this object could use a restore
         except DEMError as e:
             import socket
             outcomes[g] = (False, f"cell {label or g} ({wd}) cannot be opened on rank {rank} "

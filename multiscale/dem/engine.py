@@ -547,6 +547,9 @@ class LibraryRunner(LiggghtsRunner):
         #: restore opportunities to skip: after a wasted restore, the next RESTORE_BACKOFF are skipped
         #: (a farm with more cells in turn than workers would otherwise restore every cell for nothing)
         self.restore_skip = 0
+        #: False: never restore after this runner's runs (its cell object serves one run only, e.g. a farm's
+        #: cell opened on another rank: a fresh runner next time has no affinity, so a restore is wasted)
+        self.restores = True
 
     def calculate(self, directory: Path, text: str, timeout: float | None = None, progress=None,
                   keep: bool = False, restore: str | None = None) -> RunResult:
@@ -669,7 +672,8 @@ class LibraryRunner(LiggghtsRunner):
             rep = w.run(wd, deck_path.name, log.name, screen.name, limit, resume=resume, keep=token)
             if token is not None and rep.get("ok") and rep.get("held"):
                 w.kept, self.worker = (token, plan), w       # (before the worker is handed back)
-            elif restore is not None and text is not None and rep.get("ok") and not rep.get("fatal"):
+            elif (restore is not None and text is not None and rep.get("ok") and not rep.get("fatal")
+                  and self.restores):
                 if self.restore_skip > 0:
                     self.restore_skip -= 1
                     self.worker = None                       # nothing of this cell stays: no affinity
