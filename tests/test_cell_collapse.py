@@ -98,6 +98,8 @@ def test_a_cell_that_opens_is_held_keeps_everything_and_resumes(cell150, tmp_pat
     held_rows = (root / "held.csv").read_text().splitlines()
     assert held_rows[0].startswith("# DEM cells of region sand held") and len(held_rows) == 3
     assert held_rows[2].startswith("1,0,0,g00000,advance_probe,open_wall,x,")
+    assert held_rows[1].endswith(",streak,deps_1,deps_2,deps_3")    # the dropped increment, recorded
+    assert [float(v) for v in held_rows[2].split(",")[-3:]] == [float(v) for v in law.inner.log.held[0]["increment"]]
     summ = law.collapse_summary()
     assert summ["holds"] == 1 and summ["updates_with_holds"] == [1] and summ["holds_per_cell"] == {"rank0/g00000": 1}
     snap = tmp_path / "snap"

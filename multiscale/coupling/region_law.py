@@ -91,12 +91,13 @@ from .mapping import groups as make_groups
 
 
 HELD_COLUMNS = ("update", "rank", "cell", "folder", "op", "kind", "axis", "wall_stress_pa", "limit_pa", "friction",
-                "dilatancy", "streak")
+                "dilatancy", "streak", "deps_1", "deps_2", "deps_3")
 HELD_HEADER = ("DEM cells of region {region} held (on_collapse = \"hold\"): the cell's run failed in a known way "
                "(kind: open_wall = a wall below limit_pa after the increment, non_compressive, servo_chatter, "
                "servo_not_converged: limit_pa = the servo's target), nothing was committed (the cell keeps its "
                "last committed state), its points kept friction and dilatancy (the model's units) for that "
-               "update; streak = consecutive updates held; stresses in Pa, compression positive")
+               "update; streak = consecutive updates held; deps_1..3 = the dropped increment (principal log strains "
+               "in the cell's axes x, y, z, tension positive); stresses in Pa, compression positive")
 
 COSTS_HEADER = ("DEM cell runs of region {region}, one row per cell and update: owner = the rank owning the cell's "
                 "points, index = the cell's number on that rank, rank/slot = where it ran (slot = rank x workers + "
@@ -386,7 +387,8 @@ class DEMRegionLaw:
                 f.write(f"# {HELD_HEADER.format(region=self.name)}\n" + ",".join(HELD_COLUMNS) + "\n")
             for r in held:
                 vals = (k, r["rank"], r["cell"], Path(r["workdir"]).name, r["op"], r["kind"], r["axis"],
-                        r["wall_stress"], r["limit"], r["friction"], r["dilatancy"], r["streak"])
+                        r["wall_stress"], r["limit"], r["friction"], r["dilatancy"], r["streak"],
+                        *[float(v) for v in r["increment"]])
                 f.write(",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in vals) + "\n")
 
     def collapse_summary(self) -> dict | None:
