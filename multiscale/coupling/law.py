@@ -158,8 +158,8 @@ class CellLawConfig:
     def __post_init__(self):
         if self.on_collapse not in ON_COLLAPSE:
             raise ParameterError(f"on_collapse must be one of {ON_COLLAPSE}, got {self.on_collapse!r}")
-        if not 0.0 < self.collapse_fraction < 1.0:
-            raise ParameterError(f"collapse_fraction must be in (0, 1), got {self.collapse_fraction!r}")
+        if not 0.0 < self.collapse_fraction <= 0.5:     # the same range as the TOML reader's
+            raise ParameterError(f"collapse_fraction must be in (0, 0.5], got {self.collapse_fraction!r}")
         if int(self.max_holds) != self.max_holds or self.max_holds < 1:
             raise ParameterError(f"max_holds must be an integer >= 1, got {self.max_holds!r}")
         if not 0.0 <= self.frame_warning_deg <= 90.0:
