@@ -342,7 +342,9 @@ class DEMRegionLaw:
                    " slot's summed cell seconds / mean slot's (measured; planned: from the estimates),"
                    " dem_makespan_s = largest slot's seconds, dem_farm_wall_s = wall time of the cell runs;"
                    " frame_angle_*_deg = largest and mean angle over the cells between a cell's frame and the"
-                   f" principal frame of its increment (multiscale.coupling.frame; cells: {self.cells.name})"])
+                   f" principal frame of its increment (multiscale.coupling.frame; cells: {self.cells.name})"
+                   + ("; cells_held = cells held this update (on_collapse = \"hold\": nothing committed, not counted"
+                      " in cells_run; see held.csv)" if hold else "")])
         self._append_costs(root / "costs.csv", cost_rows(st, k))
         if hold:
             self._report_held(root, k, held)
