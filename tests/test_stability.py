@@ -190,6 +190,7 @@ def test_dns_flags_a_chattering_lateral_servo(cell, tmp_path):
     assert "WARNING" not in (tmp_path / "quiet.csv").read_text()
     c.params.kp = 100.0
     loud = c.triaxial(0.002, n_records=40, history=tmp_path / "loud.csv")["_meta"]
+    # measured 3.91 / 3.90 (x / y, seed 3), as the probe's 3.6 above; > 2 is 4x the limit, well clear of both
     assert loud["servo_chatters"] and max(loud["servo_chatter"]) > 4 * SERVO_CHATTER_LIMIT, loud["servo_chatter"]
     head = [ln for ln in (tmp_path / "loud.csv").read_text().splitlines() if ln.startswith("#")]
     assert any("WARNING: the lateral servo chatters" in ln and "lower kp (now 100," in ln for ln in head)

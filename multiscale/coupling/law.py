@@ -421,7 +421,8 @@ class DEMCellLaw:
             r = over[0]
             err = DEMError(f"cell {r['cell']} ({r['workdir']}) was held in {r['streak']} consecutive updates "
                            f"(on_collapse = \"hold\", max_holds = {self.cfg.max_holds}); the run stops at its last "
-                           f"committed step. Last failure ({r['kind']}):\n{held[r['cell']].message}")
+                           f"committed step; raise max_holds or take smaller load steps ([stepping]). Last failure "
+                           f"({r['kind']}):\n{held[r['cell']].message}")
             if not self.defer_stop:
                 raise err
             self.pending_stop = err    # raised on every rank by the region law, after its collective log
