@@ -100,8 +100,17 @@ def test_demo_serial_and_two_ranks_agree(name, tmp_path):
     assert worst <= 1e-8, worst
     # one set of files: the same file names (checkpoints are per rank count and rank, and so are the DEM
     # snapshots under checkpoint_dem/step_N/REGION/rank<r>/)
+    # A library worker's in-memory artefacts are not runs of the cell's deck and not outputs: the restore
+    # of a committed state after a probe (restore.lmp, .log, _screen.txt, .restart) and the continuation
+    # of a resident cell (resume.lmp). Whether they are written depends on where the cell ran (a cell
+    # opened on another rank has a fresh runner: no restore and no affinity, multiscale.coupling.farm)
+    # and on the restores' back-off, so they are left out of both comparisons; the records above are
+    # compared whichever path ran (the engine's exactness: tests/test_dem_resident.py).
+    restore = re.compile(r"(^|/)(restore(\.lmp|\.log|_screen\.txt|\.restart)|resume\.lmp)$")
+
     def listing(d):
-        return sorted(str(f.relative_to(d)) for f in d.rglob("*") if "checkpoint_" not in str(f.relative_to(d)))
+        return sorted(str(f.relative_to(d)) for f in d.rglob("*")
+                      if "checkpoint_" not in str(f.relative_to(d)) and not restore.search(str(f.relative_to(d))))
     assert listing(tmp_path / "mpi") == listing(tmp_path / "serial")
     if kind in FE_KINDS:
         ranks = sorted(f.name for f in (tmp_path / "mpi").rglob("checkpoint_*ranks_rank*.npz"))
@@ -115,7 +124,8 @@ def test_demo_serial_and_two_ranks_agree(name, tmp_path):
         assert max(read_csv(tmp_path / "serial" / "cells.csv")["dem_ranks_used"]) == 1
     if REDUCE[name][1]:
         # LIGGGHTS ran once per cell: as many working folders (deck + log) as serially
-        decks = lambda d: sorted(str(f.relative_to(d)) for f in d.rglob("*.log"))  # noqa: E731
+        decks = lambda d: sorted(str(f.relative_to(d)) for f in d.rglob("*.log")  # noqa: E731
+                                 if not restore.search(str(f.relative_to(d))))
         assert decks(tmp_path / "mpi") == decks(tmp_path / "serial")
 
 
