@@ -24,6 +24,7 @@ All times are wall-clock on this machine and indicative only (other jobs may sha
 import argparse
 import csv
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -60,9 +61,16 @@ def pool(base, tmp, cells, workers):
     law = DEMCellLaw(CellLawConfig(model="drucker_prager", elastic=(K_, G_), workers=workers),
                      [base.clone(tmp / f"pool{workers}" / f"c{i}") for i in range(cells)],
                      [np.array([i]) for i in range(cells)], cells, initial=(0.5, 0.0))
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), _own_cpu()
     equal_updates(law, cells)
-    return time.perf_counter() - t, law.farm.history
+    return time.perf_counter() - t, law.farm.history, _own_cpu() - cpu
+
+
+def _own_cpu() -> float:
+    """CPU seconds of this process (all its threads: the farm's dispatch, parsing and commits), not of its
+    LIGGGHTS workers."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def ranks_child(base_dir, tmp, cells):
@@ -195,12 +203,13 @@ def main():
                       f"{os.getloadavg()[0]:.1f}", flush=True)
             ratios = []
             for rep in range(a.repeat):     # 1 and 2 workers alternate, so a change of load hits both
-                t1, _ = pool(base, tmp / f"rep{rep}", a.cells, 1)
-                t2, hist = pool(base, tmp / f"rep{rep}", a.cells, 2)
+                t1, _, _ = pool(base, tmp / f"rep{rep}", a.cells, 1)
+                t2, hist, cpu2 = pool(base, tmp / f"rep{rep}", a.cells, 2)
                 imb = np.mean([s.imbalance for s in hist])
                 ratios.append(t1 / t2)
                 print(f"1. pool: {a.cells} equal cells of {a.n} grains x 3 updates, 1 worker {t1:.2f} s, 2 workers "
-                      f"{t2:.2f} s: speed-up {t1 / t2:.2f} (target >= 1.9); mean imbalance on 2 workers {imb:.3f}",
+                      f"{t2:.2f} s: speed-up {t1 / t2:.2f} (target >= 1.9); mean imbalance on 2 workers {imb:.3f}; "
+                      f"the parent's own CPU on 2 workers {cpu2:.2f} s ({100 * cpu2 / (2 * t2):.1f} % of 2 cores)",
                       flush=True)
             measured["pool"] = float(np.median(ratios))
             if a.repeat > 1:
