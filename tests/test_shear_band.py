@@ -261,7 +261,19 @@ def test_band_slip_control_reaches_7_percent_through_a_snap_back(demo):
         # the H = 0 determinant at the band point is <= 0 from the first controlled steps on, not before
         # the switch (the displacement-controlled step at the switch, 20 elements: -0.0005, at zero)
         assert np.all(c["det_probe"][~ctl][:-1] > 0) and c["det_probe"][~ctl][-1] > -2e-3
-        assert np.all(c["det_probe"][ctl][5:] < 0)
+        # ... and so is the smallest over all points (measured: <= -0.036 / -0.042, 20 / 80 elements)
+        assert np.all(c["det_min_all"][ctl][5:] < 0)
+        # On 20 elements the band is one element row and holds the probe point. On 80 it is two rows, and
+        # the band localises into one of them: which one is set by round-off (measured: on the machine of
+        # session 5 the probe's row, det_probe <= 0 throughout; on an AMD EPYC VM (OpenBLAS 0.3.21) the
+        # other row, where the probe point unloads elastically after two controlled steps: det_probe = 1,
+        # plastic_probe = 0 in 67 of 69 controlled steps; every other assertion of this test holds on
+        # both). So the probe is either plastic with det <= 0 or elastic, never plastic with det > 0.
+        probe_plastic = c["plastic_probe"][ctl][5:] == 1
+        if n == "20_elements":
+            assert np.all(probe_plastic)
+        assert np.all(c["det_probe"][ctl][5:][probe_plastic] < 0)
+        assert np.all(c["det_probe"][ctl][5:][~probe_plastic] == pytest.approx(1.0, abs=1e-5))
     r20, r80 = hist["20_elements"]["stress_ratio"][-1], hist["80_elements"]["stress_ratio"][-1]
     assert 0.24 < r20 < 0.26 and abs(r80 - r20) < 0.01 * r20
 
