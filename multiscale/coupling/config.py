@@ -34,7 +34,12 @@ kind's table has and some defaults differ, because the specimens differ (:data:`
 
 The collapse policy (``on_collapse``: ``"stop"``, the default, or ``"hold"``; with ``"hold"`` also
 ``collapse_fraction`` (0.01) and ``max_holds`` (3); :mod:`multiscale.coupling.law`) is a key of the
-``fem`` kind's LIGGGHTS cells only.
+``fem`` kind's LIGGGHTS cells only; the other kinds refuse these keys by name.
+
+``cell_engine`` (``"liggghts"``, the default: principal-axis cells; or ``"yade"``: sheared cells given the
+whole increment, :mod:`multiscale.coupling.sheared_law`) is a key of ``fem`` and ``shear_band``. With
+``"yade"`` a ``[grains]`` table and ``moduli = "unloading"`` are refused at reading, and ``prepared`` must
+be a YADE cell folder.
 
 Common to all: ``mode`` (``fem``, ``shear_band``; the triaxial kind runs ``modes``), ``probe_scale``
 (1.0) and the dilatancy estimator's keys (:func:`multiscale.coupling.law.estimator_options`).
@@ -46,7 +51,7 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import ScenarioError
+from ..errors import DEMError, ScenarioError
 from .law import AXIS_INDEX, estimator_options
 from .mapping import MAPPINGS
 
@@ -59,12 +64,13 @@ ESTIMATOR_KEYS = ("dilatancy", "moduli", "unloading_probe", "elastic_pressure", 
 #: ``initial_probe``: default (None: not a key); ``driven_axis``: an axis ``stress_axes`` may not hold;
 #: ``cells``: whether the table has the cell keys (prepared, seed, workers, engine, [cell], [grains]);
 #: ``modes``: whether it has ``mode``; ``cell_engine``: whether it has ``cell_engine`` (the sheared YADE
-#: cell of issue 16 is wired into the fem kind's regions only).
+#: cell of issue 16: the fem kind's regions and the shear band's band and outside cells);
+#: ``collapse``: whether it has the collapse policy (``on_collapse`` and its keys).
 KIND_DEFAULTS = {
     "fem": dict(mappings={"mapping": "element"}, initial_probe=(0.0, 0.0, -1e-3), stress_axes=("x", "y"),
                 driven_axis=None, cells=True, modes=True, cell_engine=True, collapse=True),
     "shear_band": dict(mappings={"inside": "element", "outside": "region"}, initial_probe=(0.0, -1e-3, 0.0),
-                       stress_axes=("x",), driven_axis="y", cells=True, modes=True, cell_engine=False, collapse=False),
+                       stress_axes=("x",), driven_axis="y", cells=True, modes=True, cell_engine=True, collapse=False),
     "dem_multiscale_triaxial": dict(mappings={}, initial_probe=None, stress_axes=("x", "y"), driven_axis=None,
                                     cells=False, modes=False, cell_engine=False, collapse=False),
 }
@@ -94,7 +100,7 @@ class DEMCoupling:
     probe_scale: float = 1.0
     workers: int = 1                         # cells run concurrently per MPI rank
     frame_warning_deg: float = 10.0          # warn once per region above this cell-frame angle (coupling.frame)
-    cell_engine: str = "liggghts"            # "liggghts" (principal axes) or "yade" (sheared; fem kind only)
+    cell_engine: str = "liggghts"            # "liggghts" (principal axes) or "yade" (sheared; fem, shear_band)
     engine: str | None = None                # multiscale.dem.engine ("library" or "process"); None: not here
     params: object = None                    # multiscale.dem.params.DEMParams of the prepared cell
     grains: object = None                    # multiscale.dem.vtk.GrainOutput or None
@@ -157,6 +163,19 @@ def _collapse(t, cell_engine: str) -> dict:
             "max_holds": t.integer("max_holds", 3, lo=1)}
 
 
+def _refuse_for_yade(t) -> None:
+    """The keys YADE (sheared) cells cannot honour, refused with ``cell_engine = "yade"``: a ``[grains]``
+    table (grain VTK files are written for LIGGGHTS cells only), ``moduli = "unloading"`` (a principal-axis
+    compliance: :class:`multiscale.coupling.sheared_law.ShearedCellLaw`) and ``on_collapse = "hold"`` (a
+    LIGGGHTS wall-loss policy; :func:`_collapse` says so where the kind has the key)."""
+    if t.has("grains"):
+        raise t.error("grains", "grain VTK output is written for LIGGGHTS cells only (cell_engine = \"yade\"): "
+                                "remove the grains table or use cell_engine = \"liggghts\"")
+    if t.has("moduli") and t.raw("moduli", None) == "unloading":
+        raise t.error("moduli", "\"unloading\" measures a principal-axis compliance: not available with "
+                                "cell_engine = \"yade\" (use \"fixed\" or \"hertz\")")
+
+
 def _stress_axes(t, default: tuple, driven: str | None) -> tuple:
     axes = t.raw("stress_axes", list(default), list)
     for a in axes:
@@ -191,9 +210,15 @@ def _cell_keys(t, base: Path, regions, cell_defaults, cell_engine: str = "ligggh
     if prepared is not None:
         if not (prepared / "cell.json").exists():
             raise t.error("prepared", f"{prepared} is not a DEM cell directory (no cell.json)")
-        if cell_engine == "liggghts":   # a YADE cell has no LIGGGHTS contact-model string to check
+        if cell_engine == "liggghts":
             from ..dem.cell import DEMCell
             DEMCell.load(prepared).check_contact_model()   # refused at reading, before any run
+        else:   # a YADE cell has no LIGGGHTS contact-model string; a LIGGGHTS folder is refused
+            from ..yade import YadeCell
+            try:
+                YadeCell.load(prepared).check_contact_model()
+            except (DEMError, KeyError, TypeError, ValueError) as e:   # e.g. a LIGGGHTS cell.json
+                raise t.error("prepared", f"{e}") from None
     out = {"prepared": prepared, "seed": t.integer("seed", 0, lo=0), "workers": t.integer("workers", 1, lo=1),
            "engine": dem_engine.read_table(t),   # run-level (multiscale.dem.engine)
            "frame_warning_deg": t.number("frame_warning_deg", 10.0, lo=0.0, hi=90.0)}
@@ -224,6 +249,8 @@ def read_coupling(t, kind: str, base: Path = Path("."), *, regions=(), cell_defa
     if spec["cell_engine"]:
         from .sheared_law import CELL_ENGINES
         kw["cell_engine"] = t.string("cell_engine", "liggghts", choices=CELL_ENGINES)
+    if kw.get("cell_engine") == "yade":
+        _refuse_for_yade(t)   # before any reading that would accept them, and before any cell runs
     if spec["cells"]:
         kw.update(_cell_keys(t, base, regions, cell_defaults, kw.get("cell_engine", "liggghts")))
     if spec["initial_probe"] is not None:
@@ -236,4 +263,9 @@ def read_coupling(t, kind: str, base: Path = Path("."), *, regions=(), cell_defa
     kw.update(estimator_options(t))   # dilatancy, moduli, acceptance, ... (coupling.dilatancy_estimate)
     if spec["collapse"]:
         kw.update(_collapse(t, kw.get("cell_engine", "liggghts")))
+    else:
+        for key in ("on_collapse",) + COLLAPSE_KEYS:
+            if t.has(key):
+                raise t.error(key, f"not a key of kind {kind!r}: the collapse policy is for the LIGGGHTS cells of "
+                                   "the fem kind's [material.REGION.dem] only (a failed cell stops this run)")
     return DEMCoupling(kind=kind, source=t.source, path=t.path, **kw)

@@ -223,9 +223,20 @@ class CellEngine:
         from ..dem.cell import DEMCell
         return DEMCell.load(workdir)
 
-    def open(self, workdir, params, seed: int):
+    def open(self, workdir, params, seed: int, clone_of=None):
+        """The cell of ``workdir``: loaded if it is there, else a clone of ``clone_of`` (a folder of this
+        engine's cell) if given, else prepared with ``params`` (DEMParams) and ``seed``."""
         if self.name == "yade":
             from ..yade import YadeCell, YadeParams
-            return YadeCell.open(workdir, YadeParams.from_dem(params), seed=seed)
+            return YadeCell.open(workdir, YadeParams.from_dem(params), seed=seed, clone_of=clone_of)
         from ..dem.cell import DEMCell
-        return DEMCell.open(workdir, params, seed=seed)
+        return DEMCell.open(workdir, params, seed=seed, clone_of=clone_of)
+
+    def principal(self, cell):
+        """``cell`` with the principal-axis interface of a LIGGGHTS cell (advance and probe by principal
+        log strains, ``wall_stress``) for the committed stress paths written for it: the cell itself
+        for ``"liggghts"``, a :class:`multiscale.yade.principal.PrincipalView` for ``"yade"``."""
+        if self.name == "yade":
+            from ..yade.principal import PrincipalView
+            return PrincipalView(cell)
+        return cell

@@ -181,7 +181,7 @@ def run_scenario(root: Table, out: Path, *, resume=None, check_only=False) -> di
                 return _laws(sc.inside, sc.outside, sc.critical_friction, sc.table_measure, clock)
         return run_dem(out, sc.geometry, sc.refinements, (sc.E, sc.nu, sc.critical_friction), sc.dem, sc.loading,
                        tables, xdmf=sc.xdmf, png=sc.png, t0=t0,
-                       tables_map=sc.dilatancy_map if sc.inside is not None else None)
+                       tables_map=sc.dilatancy_map if sc.inside is not None else None, rerun=resume is not None)
     runs = _run_meshes(sc)
     for n, res in runs.items():
         write_csv(out / f"history_{n}.csv", res.columns, HISTORY_COMMENTS)

@@ -40,8 +40,10 @@ from ..shear_band.run import run_case
 
 
 def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=True, png=True, t0=None,
-            tables_map: str | None = None) -> dict:
-    """Run the DEM-backed band specimen on every refinement; returns (and writes) the summary."""
+            tables_map: str | None = None, rerun: bool = False) -> dict:
+    """Run the DEM-backed band specimen on every refinement; returns (and writes) the summary.
+    ``rerun`` (``--resume``): run again from the start in a folder a previous run used, reusing its
+    consolidated base cell and clearing its region cells (:func:`multiscale.shear_band.dem_source.make_laws`)."""
     out = Path(out)
     t0 = time.perf_counter() if t0 is None else t0
     cpu0 = cpu_s()
@@ -55,7 +57,8 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
     write_csv(out / "consolidation.csv", _path_columns(base_info["consolidation_path"]), [
         "committed stress path of the base DEM cell: x and z hold their wall stress, y shortened by deps_yy "
         "(log strain, tension positive); sig_* Love-Weber, wall_* wall stresses [Pa]; wall_s per advance [s]"])
-    runs, ref_runs, laws_of, elements_of = _run_meshes(out, geom, refs, material, src, load, tables, base, E, nu)
+    runs, ref_runs, laws_of, elements_of = _run_meshes(out, geom, refs, material, src, load, tables, base, E, nu,
+                                                       rerun)
     _write_csvs(out, runs, ref_runs, laws_of, elements_of)
     summary = _summary(runs, ref_runs, laws_of, src, base_info, elastic, E_tab, nu_tab, tables_map)
     if xdmf:
@@ -73,7 +76,7 @@ def run_dem(out: Path, geom, refs, material, src, load, tables=None, *, xdmf=Tru
     return summary
 
 
-def _run_meshes(out, geom, refs, material, src, load, tables, base, E, nu):
+def _run_meshes(out, geom, refs, material, src, load, tables, base, E, nu, rerun=False):
     """The DEM runs (and the [tables] reference runs, ``tables`` not None) on every refinement: returns
     ``(runs, ref_runs, laws_of, elements_of)``, each keyed by the mesh name."""
     from ..fem import compat
@@ -86,7 +89,7 @@ def _run_meshes(out, geom, refs, material, src, load, tables, base, E, nu):
         name = f"{geom.nx * geom.ny * r * r}_elements"
         mesh, tags = band_mesh(comm, geom, r)
         own = np.asarray(tags[: compat.num_owned_cells(mesh)])
-        laws = make_laws(src, own, model, "drucker_prager", base.workdir, out / name, comm, crit_law)
+        laws = make_laws(src, own, model, "drucker_prager", base.workdir, out / name, comm, crit_law, rerun)
         res = run_case(mesh, tags, geom.width, geom.height, laws, load, E=E, nu=nu,
                        lvdt_heights=geom.lvdt_heights(), progress=f"shear_band {name}")
         runs[name], laws_of[name] = res, laws
@@ -119,6 +122,7 @@ def _write_csvs(out, runs, ref_runs, laws_of, elements_of):
 def _summary(runs, ref_runs, laws_of, src, base_info, elastic, E_tab, nu_tab, tables_map) -> dict:
     """summary.json without the plots and the run's wall and CPU times (module docstring)."""
     summary = {"kind": "shear_band", "mode": "band", "material_source": "dem", "dem_mode": src.mode,
+               "cell_engine": src.cell_engine,
                "mappings": {"band": src.inside, "outside": src.outside}, "stress_axes": src.stress_axes,
                "base_cell": base_info, "elasticity": elastic,
                "tables_elasticity": {"E": E_tab, "nu": nu_tab}, "runs": {}}

@@ -23,6 +23,7 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       workers = 2               # cells run concurrently per MPI rank (threads of the cell farm,
                                 # multiscale.coupling.farm; default 1)
       engine = "library"        # or "process": how the decks run (multiscale.dem.engine)
+      cell_engine = "liggghts"  # or "yade": sheared YADE cells given the whole increment (below)
       min_plastic_fraction = 0.1   # with acceptance = "fraction"; the dilatancy estimator's keys
                                    # dilatancy, moduli, acceptance, modulus_uncertainty, beta_tolerance,
                                    # elastic_pressure: multiscale.coupling.law (defaults: hertz, bound)
@@ -52,13 +53,24 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
   always a principal direction with a zero increment, so it stays cell axis z and is strain controlled
   with a zero increment; ``stress_axes = ["x"]`` holds the in-plane lateral axis at its stress, as the
   lateral faces of the specimen hold 105 kPa;
+* with ``cell_engine = "yade"`` (docs/yade.md) runs YADE periodic cells instead
+  (:class:`multiscale.coupling.sheared_law.ShearedCellLaw`, the region law's sheared cells): the base cell
+  is prepared from the same ``[dem.cell]`` DEMParams and consolidated along the same stress path
+  (:class:`multiscale.yade.principal.PrincipalView`), the elasticity probe is the same, and each cell is
+  then advanced by the whole symmetric increment of its points, ``H = exp(deps) - I`` in the specimen's
+  axes (the stretch, with the shear component eps_xy the principal-axis cells drop; **no spin**: the
+  band driver hands the parameter law the converged strains only). The plane-strain probe is the same
+  ``H`` with the normal xx held (``stress_axes = ["x"]``, global axes) and zz, xz, yz strain controlled
+  at the continuum's zero increments. Refused at reading: ``[dem.grains]``, ``moduli = "unloading"``,
+  a LIGGGHTS ``prepared`` folder; ``on_collapse`` is no key of this kind;
 * records per step what the cells cost (:class:`TimedRegionLaw`: cells advanced and probed, wall time of
   the update, CPU time of the LIGGGHTS children) and the parameters each cell gave, and keeps every
   point's dilatancy at most its friction (Drucker-Prager): a point whose cell reports more keeps its
   previous parameters, and the step is printed and counted (``TimedRegionLaw._admissible``).
 
 SI units, tension positive (consolidation stresses negative); cell increments are logarithmic principal
-strains; friction/dilatancy are the Drucker-Prager ``eta`` and ``beta``.
+strains (a YADE cell's: the 3x3 increment above); friction/dilatancy are the Drucker-Prager ``eta`` and
+``beta``. "LIGGGHTS children" in the cost records read "YADE children" for YADE cells.
 """
 from __future__ import annotations
 
@@ -121,6 +133,7 @@ class DEMSource:
     prepared = property(lambda self: self.coupling.prepared)
     stress_axes = property(lambda self: self.coupling.stress_axes)
     grains = property(lambda self: self.coupling.grains)
+    cell_engine = property(lambda self: self.coupling.cell_engine)
 
     def params(self):
         """The DEMParams of the base cell (``[dem.cell]``, confining defaulting to -sigma_lateral)."""
@@ -254,17 +267,25 @@ def _path_record(p) -> dict:
 
 
 def base_cell(src: DEMSource, folder: Path, sigma_axial: float, sigma_lateral: float):
-    """The consolidated cell every region cell is cloned from, in ``folder`` (reused if it is there).
+    """The consolidated cell every region cell is cloned from, in ``folder`` (reused if it is there), of
+    the ``[dem] cell_engine``: a LIGGGHTS cell, or a YADE cell prepared from the same DEMParams
+    (:meth:`multiscale.yade.YadeParams.from_dem`) and consolidated along the same committed stress path
+    through its principal-axis view (:class:`multiscale.yade.principal.PrincipalView`: x and z hold
+    their stress, y is stretched by ``diag(expm1(deps))``, no shear).
 
-    Returns ``(cell, info)``; ``info`` has the preparation and consolidation costs and the path."""
-    from ..dem.cell import DEMCell
+    Returns ``(cell, info)``: ``cell`` has the principal-axis interface (``probe`` by principal log
+    strains, for :func:`cell_elasticity`; ``workdir``, the folder the regions clone); ``info`` has the
+    preparation and consolidation costs and the path."""
+    from ..coupling.sheared_law import CellEngine
+    engine = CellEngine(src.cell_engine)
     folder = Path(folder)
     info = {"folder": str(folder)}
     w0, c0 = time.perf_counter(), children_cpu_s()
-    cell = DEMCell.open(folder, src.params(), seed=src.seed, clone_of=src.prepared)
-    if cell.opened == "loaded":
+    opened = engine.open(folder, src.params(), src.seed, clone_of=src.prepared)
+    cell = engine.principal(opened)
+    if opened.opened == "loaded":
         info["reused"] = True
-    elif cell.opened == "cloned":
+    elif opened.opened == "cloned":
         info["prepared_from"] = str(src.prepared)
     info["prepare_wall_s"] = time.perf_counter() - w0
     info["prepare_cpu_s"] = children_cpu_s() - c0
@@ -315,7 +336,10 @@ class TimedRegionLaw(DEMRegionLaw):
         f, d = super().update(strain, stress, gamma_p, friction, dilatancy)
         f, d, kept = self._admissible(f, d, friction, dilatancy)
         log = self.inner.log
+        e = np.asarray(strain, float)
         self.steps.append({"call": len(self.steps), "cells": len(self.inner.cells), "probed": log.n_probed,
+                           # per cell, the mean converged strain (Mandel 6-vector) of its points: the continuum's
+                           "strain_mean": [e[np.asarray(g)].mean(axis=0).tolist() for g in self.inner.groups],
                            "advanced": log.n_advanced, "wall_s": time.perf_counter() - w0,
                            "cpu_s": children_cpu_s() - c0, "advance_s": log.advance_s,
                            "advance_probe_s": log.advance_probe_s, "params": self._cells_params(f, d),
@@ -350,12 +374,16 @@ class TimedRegionLaw(DEMRegionLaw):
 
 
 def make_laws(src: DEMSource, tags_owned: np.ndarray, model, model_name: str, base: Path, out: Path, comm,
-              critical_friction=None) -> dict:
+              critical_friction=None, rerun: bool = False) -> dict:
     """{tag: TimedRegionLaw} for the band (1) and outside (0) regions, bound to their element counts;
-    the cells live under ``out/cells/{band,outside}/``."""
+    the cells live under ``out/cells/{band,outside}/``. ``rerun`` (``--resume``: this kind keeps no
+    checkpoints and runs again from the start): the cell folders a previous run left there are cleared
+    and its initial parameters (``initial.json``, the same probe of the same base cell) are reused
+    (``DEMRegionLaw.resuming``); no snapshot is loaded, so the cells start again from the base cell."""
     laws = {}
     for tag in (1, 0):
         law = TimedRegionLaw(REGION_NAMES[tag], model_name, model, src.region_config(tag, base), critical_friction)
         law.bind(int(np.sum(np.asarray(tags_owned) == tag)), out, comm)
+        law.resuming = bool(rerun)
         laws[tag] = law
     return laws

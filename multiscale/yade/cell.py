@@ -27,6 +27,8 @@ written, and ``cell.json`` rewritten atomically, last.
 """
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -113,11 +115,18 @@ class YadeCell:
         return cell
 
     @classmethod
-    def open(cls, workdir, params: YadeParams | None = None, *, seed: int = 0) -> "YadeCell":
-        """The cell of ``workdir``: loaded if the folder holds one (its own parameters), else prepared
-        with ``params`` and ``seed``; ``cell.opened`` says which ("loaded", "prepared")."""
+    def open(cls, workdir, params: YadeParams | None = None, *, seed: int = 0, clone_of=None,
+             state: int | None = None) -> "YadeCell":
+        """The cell of ``workdir``: loaded if the folder holds one (its own parameters); else a clone of
+        ``clone_of`` (a :class:`YadeCell` or a YADE cell folder; ``state``: an earlier committed state of
+        it) if given; else prepared with ``params`` and ``seed``. ``cell.opened`` says which ("loaded",
+        "cloned", "prepared"), as :meth:`multiscale.dem.cell.DEMCell.open`."""
         if cls.holds_cell(workdir):
             cell, how = cls.load(workdir), "loaded"
+        elif clone_of is not None:
+            src = clone_of if isinstance(clone_of, YadeCell) else cls.load(clone_of)
+            src.check_contact_model()
+            cell, how = src.clone(workdir, state=state), "cloned"
         else:
             cell, how = cls.prepare(workdir, params, seed=seed), "prepared"
         cell.opened = how
@@ -147,6 +156,23 @@ class YadeCell:
         meta = dict(self.meta, state=k, cloned_from=f"{self.workdir.resolve()} state {k}")
         _write_json(new / "cell.json", {"params": self.params.to_dict(), "meta": meta})
         return YadeCell.load(new)
+
+    @contextlib.contextmanager
+    def temporary_params(self, **changes):
+        """``with cell.temporary_params(skip_relax=False): ...``: the YadeParams ``changes`` hold inside the
+        block and are written to ``cell.json`` (clones made inside see them); the cell's own parameters
+        come back at its end, also on an error. An unknown field is a DEMError."""
+        bad = sorted(set(changes) - {f.name for f in dataclasses.fields(self.params)})
+        if bad:
+            raise DEMError(f"{self.workdir}: unknown YADE cell parameter(s) {bad}")
+        own = self.params
+        self.params = dataclasses.replace(own, **changes)
+        _write_json(self.workdir / "cell.json", {"params": self.params.to_dict(), "meta": self.meta})
+        try:
+            yield self.params
+        finally:
+            self.params = own
+            _write_json(self.workdir / "cell.json", {"params": own.to_dict(), "meta": self.meta})
 
     @staticmethod
     def _check(p: YadeParams):
@@ -335,12 +361,15 @@ class YadeCell:
         rec["servo_error"] = err
         return rec, rundir
 
-    def advance(self, H, *, rate: float | None = None) -> dict:
+    def advance(self, H, *, rate: float | None = None, stress_controlled=(False, False, False)) -> dict:
         """Impose the displacement gradient increment ``H`` (3x3; the cell goes from ``h`` to ``(I + H) h``)
         at the strain rate of ``inertial_target`` (the largest ``|H_ij|`` sets the step count), relax,
         commit. Returns the record: ``H`` (measured from the cell matrices), ``eps = sym(H)``, ``omega``,
-        ``stress`` (3x3 Pa, tension positive), ``dsigma``, diagnostics, ``series``."""
-        rec, rundir = self._increment("advance", H, (False, False, False), rate, True)
+        ``stress`` (3x3 Pa, tension positive), ``dsigma``, diagnostics, ``series``.
+        The normal components flagged in ``stress_controlled`` hold their committed stress instead (as in
+        :meth:`probe`; their ``H_ii`` is ignored and measured): a committed stress path, e.g. the shear
+        band's anisotropic consolidation (:func:`multiscale.shear_band.dem_source.consolidate`)."""
+        rec, rundir = self._increment("advance", H, stress_controlled, rate, True)
         self._commit(rundir, rec, "advance")
         return rec
 

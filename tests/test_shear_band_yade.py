@@ -1,0 +1,209 @@
+"""The prescribed shear band with sheared YADE cells (kind shear_band, ``[dem] cell_engine = "yade"``;
+issue 16 section 1, multiscale.shear_band.dem_source).
+
+Reading (no DEM run): the key is accepted in ``[dem]`` and handed to both regions; what YADE cells cannot
+honour is refused by name before anything runs (no output folder is made).
+
+One reduced run (the demo of tests/demo_reductions.py with 100-grain YADE cells, 2 load steps of 1e-3,
+rough platens, no grains table, no tables reference; about 90 s wall): the base cell is a consolidated
+YADE cell, every cell committed one state per step, and the first step's increment of each cell is the
+continuum's: its committed cell matrices give ``H = exp(deps) - I`` of its points' mean converged
+strain (the shear component eps_xy included, which a principal-axis cell does not get), with the
+plane-strain components zz, xz, yz zero, and its probe held xx at the committed stress. The run is
+rerun with ``--resume`` (this kind reruns from the start, reusing the consolidated base cell): the
+history is the same bit for bit.
+"""
+import json
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from multiscale.errors import ScenarioError
+from multiscale.output import read_csv
+from multiscale.scenario import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from demo_reductions import reduced  # noqa: E402
+
+SA, SL = -210e3, -105e3
+
+
+def _source(data, base=Path(".")):
+    from multiscale.shear_band.dem_source import DEMSource
+    return DEMSource.from_table(Table(dict(data), "dem", "s.toml"), base, SL)
+
+
+def test_cell_engine_is_read_for_both_regions(tmp_path):
+    assert _source({}).cell_engine == "liggghts"               # the default
+    src = _source({"cell_engine": "yade"})
+    assert src.cell_engine == "yade"
+    for tag in (1, 0):
+        cfg = src.region_config(tag, tmp_path)
+        assert cfg.cell_engine == "yade" and cfg.stress_axes == ("x",)
+        assert cfg.mapping == ("element" if tag == 1 else "region")
+
+
+@pytest.mark.parametrize("keys, match", [
+    ({"cell_engine": "lammps"}, r"s\.toml: \[dem\] cell_engine"),
+    ({"cell_engine": "yade", "grains": {"cells": ["band:0"]}}, r"\[dem\] grains: .*LIGGGHTS cells only"),
+    ({"cell_engine": "yade", "moduli": "unloading"}, r"\[dem\] moduli: .*principal-axis compliance"),
+    ({"cell_engine": "yade", "on_collapse": "hold"}, r"\[dem\] on_collapse: not a key of kind 'shear_band'"),
+    ({"on_collapse": "stop"}, r"\[dem\] on_collapse: not a key of kind 'shear_band'"),
+    ({"cell_engine": "yade", "max_holds": 2}, r"\[dem\] max_holds: not a key"),
+])
+def test_what_yade_cells_refuse_is_named(keys, match):
+    with pytest.raises(ScenarioError, match=match):
+        _source(keys)
+
+
+def test_a_liggghts_folder_is_no_prepared_yade_cell(tmp_path):
+    d = tmp_path / "cell"
+    d.mkdir()
+    (d / "cell.json").write_text(json.dumps({"params": {}, "meta": {"engine": "liggghts"}}))
+    with pytest.raises(ScenarioError, match=r"\[dem\] prepared: .*not a YADE cell"):
+        _source({"cell_engine": "yade", "prepared": str(d)})
+
+
+def test_refused_before_any_work(tmp_path):
+    """Through the scenario runner: the error comes from reading, before the output folder exists."""
+    from multiscale.scenario import load
+    from multiscale.scenarios.shear_band import run_scenario
+    f = reduced("shear_band_dem", tmp_path)          # it has a [dem.grains] table
+    f.write_text(f.read_text().replace("[dem]\n", '[dem]\ncell_engine = "yade"\n', 1))
+    with pytest.raises(ScenarioError, match=r"\[dem\] grains"):
+        run_scenario(load(f), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+# -- one reduced run with YADE cells -------------------------------------------------------------------------
+
+def _scenario(folder: Path) -> Path:
+    f = reduced("shear_band_dem", folder)
+    t = f.read_text()
+    t, n1 = re.subn(r"(?m)^\[dem\.grains\].*\n^cells = .*\n", "", t)          # refused with YADE cells
+    t, n2 = re.subn(r"(?ms)^\[tables\].*?(?=^\[loading\])", "[output]\nxdmf = false\npng = false\n\n", t)
+    t, n3 = re.subn(r"(?m)^nu = \"cell\"\n", 'nu = "cell"\ncell_engine = "yade"\n', t)
+    t, n4 = re.subn(r"(?m)^n_particles = 150", "n_particles = 100", t)
+    assert (n1, n2, n3, n4) == (1, 1, 1, 1), "the demo changed: update _scenario"
+    f.write_text(t)
+    return f
+
+
+@pytest.fixture(scope="module")
+def band(tmp_path_factory):
+    if shutil.which("yade") is None:
+        pytest.skip("yade not installed (tools/setup.sh installs yade python3-yade)")
+    import multiscale.scenarios.shear_band_dem as sbd
+    from multiscale.scenario import load
+    from multiscale.scenarios.shear_band import run_scenario
+    d = tmp_path_factory.mktemp("band_yade")
+    f = _scenario(d)
+    kept = {}
+
+    def run_meshes(*a, **kw):   # the real one; its region laws are kept for the checks below
+        r = real(*a, **kw)
+        kept["laws"] = r[2]["20_elements"]
+        return r
+    real = sbd._run_meshes
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sbd, "_run_meshes", run_meshes)
+        summary = run_scenario(load(f), d / "out")
+    return {"dir": d, "toml": f, "out": d / "out", "summary": summary, "laws": kept["laws"]}
+
+
+
+@pytest.mark.dem
+def test_the_run_uses_consolidated_yade_cells_and_commits_every_step(band):
+    from multiscale.yade import YadeCell
+    out, s = band["out"], band["summary"]
+    assert s["cell_engine"] == "yade"
+    run = s["runs"]["20_elements"]
+    assert run["cells_per_region"] == {"band": 4, "outside": 1} and not run["stopped"]
+    base = YadeCell.load(out / "cells" / "base")
+    assert base.meta["engine"] == "yade" and base.params.n_particles == 100
+    # consolidated to the specimen's stress (y within the path's 0.5 %, x and z held within 1 %)
+    c = read_csv(out / "consolidation.csv")
+    assert c["wall_yy"][-1] == pytest.approx(SA, rel=5e-3)
+    assert np.allclose(c["wall_xx"], SL, rtol=1e-2) and np.allclose(c["wall_zz"], SL, rtol=1e-2)
+    k0 = base.meta["state"]
+    h = read_csv(out / "history_20_elements.csv")
+    assert h["step"].size == 3 and np.all(np.isfinite(h["stress_ratio"]))
+    cells = sorted((out / "20_elements" / "cells").glob("*/rank0/g*"))
+    assert len(cells) == 5
+    for wd in cells:
+        cell = YadeCell.load(wd)
+        assert cell.meta["state"] == k0 + 2                       # one committed advance per step
+        sts = cell.committed_states()      # the base cell's consolidated state (copied), then the steps'
+        assert [st["index"] for st in sts] == [k0, k0 + 1, k0 + 2]
+        assert [st["op"] for st in sts[1:]] == ["advance", "advance"]
+    # the regions' sheared cells record the frame angle and never warn
+    for region in ("band", "outside"):
+        cc = read_csv(out / "20_elements" / "cells" / region / "cells.csv")
+        assert cc["update"].size == 2 and np.all(np.isfinite(cc["frame_angle_max_deg"]))
+
+
+@pytest.mark.dem
+def test_first_step_cells_get_the_continuums_whole_increment(band):
+    """Cell state k0 + 1 (the first step): H measured from its committed cell matrices against
+    stretch_gradient of its points' mean converged strain, the continuum's (the strain starts at 0, so
+    step 1's strain is its increment). Quantized at 1e-12 of the largest entry and round-off of the
+    cell matrix over the motion: 1e-12 absolute for entries ~1e-3 (test_yade_sheared measures 5e-14)."""
+    from multiscale.constitutive.tensors import from_mandel
+    from multiscale.coupling.sheared_law import stretch_gradient
+    from multiscale.yade import YadeCell
+    laws = band["laws"]
+    shear = []
+    for tag in (1, 0):
+        law = laws[tag]
+        first = law.steps[1]["strain_mean"]
+        assert len(first) == len(law.inner.cells)
+        for cell, e6 in zip(law.inner.cells, first):
+            cell = YadeCell.load(cell.workdir)
+            st = cell.state_json(cell.meta["state"] - 1)            # the first step's state
+            H = np.asarray(st["H"], float)
+            e = from_mandel(np.asarray(e6, float))
+            assert np.abs(H - stretch_gradient(e6)).max() < 1e-12
+            # plane strain: zz, xz, yz of the continuum are 0, and so are the cell's
+            assert abs(e[2, 2]) < 1e-15 and np.abs(H[2]).max() < 1e-12 and np.abs(H[:, 2]).max() < 1e-12
+            # the shear entry is the continuum's eps_xy to second order (H = e + e^2/2 + ...): |dH_xy| <=
+            # |e_xy| max|e| (measured 4.3e-4 relative against max|e| = 1e-3)
+            assert H[0, 1] == pytest.approx(e[0, 1], rel=np.abs(e).max())
+            shear.append(abs(e[0, 1]) / np.abs(e).max())
+    # the rough platens shear the specimen: every cell got a shear component (measured 0.1-0.3 % of its
+    # largest strain; a principal-axis cell would have got the principal values only)
+    assert min(shear) > 1e-4
+
+
+@pytest.mark.dem
+def test_the_probe_held_xx_and_kept_the_plane_strain(band):
+    law = band["laws"][1].inner
+    for i, cell in enumerate(law.cells):
+        rec = law.last_probes[i]
+        assert list(rec["stress_controlled"]) == [True, False, False]
+        sig_c = np.asarray(rec["stress0"], float)
+        assert abs(rec["stress_raw"][0][0] / sig_c[0, 0] - 1.0) <= max(5 * cell.params.stress_tol, 0.02)
+        Hi = np.asarray(rec["H_imposed"], float)
+        assert np.abs(Hi[2]).max() == 0.0 and np.abs(Hi[:, 2]).max() == 0.0
+
+
+@pytest.mark.dem
+def test_resume_reruns_from_the_consolidated_base_cell_bit_for_bit(band):
+    """``--resume`` on this kind (no checkpoints) reruns the band in the same folder: the consolidated
+    base cell is reused (no preparation, no consolidation), the region cells start again from clones
+    of it, and the history is the same bit for bit but for the measured times (dem_wall_s, dem_cpu_s)."""
+    from conftest import run_cli
+    out = band["out"]
+    before = read_csv(out / "history_20_elements.csv")
+    p = run_cli("run", band["toml"], "--resume", out)
+    assert "reruns the band from the start" in p.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["base_cell"].get("reused") is True and s["base_cell"]["consolidation_advances"] == 0
+    after = read_csv(out / "history_20_elements.csv")
+    assert sorted(after) == sorted(before)
+    for k in before:
+        if k not in ("dem_wall_s", "dem_cpu_s"):
+            assert np.array_equal(np.asarray(after[k]), np.asarray(before[k])), k
