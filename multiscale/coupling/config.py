@@ -166,8 +166,8 @@ def _collapse(t, cell_engine: str) -> dict:
 def _refuse_for_yade(t) -> None:
     """The keys YADE (sheared) cells cannot honour, refused with ``cell_engine = "yade"``: a ``[grains]``
     table (grain VTK files are written for LIGGGHTS cells only), ``moduli = "unloading"`` (a principal-axis
-    compliance: :class:`multiscale.coupling.sheared_law.ShearedCellLaw`) and ``on_collapse = "hold"`` (a
-    LIGGGHTS wall-loss policy; :func:`_collapse` says so where the kind has the key)."""
+    compliance: :class:`multiscale.coupling.sheared_law.ShearedCellLaw`). ``on_collapse = "hold"`` (a
+    LIGGGHTS wall-loss policy) is refused by :func:`_collapse` in the fem kind and as no key elsewhere."""
     if t.has("grains"):
         raise t.error("grains", "grain VTK output is written for LIGGGHTS cells only (cell_engine = \"yade\"): "
                                 "remove the grains table or use cell_engine = \"liggghts\"")
