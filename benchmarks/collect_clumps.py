@@ -32,17 +32,18 @@ def main(argv=None):
                 if cs.exists():
                     c = np.genfromtxt(cs, delimiter=",", names=True)
                     row["peak_sr_lw_clumps_dumps"] = f"{float(np.max(c['sr_lw_clumps'])):.4f}"
+                    row["nzz_first_frame"] = f"{float(c['nzz'][0]):.3f}" if "nzz" in c.dtype.names else ""
                 rows.append(row)
     keys = ["run", "shape", "aspect", "orientation", "dt_factor", "seed", "rolling", "path", "n_grains", "n_spheres", "solid_fraction_prep",
             "peak_sr_wall", "axial_at_peak", "eps_v_at_peak", "end_sr_wall", "eps_v_end", "peak_sr_lw_spheres",
-            "peak_sr_lw_clumps_dumps", "te_over_tc_wall", "contacts_per_grain_end", "ke_ratio_max", "steps", "dt",
+            "peak_sr_lw_clumps_dumps", "nzz_first_frame", "te_over_tc_wall", "contacts_per_grain_end", "ke_ratio_max", "steps", "dt",
             "wall_s", "cpu_s", "us_per_step", "prep_steps", "prep_wall_s"]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     with open(a.out.with_suffix(".csv"), "w") as fh:
         fh.write("# study_clumps.py runs: drained TC/TE at 200 kPa, 500 grains, E 1e8 Pa, nu 0.3, e 0.3, mu 0.5; "
                  "sr = sigma1/sigma3 from the wall stresses (peak over 0-10 % axial strain); eps_v tension positive "
                  "(dilation +); peak_sr_lw_spheres: the deck's sphere-level Love-Weber (not the clumps' stress); "
-                 "peak_sr_lw_clumps_dumps: clump-level Love-Weber at 20 dump frames (clump_stress.py); us_per_step: "
+                 "peak_sr_lw_clumps_dumps: clump-level Love-Weber at 20 dump frames (clump_stress.py); nzz_first_frame: <n_z^2> of the clumps' long axes at the first dump frame (1/3 isotropic); us_per_step: "
                  "LIGGGHTS loop CPU per step on a shared 2-core machine (load 2-4)\n")
         fh.write(",".join(keys) + "\n")
         for row in rows:
