@@ -35,6 +35,7 @@ import json
 import math
 import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -208,6 +209,38 @@ def last_walls(th: dict) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def hold(argv: list[str]) -> None:
+    """``study_clumps.py hold RUN_FOLDER OUT STEPS DT_MULTIPLIER KP [MU]``: hold a prepared state of this study
+    (RUN_FOLDER/prepare) for STEPS steps, all six walls servo at 200 kPa, no motion, at DT_MULTIPLIER x the
+    preparation's time step, and print the kinetic energies [J] (the time-step check of docs/clumps.md)."""
+    if len(argv) not in (5, 6):
+        raise SystemExit("usage: study_clumps.py hold RUN_FOLDER OUT STEPS DT_MULTIPLIER KP [MU]")
+    src, out, steps, dtf, kp = Path(argv[0]), Path(argv[1]), int(argv[2]), float(argv[3]), float(argv[4])
+    mu = float(argv[5]) if len(argv) > 5 else 0.5
+    meta = json.loads((src / "meta.json").read_text())
+    p = DEMParams(n_particles=meta["n_grains"], confining=2e5, mu=mu, kp=kp)
+    lo, hi = last_walls(deck.parse_thermo((src / "prepare" / "log.lammps").read_text()))
+    dt = meta["dt"] * dtf
+    out.mkdir(parents=True, exist_ok=True)
+    plan = deck.WallPlan(lo=lo, hi=hi, servo=[2e5, 2e5, 2e5], kp=kp,
+                         vel_max=min(5.0 * float(hi[0] - lo[0]), 0.4 * meta["skin"] / (2 * dt)))
+    write_plates(out, lo, hi)
+    r_mean = float(np.mean([np.array(t)[:, 3].mean() for t in meta["templates"]]))
+    text = "\n".join([
+        header(f"read_restart {(src / 'prepare' / 'out.restart').resolve()}", meta["skin"], p, mu, dt),
+        deck.walls(plan),
+        "fix             walls all wall/gran model hertz tangential history mesh n_meshes 6 meshes xlo xhi ylo yhi "
+        "zlo zhi store_force yes",
+        integrator(meta["shape"]), measures_block(plan, meta["shape"], (2 * meta["box"]) ** 3, r_mean, p, 1000),
+        f"run {steps}", ""])
+    log, wall, rc = run_liggghts(out, text)
+    t = deck.parse_thermo(log)
+    for i in range(1, len(t["step"]), max(1, len(t["step"]) // 12)):
+        print(int(t["step"][i]), "ke %.3g erot %.3g ker %.3g" % (t["ke"][i], t["erot"][i], t["ke_ratio"][i]),
+              "xhi %.7g" % t["xhi"][i])
+    print("rc", rc, "wall", round(wall, 1))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--shape", choices=("sphere", "ms1", "clump2", "clump3"), required=True)
@@ -367,4 +400,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["hold"]:
+        hold(sys.argv[2:])
+    else:
+        main()

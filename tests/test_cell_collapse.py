@@ -242,8 +242,7 @@ def test_collapse_keys_are_checked_before_any_work(tmp_path):
             read(**dem)
     with pytest.raises(ParameterError, match="on_collapse"):
         CellLawConfig(model="drucker_prager", on_collapse="skip")
-    # the other kinds have no such key (the shear band's table refuses it as unknown)
+    # the other kinds have no such key: the shear band's reader refuses it by name, saying where it belongs
     t = Table({"on_collapse": "hold"}, "dem", "test.toml")
-    read_coupling(t, "shear_band", tmp_path)
-    with pytest.raises(ScenarioError, match="on_collapse"):
-        t.finish()
+    with pytest.raises(ScenarioError, match=r"on_collapse: not a key of kind 'shear_band'.*\[material.REGION.dem\]"):
+        read_coupling(t, "shear_band", tmp_path)
