@@ -6,8 +6,9 @@ and elastic probes written for :class:`multiscale.dem.cell.DEMCell` (the shear b
 (3,) and gives the YADE cell the pure stretch ``H = diag(expm1(deps))``: the same increment, as a
 displacement gradient without shear or spin. Its records add the principal-axis keys those callers read:
 
-* ``deps`` and ``eps`` (3,): the measured log strains of the axes, ``log1p(diag H)`` of the committed cell
-  matrices (``H`` is diagonal up to round-off here);
+* ``deps`` (3,): the measured log strain increments of the axes, ``log1p(diag H)`` (``H`` is diagonal up to
+  round-off here); ``eps`` (3,): the log strains from the prepared state, ``log1p(diag H_total)``, as a
+  DEMCell record's;
 * ``wall_stress`` (3,) [Pa, tension positive]: the diagonal of YADE's unsymmetrised Love-Weber stress, the
   measure its stress servo holds (a periodic cell has no walls);
 * the YADE record's ``stress``, ``dsigma`` (3x3), ``eta``, ``solid_fraction`` unchanged.
@@ -55,8 +56,9 @@ class PrincipalView:
 
     @staticmethod
     def _principal(rec: dict) -> dict:
-        eps = np.log1p(np.diag(np.asarray(rec["H"], float)))
-        return dict(rec, deps=eps, eps=eps, eps_tensor=rec["eps"],
+        deps = np.log1p(np.diag(np.asarray(rec["H"], float)))          # this run's increment
+        eps = np.log1p(np.diag(np.asarray(rec["H_total"], float)))     # from the prepared state, as DEMCell's
+        return dict(rec, deps=deps, eps=eps, eps_tensor=rec["eps"],
                     wall_stress=np.diag(np.asarray(rec["stress_raw"], float)))
 
     def advance(self, deps_principal, *, stress_controlled=(False, False, False), rate=None) -> dict:
