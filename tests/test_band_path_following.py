@@ -358,3 +358,88 @@ def test_band_slip_path_of_a_softening_bar_matches_its_closed_form(tmp_path):
     assert s["completed"] and s["final_t"] == 1.2 and h["t"][-1] == 1.2
     sig, slip = -h["Fy_ymax"][-1] / 0.05, h["band_slip"][-1]
     assert abs(0.012 - (slip + 0.95 * (sig - p0) / M)) <= 1e-8 * 0.012
+
+
+ELASTIC = """
+[solver]
+elastic_fallback = true
+fallback_after = 0
+fallback_max_iterations = 3000
+"""
+
+
+def _bar():
+    return (COLUMN.replace("x = [0.0, 0.002, 0.006]\nfriction = [0.8, 0.8, 0.3]",
+                           "x = [0.0, 0.004, 0.0045]\nfriction = [0.8, 0.8, 0.1]")
+            .replace('[[traction]]\nboundary = "xmax"\npressure = 100e3\n',
+                     '[[dirichlet]]\nboundary = "xmax"\ncomponent = "x"\n'))
+
+
+def test_anderson_acceleration_solves_the_same_equations_in_fewer_elastic_iterations(tmp_path):
+    """The softening bar (the closed-form test above) on the elastic stiffness from the first iteration
+    (displacement-controlled and controlled steps alike), plain against Anderson-accelerated (depth 5):
+    both paths satisfy the closed form of the controlled branch to 1e-8 (as above), they agree with
+    each other at t = 1 to the solver tolerance (measured 1.7e-11 relative on the reaction), and the
+    accelerated run needs far fewer iterations (measured 400 against 50; on the column with traction
+    flanks 1830 against 181; asserted 4x, iteration counts being deterministic)."""
+    E, nu, p0, hw, eta_table = 40e6, 0.2, 1e5, 0.05, ([0.0, 0.004, 0.0045], [0.8, 0.8, 0.1])
+    K, G = E / (3 * (1 - 2 * nu)), E / (2 * (1 + nu))
+    M = K + 4 * G / 3
+    runs = {}
+    for depth in (0, 5):
+        f = tmp_path / f"bar{depth}.toml"
+        f.write_text(_bar() + PF.format(max_steps=100) + ELASTIC + (f"anderson = {depth}\n" if depth else ""))
+        s = run_scenario(load_scenario(f), tmp_path / f"bar{depth}")
+        assert s["completed"] and abs(s["final_t"] - 1.0) <= 1e-9     # PathOptions.end_tolerance
+        h = _history(tmp_path / f"bar{depth}")
+        k0 = s["path_following"]["switched"]["switched_at_step"]
+        t, slip = np.asarray(h["t"][k0:]), np.asarray(h["band_slip"][k0:])
+        sig = -np.asarray(h["Fy_ymax"][k0:]) / 0.05
+        eps = slip / hw
+        eta = np.interp(2.0 * eps / 3.0, *eta_table)
+        assert np.abs(sig[1:] - (p0 + K * eps[1:]) * (1.0 + 2.0 * eta[:-1] / 3.0)).max() <= 1e-8 * sig.max()
+        assert np.abs(0.01 * t - (slip + 0.95 * (sig - p0) / M)).max() <= 1e-8 * 0.01
+        runs[depth] = (s["newton_iterations"], h)
+    (n0, h0), (n5, h5) = runs[0], runs[5]
+    # the records differ (fewer iterations make "easy" steps, so the follower grows its increments
+    # differently); both end at t = 1, where the equilibrium is the same
+    assert abs(h0["Fy_ymax"][-1] - h5["Fy_ymax"][-1]) <= 1e-8 * abs(h0["Fy_ymax"][-1])
+    assert n5 * 4 <= n0
+
+
+def test_anderson_needs_the_elastic_fallback(tmp_path):
+    from multiscale.errors import ScenarioError
+    f = tmp_path / "s.toml"
+    f.write_text(COLUMN + "[solver]\nanderson = 5\n")
+    with pytest.raises(ScenarioError, match="anderson.*only used with elastic_fallback = true"):
+        run_scenario(load_scenario(f), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.mpi
+def test_two_ranks_give_the_serial_accelerated_path(tmp_path):
+    """mpirun -n 2 with the accelerated elastic iterations: the least-squares sums run over owned dofs and
+    are summed over ranks, so the path is the serial one to 1e-8 of each column's largest magnitude (the
+    tolerance of the plain test above); the iteration counts are equal."""
+    import subprocess
+    import sys
+    from conftest import ROOT, mpirun_cmd, mpirun_env
+    f = tmp_path / "pf.toml"
+    f.write_text(COLUMN + PF.format(max_steps=12) + ELASTIC + "anderson = 5\n")
+    outs = {}
+    for n in (1, 2):
+        out = tmp_path / f"n{n}"
+        cmd = ([] if n == 1 else mpirun_cmd(2)) + [sys.executable, "-m", "multiscale", "run", str(f), "--out", str(out)]
+        p = subprocess.run(cmd, cwd=ROOT, env=mpirun_env(), capture_output=True, text=True, timeout=600)
+        assert "budget of 12 controlled steps" in p.stderr, p.stdout[-2000:] + p.stderr[-2000:]
+        outs[n] = out
+    a, b = _history(outs[1]), _history(outs[2])
+    assert len(a["t"]) == len(b["t"]) == 18
+    fmax = max(np.abs(np.asarray(a[k], float)).max() for k in a if k.startswith("F"))
+    for k in ("t", "Fy_ymax", "eps_yy", "band_slip", "sig_yy"):
+        x, y = np.asarray(a[k], float), np.asarray(b[k], float)
+        m = np.isfinite(x)
+        scale = fmax if k.startswith("F") else max(np.abs(x[m]).max(initial=0.0), 1e-300)
+        assert np.array_equal(np.isnan(x), np.isnan(y)) and np.abs(x[m] - y[m]).max() <= 1e-8 * scale, k
+    sa, sb = (json.loads((o / "summary.json").read_text()) for o in (outs[1], outs[2]))
+    assert sa["newton_iterations"] == sb["newton_iterations"]

@@ -43,10 +43,16 @@ class ElasticFallback:
     singular or indefinite tangent: past a limit point of a perfectly plastic band a mechanism forms, and
     the direct solver finds a zero pivot); the residual equation is the same, so a converged step is an
     equilibrium of the same problem. False (the shear band's setting): such a failure fails the iteration
-    and the stepper cuts back."""
+    and the stepper cuts back.
+
+    ``anderson``: the depth of the Anderson acceleration of the elastic-stiffness iterations
+    (:class:`multiscale.fem.anderson.Anderson`; 0: none, the plain initial-stiffness iteration). The same
+    equations are solved; an accelerated iterate whose return map fails is replaced by the plain one and
+    the history restarts."""
     after: int = 15
     max_iterations: int = 120
     on_singular: bool = False
+    anderson: int = 0
 
 
 @dataclass(frozen=True)
@@ -113,6 +119,55 @@ def _correct(problem: MechanicsProblem, opts: NewtonOptions, r: float, elastic: 
     return backtrack(problem, u0, du, r, accept_full=elastic, min_step=opts.min_step)
 
 
+def owned_size(problem: MechanicsProblem) -> int:
+    """The number of this rank's owned entries at the start of ``problem.u.x.array`` (owned dofs x block
+    size; the ghosts follow)."""
+    im = problem.V.dofmap
+    return int(im.index_map.size_local * im.index_map_bs)
+
+
+def accelerator(problem: MechanicsProblem, fb: ElasticFallback | None):
+    """The :class:`~multiscale.fem.anderson.Anderson` of ``fb.anderson`` whose norm is over this rank's
+    owned displacement entries (entries after them, ghosts and extras, are combined, not measured), or
+    None."""
+    if fb is None or not fb.anderson:
+        return None
+    from .anderson import Anderson
+    return Anderson(fb.anderson, owned_size(problem), problem.comm)
+
+
+def accelerate(problem: MechanicsProblem, aa, u0: np.ndarray, set_extra=None, extra0=(), extra_plain=()):
+    """Replace the plain iterate in ``problem.u`` (reached from ``u0``; ``extra_plain`` the plain values of
+    the extra entries, e.g. the load factor, from ``extra0``) by the Anderson iterate of ``aa`` and update
+    the state there; on a return-map failure go back to the plain iterate and restart the history.
+    ``set_extra(values)`` sets the extra entries. Returns the return map's error of the iterate kept."""
+    plain = problem.u.x.array.copy()
+    x0 = np.concatenate([u0, np.asarray(extra0, float)])
+    xp = np.concatenate([plain, np.asarray(extra_plain, float)])
+    xn = aa.step(x0, xp - x0)
+    n = len(plain)
+    problem.u.x.array[:] = xn[:n]
+    if set_extra is not None:
+        set_extra(xn[n:])
+    err = problem.update_state()
+    if err or not np.all(np.isfinite(xn)):
+        aa.reset()
+        problem.u.x.array[:] = plain
+        if set_extra is not None:
+            set_extra(np.asarray(extra_plain, float))
+        err = problem.update_state()
+    return err
+
+
+def _correct_accelerated(problem: MechanicsProblem, aa):
+    """One elastic-stiffness correction, Anderson-accelerated (:func:`accelerate`); as :func:`_correct`."""
+    problem.assemble_jacobian(elastic=True)
+    u0 = problem.u.x.array.copy()
+    problem.solve_increment()
+    err = accelerate(problem, aa, u0)
+    return (math.inf, None, err) if err else (*problem.assemble_residual(), None)
+
+
 def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions(),
                 log: Callable[[str], None] | None = None) -> NewtonResult:
     """Solve the current load step from the committed state. Returns the residual history; failure is
@@ -129,6 +184,7 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
     fb = opts.elastic_fallback
     maxit = max(opts.max_iterations, fb.max_iterations) if fb is not None else opts.max_iterations
     elastic_from = fb.after if fb is not None else None    # the iteration the elastic stiffness starts at
+    aa = accelerator(problem, fb)
     for it in range(maxit + 1):
         if not math.isfinite(r):
             return NewtonResult(False, it, res, "non-finite residual")
@@ -143,7 +199,10 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
             return NewtonResult(False, it, res, "diverging")
         elastic = elastic_from is not None and it >= elastic_from
         try:
-            r, full, err = _correct(problem, opts, r, elastic=elastic)
+            if elastic and aa is not None:
+                r, full, err = _correct_accelerated(problem, aa)
+            else:
+                r, full, err = _correct(problem, opts, r, elastic=elastic)
         except LinearSolveFailure as e:
             if elastic or fb is None or not fb.on_singular:
                 return NewtonResult(False, it, res, str(e))
@@ -152,7 +211,8 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
             elastic_from = it
             try:
                 problem.assemble_residual()   # the failed solve consumed the residual vector (ksp_solve)
-                r, full, err = _correct(problem, opts, r, elastic=True)
+                r, full, err = (_correct_accelerated(problem, aa) if aa is not None
+                                else _correct(problem, opts, r, elastic=True))
             except LinearSolveFailure as e2:
                 return NewtonResult(False, it, res, str(e2))
         if err:

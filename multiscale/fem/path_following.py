@@ -40,7 +40,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat
-from .newton import NewtonOptions, NewtonResult, backtrack, increment_cut
+from .newton import NewtonOptions, NewtonResult, accelerate, accelerator, backtrack, increment_cut
 from .problem import LinearSolveFailure, MechanicsProblem
 
 
@@ -143,7 +143,8 @@ def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctiona
     ``fallback`` (a :class:`~multiscale.fem.newton.ElasticFallback`, None: none; ``opts.elastic_fallback``
     is not used here): after ``fallback.after`` iterations, or at once when a solve with the consistent
     tangent fails and ``fallback.on_singular``, both solves use the elastic stiffness (the load rate through
-    it too), up to ``fallback.max_iterations`` iterations; the equations solved are the same.
+    it too), up to ``fallback.max_iterations`` iterations; the equations solved are the same; with
+    ``fallback.anderson`` the elastic iterates (displacement and load factor) are Anderson-accelerated.
     On failure the state is left as is (the caller restores a checkpoint)."""
     if problem.follow:
         raise ValueError("indirect displacement control does not support follower (true-triaxial) tractions")
@@ -163,6 +164,7 @@ def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctiona
     fb = fallback
     maxit = max(opts.max_iterations, fb.max_iterations) if fb is not None else opts.max_iterations
     elastic = False
+    aa = accelerator(pb, fb)     # the load factor rides along, outside the norm (accelerate)
     for it in range(maxit + 1):
         if not math.isfinite(r):
             return ControlResult(False, it, res, "non-finite residual", t=pb.t, phi=functional.value(), fallback=elastic)
@@ -196,15 +198,8 @@ def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctiona
             # out-of-balance of the load increment: the step's force scale (as R_0 of newton_step)
             qn = q.norm()
             r_ref = max(r_ref, qn * abs(dt))
-        u0 = pb.u.x.array.copy()
-        t0 = pb.t
-        da.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        db.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        with da.localForm() as la, db.localForm() as lb:
-            du = la.array_r + dt * lb.array_r
-        rn, full_n, err = backtrack(pb, u0, du, r, accept_full=not line_search or it == 0 or elastic,
-                                    min_step=opts.min_step,
-                                    set_step=lambda alpha: pb.set_time(t0 + alpha * dt))
+        rn, full_n, err = _move(pb, da, db, dt, r, aa if elastic else None,
+                                accept_full=not line_search or it == 0 or elastic, min_step=opts.min_step)
         if err:
             return ControlResult(False, it + 1, res, f"return map: {err}", t=pb.t, phi=functional.value(), fallback=elastic)
         r, full = rn, full_n
@@ -212,6 +207,26 @@ def controlled_step(problem: MechanicsProblem, functional: DisplacementFunctiona
         res.append(r)
     return ControlResult(False, maxit, res, f"no convergence in {maxit} iterations "
                          f"(|R| = {r:.2e}, tolerance {tol:.2e})", t=pb.t, phi=functional.value(), fallback=elastic)
+
+
+def _move(pb: MechanicsProblem, da, db, dt: float, r: float, aa, accept_full: bool, min_step: float):
+    """Move the state by the bordered correction ``u += da + dt db``, ``t += dt``: Anderson-accelerated
+    when ``aa`` is given (:func:`multiscale.fem.newton.accelerate`, the load factor riding along), else
+    with the line search of :func:`backtrack`. Returns ``(|R_free|, |R_all|, err)``."""
+    u0 = pb.u.x.array.copy()
+    t0 = pb.t
+    da.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    db.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    with da.localForm() as la, db.localForm() as lb:
+        du = la.array_r + dt * lb.array_r
+    if aa is None:
+        return backtrack(pb, u0, du, r, accept_full=accept_full, min_step=min_step,
+                         set_step=lambda alpha: pb.set_time(t0 + alpha * dt))
+    pb.u.x.array[:] = u0 + du
+    pb.set_time(t0 + dt)
+    err = accelerate(pb, aa, u0, set_extra=lambda v: pb.set_time(float(v[0])), extra0=(t0,),
+                     extra_plain=(t0 + dt,))
+    return (math.inf, None, err) if err else (*pb.assemble_residual(), None)
 
 
 def _bordered_solve(pb: MechanicsProblem, da, db, elastic: bool):

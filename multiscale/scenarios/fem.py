@@ -12,7 +12,7 @@
     [body_force]      value = [bx, by(, bz)] [N/m^3]
     [stepping]        steps, min_step, max_iterations, rtol, cutback, grow, max_strain_increment
     [solver]          linear = "direct" | "cg" | "gmres"; line_search, elastic_fallback (false; with
-                      fallback_after, fallback_max_iterations): options of the one Newton
+                      fallback_after, fallback_max_iterations, anderson): options of the one Newton
     [path_following]  control = "band_slip": where displacement control fails, indirect displacement
                       control on the slip across the band found then (multiscale.fem.band_control); keys
                       direction, band_threshold, angle_deg, increment, max_steps, max_slip (docs/biaxial.md)
@@ -339,7 +339,8 @@ class _NotProbed:
 
 def _newton_options(so: Table, nopt):
     """``[solver]`` ``line_search`` (false) and ``elastic_fallback`` (false; ``fallback_after`` 15,
-    ``fallback_max_iterations`` 120): the options of the one Newton (:class:`multiscale.fem.newton.
+    ``fallback_max_iterations`` 120, ``anderson`` 0: the depth of the Anderson acceleration of the elastic
+    iterations, 0 none): the options of the one Newton (:class:`multiscale.fem.newton.
     NewtonOptions`). With the fallback, a failed solve with the consistent tangent (singular past a limit
     point) switches to the elastic stiffness at once (``ElasticFallback.on_singular``)."""
     import dataclasses
@@ -348,9 +349,10 @@ def _newton_options(so: Table, nopt):
     fb = None
     if so.boolean("elastic_fallback", False):
         fb = ElasticFallback(after=so.integer("fallback_after", 15, lo=0),
-                             max_iterations=so.integer("fallback_max_iterations", 120, lo=1), on_singular=True)
+                             max_iterations=so.integer("fallback_max_iterations", 120, lo=1), on_singular=True,
+                             anderson=so.integer("anderson", 0, lo=0, hi=50))
     else:
-        for key in ("fallback_after", "fallback_max_iterations"):
+        for key in ("fallback_after", "fallback_max_iterations", "anderson"):
             if so.has(key):
                 raise so.error(key, "only used with elastic_fallback = true")
     return dataclasses.replace(nopt, line_search=ls, elastic_fallback=fb)
