@@ -21,7 +21,20 @@ class ConvergenceError(MultiscaleError, RuntimeError):
 
 
 class DEMError(MultiscaleError, RuntimeError):
-    """A LIGGGHTS run that failed: carries the deck path and the tail of its log."""
+    """A LIGGGHTS run that failed: carries the deck path and the tail of its log.
+
+    ``collective``: True when the same error is raised on every MPI rank at once (the cell farm's
+    failures and the coupling's ``max_holds`` stop: :func:`raised_on_every_rank`), so that a scenario
+    may still write its outputs (collectively) before it stops; False (a failure of one rank only)
+    unless set."""
+
+    collective = False
+
+
+def raised_on_every_rank(err: DEMError) -> DEMError:
+    """Mark ``err`` as raised on every MPI rank at once (:attr:`DEMError.collective`); returns it."""
+    err.collective = True
+    return err
 
 
 class ServoError(DEMError):

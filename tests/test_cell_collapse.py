@@ -132,6 +132,78 @@ def test_a_cell_that_opens_is_held_keeps_everything_and_resumes(cell150, tmp_pat
     assert list(read_csv(root / "cells.csv")["cells_held"]) == [1.0, 0.0]
 
 
+OPENING_BOX = """kind = "fem"
+[mesh]
+type = "box"
+lower = [0.0, 0.0, 0.0]
+upper = [1.0, 1.0, 1.0]
+cells = [1, 1, 1]
+cell = "hexahedron"
+[material]
+model = "drucker_prager"
+E = 5.6e6
+nu = 0.11
+allow_dilatancy_above_friction = true
+[material.dem]
+mapping = "region"
+prepared = "{prepared}"
+initial_probe = [0.0, 0.0, -1e-3]
+stress_axes = ["x"]
+on_collapse = "hold"
+max_holds = 1
+[initial_stress]
+type = "isotropic"
+pressure = 100e3
+[[dirichlet]]
+boundary = "xmin"
+component = "x"
+[[dirichlet]]
+boundary = "xmax"
+component = "x"
+value = 0.2
+[[dirichlet]]
+boundary = "ymin"
+component = "y"
+[[dirichlet]]
+boundary = "ymax"
+component = "y"
+[[dirichlet]]
+boundary = "zmin"
+component = "z"
+[[dirichlet]]
+boundary = "zmax"
+component = "z"
+value = -0.004
+[stepping]
+steps = 2
+[output]
+xdmf = false
+"""
+
+
+def test_a_run_stopped_by_its_cells_still_writes_its_summary(cell150, tmp_path):
+    """A fem run that ends in a DEMError (here the max_holds stop: one element, every dof prescribed, 10 %
+    lateral extension a step opens the cell twice, max_holds = 1) still writes history.csv and summary.json
+    of its committed steps, saying that it stopped, why, and what was held before (review s5: summary.json,
+    its dem_collapse included, was not written at all)."""
+    from conftest import run_cli
+    from multiscale.output import read_csv
+    toml = tmp_path / "open.toml"
+    toml.write_text(OPENING_BOX.format(prepared=cell150.workdir))
+    out = tmp_path / "out"
+    p = run_cli("run", toml, "--out", out, check=False)
+    assert p.returncode == 2 and "was held in 2 consecutive updates" in p.stderr, p.stdout + p.stderr
+    assert "committed load step(s) are written to" in p.stderr and "Traceback" not in p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] is False and s["stopped_by"] == "dem"
+    assert s["stopped"].startswith("cell 0 (") and "max_holds = 1" in s["stopped"]
+    assert "Last failure (open_wall)" in s["stopped_message"] and "lost its confinement" in s["stopped_message"]
+    assert (s["steps"], s["final_t"]) == (1, 0.5)          # the committed step, not the one that failed
+    c = s["dem_collapse"]["all"]
+    assert (c["holds"], c["updates_with_holds"], c["holds_per_cell"]) == (2, [1, 2], {"rank0/g00000": 2})
+    assert list(read_csv(out / "history.csv")["step"]) == [0.0, 1.0]
+
+
 def test_unknown_failures_still_stop_a_hold_run(cell150, tmp_path):
     """A LIGGGHTS error (here: an unreadable restart) is not a collapse: retried once, then the run stops."""
     c = cell150.clone(tmp_path / "broken")

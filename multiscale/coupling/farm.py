@@ -44,7 +44,7 @@ import numpy as np
 
 from .. import parallel
 from ..clock import cpu_s, register_live_children
-from ..errors import CellCollapseError, DEMError, ParameterError, ServoError
+from ..errors import CellCollapseError, DEMError, ParameterError, ServoError, raised_on_every_rank
 
 
 HISTORY = 64   # FarmStats kept in CellFarm.history
@@ -377,7 +377,7 @@ class CellFarm:
                   for g, (r, i, d) in enumerate(glob)])
         self.history.append(self.last)
         if errors:
-            raise DEMError(errors[0])
+            raise raised_on_every_rank(DEMError(errors[0]))   # (the errors are all-gathered above)
         # an owner's cell that ran on another rank: take its new committed state from disk
         if cells is not None:
             for g, (r, i, _) in enumerate(glob):

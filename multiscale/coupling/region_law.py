@@ -81,7 +81,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DEMError, ScenarioError
+from ..errors import DEMError, ScenarioError, raised_on_every_rank
 from ..output import write_csv
 from .adaptive import AdaptiveGrouping
 from .farm import CellFarm, cost_rows
@@ -316,7 +316,7 @@ class DEMRegionLaw:
         stop = self._collective_stop()
         if self.comm.rank != 0:
             if stop:
-                raise DEMError(stop)
+                raise raised_on_every_rank(DEMError(stop))
             return
         k = len(self.cell_log.get("update", [])) + 1
         st = self.farm.last
@@ -360,7 +360,7 @@ class DEMRegionLaw:
               f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})"
               + (f", {len(held)} held" if hold else ""), flush=True)
         if stop:
-            raise DEMError(stop)
+            raise raised_on_every_rank(DEMError(stop))
 
     def _collective_stop(self) -> str:
         """The message of a ``max_holds`` stop kept by this update on any rank ('' if none), the same on

@@ -32,7 +32,7 @@ from mpi4py import MPI
 
 from .. import interrupt
 from ..clock import Clock
-from ..errors import ConvergenceError, ScenarioError
+from ..errors import ConvergenceError, DEMError, ScenarioError
 from ..output import HISTORY_HEADER, write_csv, write_summary
 from ..scenario import Table
 
@@ -505,6 +505,22 @@ def _drive(pb, stepper, pf, steps: int, rows: list, on_step):
         pf.follow(on_step)
 
 
+def _stepped(pb, stepper, pf, steps: int, rows: list, on_step, comm):
+    """:func:`_drive`; returns None, or the error that stopped it after the committed steps ``rows``
+    (their outputs are still written, then it is raised): a ConvergenceError, or a DEMError raised on
+    every rank (a cell failure or a max_holds stop); a DEMError of one MPI rank only is raised at once
+    (the other ranks cannot join the outputs' collectives)."""
+    try:
+        _drive(pb, stepper, pf, steps, rows, on_step)
+    except ConvergenceError as e:
+        return e
+    except DEMError as e:
+        if not (e.collective or comm.size == 1):
+            raise
+        return e
+    return None
+
+
 def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> dict | None:
     from ..fem.newton import LoadStepper
     from ..fem.output import history_row
@@ -567,11 +583,8 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
 
     progress = ProgressLine(steps, "fem", enabled=not verbose)
     stepper.on_step = on_step
-    stopped = None
     try:
-        _drive(pb, stepper, pf, steps, rows, on_step)
-    except ConvergenceError as e:
-        stopped = e      # the outputs of the committed steps are still written, then the error is raised
+        stopped = _stepped(pb, stepper, pf, steps, rows, on_step, comm)
     finally:
         progress.close()
         if writer is not None:
@@ -580,8 +593,9 @@ def _run(root: Table, out: Path, resume, check_only=False, stop_after=None) -> d
                        r.init, r.linear, r.degree, o["localize"], o["xdmf"], dem_laws, r.title, stopped,
                        pf.summary() if pf.options is not None else None)
     if stopped is not None:
-        raise ConvergenceError(f"{stopped}\n(the {len(rows) - 1} committed load step(s) are written to {out}: "
-                               "history.csv, history.png, summary.json with \"completed\": false)") from None
+        kind = DEMError if isinstance(stopped, DEMError) else ConvergenceError
+        raise kind(f"{stopped}\n(the {len(rows) - 1} committed load step(s) are written to {out}: "
+                   "history.csv, history.png, summary.json with \"completed\": false)") from None
     return summary
 
 
@@ -858,7 +872,8 @@ def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, mode
         "dofs": pb.num_global_dofs, "mpi_ranks": comm.size,
         "steps": stepper.step, "cutbacks": stepper.cutbacks, "newton_iterations": stepper.iterations,
         "elastic_fallback_steps": stepper.fallbacks,
-        "final_t": pb.t, "final_stress_ratio": cols["stress_ratio"][-1],
+        # (a DEMError stops the run inside a step's commit: pb.t is then the uncommitted step's time)
+        "final_t": rows[-1]["t"] if isinstance(stopped, DEMError) else pb.t, "final_stress_ratio": cols["stress_ratio"][-1],
         "peak_stress_ratio": float(np.max(cols["stress_ratio"])), "final_eps_v": cols["eps_v"][-1],
         "initial_stress": init, "linear_solver": linear, "wall_time_s": cost["wall_s"],
         "cpu_time_s": cost["cpu_s"], "segments": cost["segments"],
@@ -870,6 +885,9 @@ def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, mode
     }
     if stopped is not None:
         summary["stopped"] = str(stopped).splitlines()[0]
+        if isinstance(stopped, DEMError):   # its first line may only say which cell: the reason follows
+            summary["stopped_by"] = "dem"
+            summary["stopped_message"] = _dem_reason(stopped)
     if path_following is not None:
         summary["path_following"] = path_following
         summary["steps"] = int(rows[-1]["step"])
@@ -894,6 +912,16 @@ def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, mode
         write_summary(out / "summary.json", summary)
     comm.barrier()
     return summary
+
+
+def _dem_reason(err) -> str:
+    """The message of a DEMError that stopped a run, up to its deck and log tail (at most 8 lines)."""
+    lines = []
+    for ln in str(err).splitlines():
+        if ln.startswith(("deck:", "log tail:")):
+            break
+        lines.append(ln)
+    return "\n".join(lines[:8])
 
 
 def localization_onset(cols: dict) -> dict | None:
