@@ -290,6 +290,25 @@ def test_a_max_holds_stop_is_raised_on_every_rank(tmp_path):
         assert f"rank {rank}: 'cell 3 held in 2 consecutive updates' then ''" in p.stdout, p.stdout
 
 
+def test_held_cells_are_gathered_on_rank_0_only(tmp_path):
+    """The held cells' records go to rank 0, which alone reports them; the other ranks get None (review s5:
+    they were all-gathered to every rank). Under ``mpirun -n 2``, one held cell on each rank."""
+    script = tmp_path / "gather.py"
+    script.write_text(
+        "from types import SimpleNamespace\n"
+        "from mpi4py import MPI\n"
+        "from multiscale.coupling.region_law import DEMRegionLaw\n"
+        "c = MPI.COMM_WORLD\n"
+        "r = DEMRegionLaw.__new__(DEMRegionLaw)\n"
+        "r.comm, r.inner = c, SimpleNamespace(log=SimpleNamespace(held=[{'cell': 10 + c.rank}]))\n"
+        "print(f'rank {c.rank}: {r._held_to_rank0()!r}', flush=True)\n")
+    p = subprocess.run(mpirun_cmd(2) + [sys.executable, str(script)], cwd=ROOT, env=mpirun_env(),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "rank 0: [{'cell': 10, 'rank': 0}, {'cell': 11, 'rank': 1}]" in p.stdout, p.stdout
+    assert "rank 1: None" in p.stdout, p.stdout
+
+
 def test_collapse_keys_are_checked_before_any_work(tmp_path):
     from multiscale.coupling.config import read_coupling
     cell = tmp_path / "c"

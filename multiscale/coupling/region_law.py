@@ -303,9 +303,7 @@ class DEMRegionLaw:
             loc[:] = (log.n_cells, log.n_new, log.n_advanced, log.n_probed, log.advance_s, log.advance_probe_s)
         tot = np.asarray(self.comm.allreduce(loc)) if self.comm.size > 1 else loc
         hold = self.cfg.on_collapse == "hold"
-        if hold:   # every rank's held cells, to rank 0 (collective)
-            mine = [dict(r, rank=self.comm.rank) for r in (log.held if log is not None else [])]
-            held = [r for lst in self.comm.allgather(mine) for r in lst] if self.comm.size > 1 else mine
+        held = self._held_to_rank0() if hold else None
         fmax = float(ang.max()) if ang.size else float("nan")
         fsum = np.array([ang.sum(), ang.size], float)
         if self.comm.size > 1:
@@ -361,6 +359,16 @@ class DEMRegionLaw:
               + (f", {len(held)} held" if hold else ""), flush=True)
         if stop:
             raise raised_on_every_rank(DEMError(stop))
+
+    def _held_to_rank0(self) -> list | None:
+        """Collective: every rank's held cells of this update (``CellLog.held``, each with its ``rank``)
+        on rank 0, which alone reports them (progress lines, held.csv, cells.csv); None on the others."""
+        log = self.log
+        mine = [dict(r, rank=self.comm.rank) for r in (log.held if log is not None else [])]
+        if self.comm.size == 1:
+            return mine
+        got = self.comm.gather(mine, root=0)
+        return [r for lst in got for r in lst] if self.comm.rank == 0 else None
 
     def _collective_stop(self) -> str:
         """The message of a ``max_holds`` stop kept by this update on any rank ('' if none), the same on

@@ -904,7 +904,9 @@ def _outputs(out, root, pb, stepper, clock, rows, mesh, regions, dirichlet, mode
     if dem_laws:
         from ..dem import engine as dem_engine
         summary["dem_memory"] = dem_engine.memory_summary()
-        held = {law.name: law.collapse_summary() for law in dem_laws if hasattr(law, "collapse_summary")}
+        # (rank 0 only: it alone writes held.csv, which this reads, and the summary)
+        held = {law.name: law.collapse_summary() for law in dem_laws if hasattr(law, "collapse_summary")} \
+            if rank == 0 else {}
         held = {k: v for k, v in held.items() if v is not None}
         if held:   # on_collapse = "hold": the cells held (multiscale.coupling.region_law, held.csv)
             summary["dem_collapse"] = held
