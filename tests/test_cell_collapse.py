@@ -204,6 +204,27 @@ def test_a_run_stopped_by_its_cells_still_writes_its_summary(cell150, tmp_path):
     assert list(read_csv(out / "history.csv")["step"]) == [0.0, 1.0]
 
 
+def test_a_held_cell_runs_no_unloading_probes(cell150, tmp_path):
+    """moduli = "unloading" measures the compliance of each probed cell with three unloading probes of its
+    new committed state. A held cell's would be discarded (nothing committed, no parameters measured), so
+    none is run (review s5: it ran all three). Counted as the run folders the cell makes per update (one
+    per LIGGGHTS run): the held update 1 (was 4), the committed update 2 (advance+probe and 3 probes)."""
+    law = region_law(cell150.workdir, tmp_path / "run", on_collapse="hold", moduli="unloading")
+    fr0, di0 = law.initial(1)
+    runs = law.inner.cells[0].workdir / "runs"
+    n0 = len(list(runs.iterdir()))
+    f1, d1 = step(law, OPEN, fr0, di0)
+    assert len(law.log.held) == 1 and np.array_equal(f1, fr0) and np.array_equal(d1, di0)
+    n1 = len(list(runs.iterdir()))
+    assert n1 - n0 == 1, sorted(p.name for p in runs.iterdir())
+    f2, d2 = step(law, OPEN + NEXT, f1, d1, gamma=2e-3)
+    assert law.log.held == [] and law.log.n_probed == 1
+    assert sorted(p.name[5:] for p in runs.iterdir())[-4:] == ["advance_probe", "probe", "probe", "probe"]
+    assert len(list(runs.iterdir())) - n1 == 4
+    (rec,) = law.inner.records[-1]
+    assert rec["measured"] in (True, False) and np.isfinite(rec["plastic_fraction"])   # the compliance was used
+
+
 def test_unknown_failures_still_stop_a_hold_run(cell150, tmp_path):
     """A LIGGGHTS error (here: an unreadable restart) is not a collapse: retried once, then the run stops."""
     c = cell150.clone(tmp_path / "broken")

@@ -499,18 +499,19 @@ class DEMCellLaw:
     def _unloading_compliance(self, jobs, out, held=()):
         """Per probed cell, the compliance (3, 3) of its new committed state from three uncommitted
         all-strain-controlled unloading probes, one per axis (dilatancy_estimate.compliance_from_probes);
-        None for cells not probed. The farm's statistics and cost estimates stay those of the main runs."""
+        None for cells not probed. The farm's statistics and cost estimates stay those of the main runs.
+        Only the probed cells run them: a held cell (nothing committed) or one advanced only (unloading)
+        has no compliance to measure, its probes' results would be discarded. Every rank calls the farm
+        three times, with or without cells of its own (the farm's collective call)."""
         last, cost = self.farm.last, self.cost.copy()
         probed = [j.op == "advance_probe" and i not in held for i, j in enumerate(jobs)]
+        idx = [i for i, ok in enumerate(probed) if ok]
         recs = [[None] * 3 for _ in jobs]
         for k in range(3):
-            kj = []
-            for i, (j, o) in enumerate(zip(jobs, out)):
-                # a held cell (nothing committed) is probed from its committed state; the result is not used
-                st = (self.cells[i].state if i in held else o[0] if j.op == "advance_probe" else o)["stress"]
-                kj.append(self._job(i, "probe", (unloading_probe(st, self.cfg.unloading_probe, k),
-                                                 (False, False, False))))
-            for i, r in enumerate(self._map(kj)):
+            # from the new committed state, the advance's end (the record of the fused run's advance)
+            kj = [self._job(i, "probe", (unloading_probe(out[i][0]["stress"], self.cfg.unloading_probe, k),
+                                         (False, False, False))) for i in idx]
+            for i, r in zip(idx, self.farm.run(kj, [self.cells[i] for i in idx])):
                 recs[i][k] = r
         self.farm.last, self.cost = last, cost
         res = []
