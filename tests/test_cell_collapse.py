@@ -114,7 +114,15 @@ def test_a_cell_that_opens_is_held_keeps_everything_and_resumes(cell150, tmp_pat
     st = cell.state
     rec0 = type(cell).load(cell150.workdir).state
     L, L0 = np.subtract(st["hi"], st["lo"]), np.subtract(rec0["hi"], rec0["lo"])
-    assert np.log(L / L0)[1] == pytest.approx(-1e-3, rel=1e-6)
+    # x and z did not move: their lengths are the consolidated cell's to the last bit (measured). y is not
+    # exact: the walls move at +-rate L / 2 with the current length L over n_move steps, and that time
+    # integration gives the log strain -1e-3 (1 + 1e-3 / (4 n_move)) (measured 6.5104387e-7 relative
+    # at n_move = 384 against 1e-3 / 1536 = 6.5104167e-7; the rest, 2e-12, is of the order of the next
+    # term (1e-3 / n_move)^2 = 7e-12): rel 1e-9 leaves it 100 x room and still sees a dropped increment
+    # carried over (-3e-3) or a wrong step count
+    assert L[0] == L0[0] and L[2] == L0[2]
+    n = st["record"]["n_move"]
+    assert np.log(L / L0)[1] == pytest.approx(-1e-3 * (1 + 1e-3 / (4 * n)), rel=1e-9)
     state2 = json.loads((cell.workdir / "states" / f"{s0 + 1:04d}.json").read_text())
 
     # resume from the snapshot taken after the hold: update 2 again, bit for bit
