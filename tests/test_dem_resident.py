@@ -291,3 +291,34 @@ def test_a_cell_opened_for_one_run_sends_no_restore(cell0, tmp_path):
         s2 = engine.pool.stats()
         assert out[0][0], out
         assert s2["resident_restores"] == s1["resident_restores"] + 1    # in place: the commit restored
+
+
+def _uncommitted_fused(cell):
+    """A fused advance+probe that runs and restores, but is not committed: its advance's end state is
+    refused by the wall check (any wall below 1e12 Pa: CellCollapseError after the run)."""
+    from multiscale.errors import CellCollapseError
+    before = cell.digest()
+    with pytest.raises(CellCollapseError):
+        cell.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED, min_wall_stress=1e12)
+    assert cell.digest() == before
+
+
+@needs_liggghts
+def test_a_commit_leaves_another_cells_kept_state(cell0, tmp_path, monkeypatch):
+    """Cell a's commit confirmation on a worker that cell b has used since leaves what b's run kept there
+    (review s5: ``committed`` cleared any kept state, so b would have reloaded). One worker shared: b's
+    fused run leaves its restore kept until b's commit (here never: the run is refused after it)."""
+    with engine.using("library", resident=True):
+        a, b = cell0.clone(tmp_path / "a"), cell0.clone(tmp_path / "b")
+        engine.pool.shutdown()
+        monkeypatch.setattr(engine.settings, "resident_workers", 1)
+        a.advance([0.0, 0.0, -1e-3])
+        w = a.runner.worker
+        assert w.held is not None and w.held["restart"] == str(a.restart_path.resolve())
+        _uncommitted_fused(b)
+        assert b.runner.worker is w and w.kept is not None and w.kept[0].startswith(str(b.workdir.resolve()))
+        kept = w.kept
+        a.runner.committed(a.workdir / "runs" / "0000_advance", a.restart_path)   # a late confirmation of a's
+        assert w.kept is kept and w.held is None
+        b.runner.committed(b.workdir / "runs" / "0007_advance", b.restart_path)   # another run of b's: dropped
+        assert w.kept is None and w.held is None

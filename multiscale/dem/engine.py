@@ -576,12 +576,14 @@ class LibraryRunner(LiggghtsRunner):
         w = self.worker
         if w is None or w.kept is None or not w.alive():
             return
-        with pool.lock:      # not if another cell's run has taken the worker meanwhile
-            if w not in pool.idle or w.kept is None:
+        mine = str((Path(rundir) / self.input_name).resolve()) + "#"
+        cell = str(Path(rundir).resolve().parent) + os.sep      # this cell's runs/ (one folder per run)
+        with pool.lock:      # not if another cell's run has taken the worker meanwhile (what it kept stays)
+            if w not in pool.idle or w.kept is None or not w.kept[0].startswith(cell):
                 return
             token, plan = w.kept
-            w.kept = None
-            if token.startswith(str((Path(rundir) / self.input_name).resolve()) + "#"):
+            w.kept = None    # (this cell's: this run's end state, held from now on, or an older run's, dropped)
+            if token.startswith(mine):
                 w.held = {"token": token, "restart": str(Path(restart).resolve()), "ident": _identity(restart),
                           "plan": plan}
 
