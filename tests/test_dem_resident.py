@@ -322,3 +322,35 @@ def test_a_commit_leaves_another_cells_kept_state(cell0, tmp_path, monkeypatch):
         assert w.kept is kept and w.held is None
         b.runner.committed(b.workdir / "runs" / "0007_advance", b.restart_path)   # another run of b's: dropped
         assert w.kept is None and w.held is None
+
+
+@needs_liggghts
+def test_an_uncommitted_fused_run_does_not_back_off(cell0, tmp_path):
+    """A fused run refused after it ran (nothing committed; the wall check, as a held cell's) has already
+    sent the restore of its own end state, which never becomes the committed one. The cell's next run
+    reloads the committed restart (exact: the records and committed grains of the restart path), and that
+    restore is neither counted wasted nor makes the cell skip its next restores (review s5: it did, so
+    after a hold the cell reloaded for RESTORE_BACKOFF more runs)."""
+    runs = {}
+    for resident in (False, True):
+        s0 = engine.pool.stats()
+        with engine.using("library", resident=resident):
+            c = cell0.clone(tmp_path / f"u{int(resident)}")
+            out = list(c.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED))
+            _uncommitted_fused(c)
+            for _ in range(2):
+                out += list(c.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED))
+        s1 = engine.pool.stats()
+        runs[resident] = (out, c)
+        got = {k: s1[k] - s0[k] for k in ("resident_runs", "resident_reloads", "resident_restores",
+                                          "resident_restores_wasted", "resident_restores_skipped")}
+        # resident: the 1st run follows a clone (reload), the refused one continues from the restored commit,
+        # the 3rd reloads (the restore held the refused state), the 4th continues; 4 restores, none wasted
+        want = (dict(resident_runs=2, resident_reloads=2, resident_restores=4) if resident else
+                dict(resident_runs=0, resident_reloads=0, resident_restores=0))
+        assert got == dict(want, resident_restores_wasted=0, resident_restores_skipped=0), (resident, got)
+        assert c.runner.restore_skip == 0
+    (a, ca), (b, cb) = runs[False], runs[True]
+    _same(a, b)
+    for k in range(1, 4):
+        _same_grains(ca, cb, k)

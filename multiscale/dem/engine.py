@@ -547,6 +547,9 @@ class LibraryRunner(LiggghtsRunner):
         #: restore opportunities to skip: after a wasted restore, the next RESTORE_BACKOFF are skipped
         #: (a farm with more cells in turn than workers would otherwise restore every cell for nothing)
         self.restore_skip = 0
+        #: the token of a restore of a fused run's end state still awaiting that run's commit
+        #: (:meth:`committed` clears it); set at the cell's next run: that run was not committed
+        self.unconfirmed: str | None = None
         #: False: never restore after this runner's runs (its cell object serves one run only, e.g. a farm's
         #: cell opened on another rank: a fresh runner next time has no affinity, so a restore is wasted)
         self.restores = True
@@ -573,10 +576,12 @@ class LibraryRunner(LiggghtsRunner):
     def committed(self, rundir: Path, restart: Path) -> None:
         """The end state of the run in ``rundir`` is now the committed state ``restart``: if the worker
         kept it, it holds the cell from now on (its next run may continue in memory)."""
+        mine = str((Path(rundir) / self.input_name).resolve()) + "#"
+        if self.unconfirmed is not None and self.unconfirmed.startswith(mine):
+            self.unconfirmed = None    # the run whose end state the restore holds is committed
         w = self.worker
         if w is None or w.kept is None or not w.alive():
             return
-        mine = str((Path(rundir) / self.input_name).resolve()) + "#"
         cell = str(Path(rundir).resolve().parent) + os.sep      # this cell's runs/ (one folder per run)
         with pool.lock:      # not if another cell's run has taken the worker meanwhile (what it kept stays)
             if w not in pool.idle or w.kept is None or not w.kept[0].startswith(cell):
@@ -597,6 +602,22 @@ class LibraryRunner(LiggghtsRunner):
             return None
         (wd / "resume.lmp").write_text(plan.continuation(h["plan"]))
         return {"file": "resume.lmp", "token": h["token"]}
+
+    def _restore_used(self, prefer: Worker | None, resumed: bool) -> None:
+        """At the cell's run after a restore: was the restore used? Not if the run it followed was never
+        committed (a fused run refused after it ran: :attr:`unconfirmed`): it held that run's end state,
+        dropped now from ``prefer`` (the worker) if still there; the run reloads, and nothing was wasted by
+        another cell. Else, not continued (``resumed`` False): another cell took the worker first, so the
+        restore was wasted and the cell skips its next :data:`RESTORE_BACKOFF` restores."""
+        self.restore_sent = False
+        stale, self.unconfirmed = self.unconfirmed, None
+        with pool.lock:
+            if stale is not None:
+                if prefer is not None and prefer.kept is not None and prefer.kept[0] == stale:
+                    prefer.kept = None
+            elif not resumed:
+                self.restore_skip = RESTORE_BACKOFF
+                pool.restores_wasted += 1
 
     def _restore(self, w: Worker, plan, deck_path: Path, text: str, how: str) -> None:
         """Send ``w`` the restore of the committed state (:func:`multiscale.dem.deck.restore_deck` of the
@@ -625,6 +646,7 @@ class LibraryRunner(LiggghtsRunner):
             return
         if how == "commit":
             w.kept = (token, rplan)
+            self.unconfirmed = token
         else:
             w.held = {"token": token, "restart": start, "ident": _identity(start), "plan": rplan}
         self.worker = w
@@ -652,12 +674,8 @@ class LibraryRunner(LiggghtsRunner):
             pool.release(w, dead=True)
             w = pool.acquire(directory=wd, deck=deck_path.name)
         resume = self._resume(w, plan, wd)
-        if self.restore_sent and plan is not None:      # was the restore after the last run used?
-            self.restore_sent = False
-            if resume is None:
-                self.restore_skip = RESTORE_BACKOFF
-                with pool.lock:
-                    pool.restores_wasted += 1
+        if self.restore_sent and plan is not None:
+            self._restore_used(prefer, resume is not None)
         w.held, w.kept = None, None            # whatever happens now, the instance's state is this run's
         token = f"{deck_path.resolve()}#{w.seq + 1}" if keep else None
         self.last_resumed = False
