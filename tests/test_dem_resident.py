@@ -354,3 +354,22 @@ def test_an_uncommitted_fused_run_does_not_back_off(cell0, tmp_path):
     _same(a, b)
     for k in range(1, 4):
         _same_grains(ca, cb, k)
+
+
+@needs_liggghts
+def test_no_restore_link_is_left_behind(cell0, tmp_path):
+    """The hard link ``restore.restart`` through which a fused run's restore reads its restart is removed
+    once the restore ran, also when the worker is closed with the restore still pending (the last step of
+    a run: the pool's shutdown at exit; review s5: the links stayed in the run folders). The committed
+    state itself stays, and the cell opened again continues from it."""
+    with engine.using("library", resident=True):
+        c = cell0.clone(tmp_path / "c")
+        c.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED)
+        w = c.runner.worker
+        assert w is not None and w.pending is not None and w.pending[1].name == "restore.restart"
+        engine.pool.shutdown()          # as at the end of a run, the restore still pending
+        assert not w.alive() and not list((c.workdir / "runs").glob("*/restore.restart"))
+        again = DEMCell.load(c.workdir)
+        assert again.meta["state"] == c.meta["state"] and again.restart_path.exists()
+        again.advance([0.0, 0.0, -1e-3])
+    assert again.meta["state"] == c.meta["state"] + 1

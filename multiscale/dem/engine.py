@@ -320,11 +320,7 @@ class Worker:
             rep = self._account(self._reply(timeout), restore=True)
         except (WorkerDied, TimeoutError):
             rep = None
-        if link is not None:
-            try:
-                os.unlink(link)
-            except OSError:
-                pass
+        _unlink(link)
         if rep is None or not rep.get("ok") or not rep.get("held"):
             self.held = self.kept = None
             with pool.lock:
@@ -349,6 +345,9 @@ class Worker:
                 interrupt.kill_child(self.proc)
                 self.proc.wait()
         interrupt.unregister(self.proc)
+        if self.pending is not None:   # a restore sent but not settled: its link is not needed any more
+            _unlink(self.pending[1])    # (the process is gone: it ran the restore before the quit, or was killed)
+            self.pending = None
         for f in (self.proc.stdin, self._slot):
             try:
                 f.close()
@@ -363,6 +362,15 @@ class Worker:
                 os.unlink(p)
             except OSError:
                 pass
+
+
+def _unlink(path: Path | None) -> None:
+    """Remove a restore's hard link to its restart (None or already gone: nothing)."""
+    if path is not None:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
 
 
 class WorkerPool:
@@ -643,6 +651,7 @@ class LibraryRunner(LiggghtsRunner):
         try:
             w.submit(wd, "restore.lmp", "restore.log", "restore_screen.txt", keep=token, link=link)
         except WorkerDied:
+            _unlink(link)
             return
         if how == "commit":
             w.kept = (token, rplan)
