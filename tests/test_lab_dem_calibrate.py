@@ -152,3 +152,31 @@ def test_cell_table_reads_back_as_the_calibrated_params(tmp_path):
     got = DEMParams.from_table(Table(tomllib.loads(f.read_text())["cell"], "cell", str(f))).to_dict()
     assert got == dict(p, confining=DEMParams().confining)
     assert 'rolling_model = "epsd2"' in f.read_text()
+
+
+
+
+@pytest.mark.skipif(not HAVE_LIGGGHTS, reason="liggghts not installed")
+def test_a_chattering_dns_is_reported_once(tmp_path, capsys):
+    """dem-calibrate said a chattering DNS twice (review s5): the cell's stderr line and its own progress
+    line. Its evaluator now asks the DNS not to print (``warn_chatter = False``) and says it once. Checked
+    on a real chattering DNS: 120 grains at kp = 50 (chatter index x 1.55, y 0.99 > 0.5, measured; at
+    kp = 100 the preparation does not converge): once in the progress, nothing on stderr, flagged in
+    features.json and the history's header; the same DNS run directly prints its stderr line once."""
+    from multiscale.dem.cell import DEMCell
+    said = []
+    ev = dc.DEMEvaluator(tmp_path / "cal", {"n_particles": 120, "rolling_model": "epsd2", "rolling_torsion": True,
+                                            "kp": 50.0},
+                         seed=1, confining=1e5, axial_strain=0.03, n_records=60, cv_fraction=2 / 3, window=0.005,
+                         progress=said.append)
+    ev({"mu": 0.5, "rolling": 0.1, "E": 1e8})
+    out = capsys.readouterr()
+    assert (out.out + out.err + "\n".join(said)).count("chatters") == 1, (out, said)
+    assert "WARNING: its lateral servo chatters (chatter index x" in said[-1] and "(now 50; --cell kp=2.5)" in said[-1]
+    run = tmp_path / "cal" / "runs" / "run_00"
+    info = json.loads((run / "features.json").read_text())
+    assert info["servo_chatters"] and max(info["servo_chatter"]) > 0.5
+    assert "WARNING: the lateral servo chatters" in (run / "history.csv").read_text()
+    h = DEMCell.load(run / "cell").clone(tmp_path / "again").triaxial(0.03, confining=1e5, n_records=60)
+    assert h["_meta"]["servo_chatter"] == info["servo_chatter"]          # the same DNS, bit for bit
+    assert capsys.readouterr().err.count("WARNING: the lateral servo chatters") == 1

@@ -504,10 +504,10 @@ class DEMCell:
         return blocks + [self.boundary.converge(tag, s["chunk"], self.params.relax_chunks, s["servo"],
                                                 check_first=skip_if_converged and s["n_move"] > 0)]
 
-    def _dns_chatter(self, th: dict, s: dict, confining: float, vmax: float, kp: float) -> dict:
+    def _dns_chatter(self, th: dict, s: dict, confining: float, vmax: float, kp: float, warn: bool = True) -> dict:
         """Chatter of the DNS's lateral servos (:func:`measures.servo_chatter` on x and y): ``index`` per
         axis (always the measured value), ``chatters`` (any axis flagged: index above the limit and no
-        drift), and a ``warning`` (also printed to stderr) saying what it means: the
+        drift), and a ``warning`` (also printed to stderr, with ``warn``) saying what it means: the
         lateral walls' stresses swing with the limit cycle while the grains' Love-Weber stress does not, so
         wall-based sigma1/sigma3 (``curve_of_history``) is not the grains'. A DNS is a measurement, not a
         commit, so it is kept and flagged rather than refused."""
@@ -522,8 +522,9 @@ class DEMCell:
             out["warning"] = (f"WARNING: the lateral servo chatters (chatter index x {idx[0]:.3g}, y {idx[1]:.3g} > "
                               f"{M.SERVO_CHATTER_LIMIT:g}): the wall stresses swing, the wall-based sigma1/sigma3 is "
                               f"not the grains'; rerun with a lower kp (now {self.params.kp:g}, servo gain {kp:.4g})")
-            import sys
-            print(f"[dem triaxial {self.workdir.name}] {out['warning']}", file=sys.stderr, flush=True)
+            if warn:
+                import sys
+                print(f"[dem triaxial {self.workdir.name}] {out['warning']}", file=sys.stderr, flush=True)
         return out
 
     def _increment_record(self, th: dict, converged, s: dict, st: dict, rundir: Path, res) -> dict:
@@ -730,13 +731,16 @@ class DEMCell:
             rec["beta_plastic"] = M.dilatancy(rec["deps"], rec["dsigma"], K, G)
 
     def triaxial(self, axial_strain: float = 0.1, *, confining: float | None = None, n_records: int = 100,
-                 rate: float | None = None, history: Path | None = None, extension: bool = False) -> dict:
+                 rate: float | None = None, history: Path | None = None, extension: bool = False,
+                 warn_chatter: bool = True) -> dict:
         """Drained triaxial DNS from the committed state: x and y walls servo at ``confining``
         (default: the committed lateral wall stress), z compressed at a constant log strain rate to
         ``axial_strain`` (> 0, the magnitude of eps_zz; ``rate`` [1/s] a magnitude too). ``extension``:
         z stretched instead (eps_zz rises to +axial_strain while the radial stress is held, so the axial
         compression falls below it: drained triaxial extension as the lab runs it). Not committed.
-        Returns history columns (and writes them as ``history`` CSV if given)."""
+        Returns history columns (and writes them as ``history`` CSV if given). A chattering servo is
+        flagged in ``_meta`` and the history's header, and printed to stderr unless ``warn_chatter`` is
+        False (a caller that reports it in its own words)."""
         p = self.params
         st = self.state
         lo, hi = np.array(st["lo"]), np.array(st["hi"])
@@ -776,7 +780,7 @@ class DEMCell:
         cols["servo_error_x"] = np.abs(-s["wall_xx"] / c - 1.0)
         cols["servo_error_y"] = np.abs(-s["wall_yy"] / c - 1.0)
         cols["quasi_static"] = (s["inertial_number"] <= QUASI_STATIC_I).astype(int)
-        chatter = self._dns_chatter(res.thermo, s, c, vmax, plan.kp)
+        chatter = self._dns_chatter(res.thermo, s, c, vmax, plan.kp, warn_chatter)
         if history is not None:
             write_csv(history, cols, HISTORY_HEADER + [
                 self.boundary.history_note(),

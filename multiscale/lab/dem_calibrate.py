@@ -318,6 +318,7 @@ class DEMEvaluator:
     def __call__(self, p: dict) -> dict:
         import shutil
         from ..dem.cell import DEMCell
+        from ..dem.measures import SERVO_CHATTER_LIMIT
         from ..output import write_csv
         d, done = self.folder(p)
         if (d / "failed.txt").exists():
@@ -339,7 +340,7 @@ class DEMEvaluator:
             cell = DEMCell.open(d / "cell", prm, seed=self.seed)
             t1 = time.perf_counter()
             h = cell.triaxial(self.axial_strain, confining=self.confining, n_records=self.n_records,
-                              history=d / "history.csv")
+                              history=d / "history.csv", warn_chatter=self.progress is None)   # (said below)
         except DEMError as e:
             (d / "failed.txt").write_text(str(e))
             raise RunFailed(f"{d.name}: {str(e).splitlines()[0]}") from None
@@ -355,8 +356,10 @@ class DEMEvaluator:
                 "solid_fraction": float(cell.state["record"]["solid_fraction"]),
                 "servo_chatter": meta["servo_chatter"], "servo_chatters": meta["servo_chatters"]}
         if meta["servo_chatters"] and self.progress:
-            self.progress(f"  {d.name}: WARNING: its lateral servo chatters (index {max(meta['servo_chatter']):.3g}): "
-                          "the features come from swinging wall stresses; lower kp (--cell kp=2.5)")
+            ix, iy = meta["servo_chatter"]
+            self.progress(f"  {d.name}: WARNING: its lateral servo chatters (chatter index x {ix:.3g}, y {iy:.3g} > "
+                          f"{SERVO_CHATTER_LIMIT:g}): the features come from swinging wall stresses; lower kp "
+                          f"(now {prm.kp:g}; --cell kp=2.5)")
         tmp = d / "features.json.tmp"
         tmp.write_text(json.dumps(info, indent=1))
         tmp.replace(d / "features.json")
