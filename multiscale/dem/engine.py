@@ -556,7 +556,7 @@ class LibraryRunner(LiggghtsRunner):
         #: (a farm with more cells in turn than workers would otherwise restore every cell for nothing)
         self.restore_skip = 0
         #: the token of a restore of a fused run's end state still awaiting that run's commit
-        #: (:meth:`committed` clears it); set at the cell's next run: that run was not committed
+        #: (:meth:`committed` clears it); still set at the cell's next run: that run was not committed
         self.unconfirmed: str | None = None
         #: False: never restore after this runner's runs (its cell object serves one run only, e.g. a farm's
         #: cell opened on another rank: a fresh runner next time has no affinity, so a restore is wasted)
