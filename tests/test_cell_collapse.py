@@ -114,7 +114,15 @@ def test_a_cell_that_opens_is_held_keeps_everything_and_resumes(cell150, tmp_pat
     st = cell.state
     rec0 = type(cell).load(cell150.workdir).state
     L, L0 = np.subtract(st["hi"], st["lo"]), np.subtract(rec0["hi"], rec0["lo"])
-    assert np.log(L / L0)[1] == pytest.approx(-1e-3, rel=1e-6)
+    # x and z did not move: their lengths are the consolidated cell's to the last bit (measured). y is not
+    # exact: the walls move at +-rate L / 2 with the current length L over n_move steps, and that time
+    # integration gives the log strain -1e-3 (1 + 1e-3 / (4 n_move)) (measured 6.5104387e-7 relative
+    # at n_move = 384 against 1e-3 / 1536 = 6.5104167e-7; the rest, 2e-12, is of the order of the next
+    # term (1e-3 / n_move)^2 = 7e-12): rel 1e-9 leaves it 100 x room and still sees a dropped increment
+    # carried over (-3e-3) or a wrong step count
+    assert L[0] == L0[0] and L[2] == L0[2]
+    n = st["record"]["n_move"]
+    assert np.log(L / L0)[1] == pytest.approx(-1e-3 * (1 + 1e-3 / (4 * n)), rel=1e-9)
     state2 = json.loads((cell.workdir / "states" / f"{s0 + 1:04d}.json").read_text())
 
     # resume from the snapshot taken after the hold: update 2 again, bit for bit
@@ -130,6 +138,99 @@ def test_a_cell_that_opens_is_held_keeps_everything_and_resumes(cell150, tmp_pat
     again = json.loads((c2.workdir / "states" / f"{s0 + 1:04d}.json").read_text())
     assert again["stress"] == state2["stress"] and again["wall_stress"] == state2["wall_stress"]
     assert list(read_csv(root / "cells.csv")["cells_held"]) == [1.0, 0.0]
+
+
+OPENING_BOX = """kind = "fem"
+[mesh]
+type = "box"
+lower = [0.0, 0.0, 0.0]
+upper = [1.0, 1.0, 1.0]
+cells = [1, 1, 1]
+cell = "hexahedron"
+[material]
+model = "drucker_prager"
+E = 5.6e6
+nu = 0.11
+allow_dilatancy_above_friction = true
+[material.dem]
+mapping = "region"
+prepared = "{prepared}"
+initial_probe = [0.0, 0.0, -1e-3]
+stress_axes = ["x"]
+on_collapse = "hold"
+max_holds = 1
+[initial_stress]
+type = "isotropic"
+pressure = 100e3
+[[dirichlet]]
+boundary = "xmin"
+component = "x"
+[[dirichlet]]
+boundary = "xmax"
+component = "x"
+value = 0.2
+[[dirichlet]]
+boundary = "ymin"
+component = "y"
+[[dirichlet]]
+boundary = "ymax"
+component = "y"
+[[dirichlet]]
+boundary = "zmin"
+component = "z"
+[[dirichlet]]
+boundary = "zmax"
+component = "z"
+value = -0.004
+[stepping]
+steps = 2
+[output]
+xdmf = false
+"""
+
+
+def test_a_run_stopped_by_its_cells_still_writes_its_summary(cell150, tmp_path):
+    """A fem run that ends in a DEMError (here the max_holds stop: one element, every dof prescribed, 10 %
+    lateral extension a step opens the cell twice, max_holds = 1) still writes history.csv and summary.json
+    of its committed steps, saying that it stopped, why, and what was held before (review s5: summary.json,
+    its dem_collapse included, was not written at all)."""
+    from conftest import run_cli
+    from multiscale.output import read_csv
+    toml = tmp_path / "open.toml"
+    toml.write_text(OPENING_BOX.format(prepared=cell150.workdir))
+    out = tmp_path / "out"
+    p = run_cli("run", toml, "--out", out, check=False)
+    assert p.returncode == 2 and "was held in 2 consecutive updates" in p.stderr, p.stdout + p.stderr
+    assert "committed load step(s) are written to" in p.stderr and "Traceback" not in p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] is False and s["stopped_by"] == "dem"
+    assert s["stopped"].startswith("cell 0 (") and "max_holds = 1" in s["stopped"]
+    assert "Last failure (open_wall)" in s["stopped_message"] and "lost its confinement" in s["stopped_message"]
+    assert (s["steps"], s["final_t"]) == (1, 0.5)          # the committed step, not the one that failed
+    c = s["dem_collapse"]["all"]
+    assert (c["holds"], c["updates_with_holds"], c["holds_per_cell"]) == (2, [1, 2], {"rank0/g00000": 2})
+    assert list(read_csv(out / "history.csv")["step"]) == [0.0, 1.0]
+
+
+def test_a_held_cell_runs_no_unloading_probes(cell150, tmp_path):
+    """moduli = "unloading" measures the compliance of each probed cell with three unloading probes of its
+    new committed state. A held cell's would be discarded (nothing committed, no parameters measured), so
+    none is run (review s5: it ran all three). Counted as the run folders the cell makes per update (one
+    per LIGGGHTS run): the held update 1 (was 4), the committed update 2 (advance+probe and 3 probes)."""
+    law = region_law(cell150.workdir, tmp_path / "run", on_collapse="hold", moduli="unloading")
+    fr0, di0 = law.initial(1)
+    runs = law.inner.cells[0].workdir / "runs"
+    n0 = len(list(runs.iterdir()))
+    f1, d1 = step(law, OPEN, fr0, di0)
+    assert len(law.log.held) == 1 and np.array_equal(f1, fr0) and np.array_equal(d1, di0)
+    n1 = len(list(runs.iterdir()))
+    assert n1 - n0 == 1, sorted(p.name for p in runs.iterdir())
+    f2, d2 = step(law, OPEN + NEXT, f1, d1, gamma=2e-3)
+    assert law.log.held == [] and law.log.n_probed == 1
+    assert sorted(p.name[5:] for p in runs.iterdir())[-4:] == ["advance_probe", "probe", "probe", "probe"]
+    assert len(list(runs.iterdir())) - n1 == 4
+    (rec,) = law.inner.records[-1]
+    assert rec["measured"] in (True, False) and np.isfinite(rec["plastic_fraction"])   # the compliance was used
 
 
 def test_unknown_failures_still_stop_a_hold_run(cell150, tmp_path):
@@ -216,6 +317,25 @@ def test_a_max_holds_stop_is_raised_on_every_rank(tmp_path):
     assert p.returncode == 0, p.stderr
     for rank in (0, 1):
         assert f"rank {rank}: 'cell 3 held in 2 consecutive updates' then ''" in p.stdout, p.stdout
+
+
+def test_held_cells_are_gathered_on_rank_0_only(tmp_path):
+    """The held cells' records go to rank 0, which alone reports them; the other ranks get None (review s5:
+    they were all-gathered to every rank). Under ``mpirun -n 2``, one held cell on each rank."""
+    script = tmp_path / "gather.py"
+    script.write_text(
+        "from types import SimpleNamespace\n"
+        "from mpi4py import MPI\n"
+        "from multiscale.coupling.region_law import DEMRegionLaw\n"
+        "c = MPI.COMM_WORLD\n"
+        "r = DEMRegionLaw.__new__(DEMRegionLaw)\n"
+        "r.comm, r.inner = c, SimpleNamespace(log=SimpleNamespace(held=[{'cell': 10 + c.rank}]))\n"
+        "print(f'rank {c.rank}: {r._held_to_rank0()!r}', flush=True)\n")
+    p = subprocess.run(mpirun_cmd(2) + [sys.executable, str(script)], cwd=ROOT, env=mpirun_env(),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "rank 0: [{'cell': 10, 'rank': 0}, {'cell': 11, 'rank': 1}]" in p.stdout, p.stdout
+    assert "rank 1: None" in p.stdout, p.stdout
 
 
 def test_collapse_keys_are_checked_before_any_work(tmp_path):

@@ -291,3 +291,85 @@ def test_a_cell_opened_for_one_run_sends_no_restore(cell0, tmp_path):
         s2 = engine.pool.stats()
         assert out[0][0], out
         assert s2["resident_restores"] == s1["resident_restores"] + 1    # in place: the commit restored
+
+
+def _uncommitted_fused(cell):
+    """A fused advance+probe that runs and restores, but is not committed: its advance's end state is
+    refused by the wall check (any wall below 1e12 Pa: CellCollapseError after the run)."""
+    from multiscale.errors import CellCollapseError
+    before = cell.digest()
+    with pytest.raises(CellCollapseError):
+        cell.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED, min_wall_stress=1e12)
+    assert cell.digest() == before
+
+
+@needs_liggghts
+def test_a_commit_leaves_another_cells_kept_state(cell0, tmp_path, monkeypatch):
+    """Cell a's commit confirmation on a worker that cell b has used since leaves what b's run kept there
+    (review s5: ``committed`` cleared any kept state, so b would have reloaded). One worker shared: b's
+    fused run leaves its restore kept until b's commit (here never: the run is refused after it)."""
+    with engine.using("library", resident=True):
+        a, b = cell0.clone(tmp_path / "a"), cell0.clone(tmp_path / "b")
+        engine.pool.shutdown()
+        monkeypatch.setattr(engine.settings, "resident_workers", 1)
+        a.advance([0.0, 0.0, -1e-3])
+        w = a.runner.worker
+        assert w.held is not None and w.held["restart"] == str(a.restart_path.resolve())
+        _uncommitted_fused(b)
+        assert b.runner.worker is w and w.kept is not None and w.kept[0].startswith(str(b.workdir.resolve()))
+        kept = w.kept
+        a.runner.committed(a.workdir / "runs" / "0000_advance", a.restart_path)   # a late confirmation of a's
+        assert w.kept is kept and w.held is None
+        b.runner.committed(b.workdir / "runs" / "0007_advance", b.restart_path)   # another run of b's: dropped
+        assert w.kept is None and w.held is None
+
+
+@needs_liggghts
+def test_an_uncommitted_fused_run_does_not_back_off(cell0, tmp_path):
+    """A fused run refused after it ran (nothing committed; the wall check, as a held cell's) has already
+    sent the restore of its own end state, which never becomes the committed one. The cell's next run
+    reloads the committed restart (exact: the records and committed grains of the restart path), and that
+    restore is neither counted wasted nor makes the cell skip its next restores (review s5: it did, so
+    after a hold the cell reloaded for RESTORE_BACKOFF more runs)."""
+    runs = {}
+    for resident in (False, True):
+        s0 = engine.pool.stats()
+        with engine.using("library", resident=resident):
+            c = cell0.clone(tmp_path / f"u{int(resident)}")
+            out = list(c.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED))
+            _uncommitted_fused(c)
+            for _ in range(2):
+                out += list(c.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED))
+        s1 = engine.pool.stats()
+        runs[resident] = (out, c)
+        got = {k: s1[k] - s0[k] for k in ("resident_runs", "resident_reloads", "resident_restores",
+                                          "resident_restores_wasted", "resident_restores_skipped")}
+        # resident: the 1st run follows a clone (reload), the refused one continues from the restored commit,
+        # the 3rd reloads (the restore held the refused state), the 4th continues; 4 restores, none wasted
+        want = (dict(resident_runs=2, resident_reloads=2, resident_restores=4) if resident else
+                dict(resident_runs=0, resident_reloads=0, resident_restores=0))
+        assert got == dict(want, resident_restores_wasted=0, resident_restores_skipped=0), (resident, got)
+        assert c.runner.restore_skip == 0
+    (a, ca), (b, cb) = runs[False], runs[True]
+    _same(a, b)
+    for k in range(1, 4):
+        _same_grains(ca, cb, k)
+
+
+@needs_liggghts
+def test_no_restore_link_is_left_behind(cell0, tmp_path):
+    """The hard link ``restore.restart`` through which a fused run's restore reads its restart is removed
+    once the restore ran, also when the worker is closed with the restore still pending (the last step of
+    a run: the pool's shutdown at exit; review s5: the links stayed in the run folders). The committed
+    state itself stays, and the cell opened again continues from it."""
+    with engine.using("library", resident=True):
+        c = cell0.clone(tmp_path / "c")
+        c.advance_and_probe([0.0, 0.0, -1e-3], [0.0, 0.0, -1e-3], MIXED)
+        w = c.runner.worker
+        assert w is not None and w.pending is not None and w.pending[1].name == "restore.restart"
+        engine.pool.shutdown()          # as at the end of a run, the restore still pending
+        assert not w.alive() and not list((c.workdir / "runs").glob("*/restore.restart"))
+        again = DEMCell.load(c.workdir)
+        assert again.meta["state"] == c.meta["state"] and again.restart_path.exists()
+        again.advance([0.0, 0.0, -1e-3])
+    assert again.meta["state"] == c.meta["state"] + 1
