@@ -101,6 +101,7 @@ class DEMCoupling:
     workers: int = 1                         # cells run concurrently per MPI rank
     frame_warning_deg: float = 10.0          # warn once per region above this cell-frame angle (coupling.frame)
     cell_engine: str = "liggghts"            # "liggghts" (principal axes) or "yade" (sheared; fem, shear_band)
+    yade_cell: dict | None = None            # yade only: the [cell] keys of YADE's cell alone (YadeParams)
     engine: str | None = None                # multiscale.dem.engine ("library" or "process"); None: not here
     params: object = None                    # multiscale.dem.params.DEMParams of the prepared cell
     grains: object = None                    # multiscale.dem.vtk.GrainOutput or None
@@ -201,6 +202,35 @@ def _adaptive(t, mappings: dict) -> dict:
             "split_growth": t.number("split_growth", None, nonnegative=True)}
 
 
+def _yade_cell_keys(ct) -> dict:
+    """The ``[cell]`` keys of a YADE cell's own (:class:`multiscale.yade.YadeParams` fields that a
+    LIGGGHTS cell has not: ``avoid_ratcheting``, ``prep_shear_servo``, ``servo_every``, ...), read with
+    their types; the keys of LIGGGHTS cells alone (rolling resistance, ``boundary``, the bisection on the
+    solid fraction, ...) are refused by name, since a YADE cell would ignore them. The shared keys are
+    read as DEMParams and copied (:meth:`multiscale.yade.YadeParams.from_dem`)."""
+    from dataclasses import fields
+    from ..dem.params import DEMParams
+    from ..yade.params import YadeParams
+    from ..yade.principal import PARAM_NAMES
+    dem = {f.name for f in fields(DEMParams)}
+    yade = {f.name: f.type for f in fields(YadeParams) if f.name not in dem and f.name != "binary"}
+    for key in sorted(ct.data):
+        if key in dem and key not in {f.name for f in fields(YadeParams)} and key not in PARAM_NAMES:
+            raise ct.error(key, f"a key of LIGGGHTS cells only: a YADE cell (cell_engine = \"yade\") does not use it; "
+                                f"remove it (the YADE cell's own keys: {', '.join(sorted(yade))})")
+    out = {}
+    for key, typ in yade.items():
+        if not ct.has(key):
+            continue
+        if typ in ("bool", bool):
+            out[key] = ct.boolean(key)
+        elif typ in ("int", int):
+            out[key] = ct.integer(key, lo=1)
+        else:
+            out[key] = ct.number(key, positive=True)
+    return out
+
+
 def _cell_keys(t, base: Path, regions, cell_defaults, cell_engine: str = "liggghts") -> dict:
     from ..dem import engine as dem_engine
     from ..dem.params import DEMParams
@@ -223,6 +253,9 @@ def _cell_keys(t, base: Path, regions, cell_defaults, cell_engine: str = "ligggh
            "engine": dem_engine.read_table(t),   # run-level (multiscale.dem.engine)
            "frame_warning_deg": t.number("frame_warning_deg", 10.0, lo=0.0, hi=90.0)}
     ct = t.table("cell", None)
+    if cell_engine == "yade" and ct is not None:
+        out["yade_cell"] = _yade_cell_keys(ct)
+        ct = Table({k: v for k, v in ct.data.items() if k not in out["yade_cell"]}, ct.path, ct.source)
     if cell_defaults:
         data = {**cell_defaults, **(ct.data if ct is not None else {})}
         out["params"] = DEMParams.from_table(Table(data, f"{t.path}.cell", t.source))

@@ -129,7 +129,7 @@ class DEMRegionLaw:
                                  elastic=(el.K, el.G), **c.cell_law_options())
         # which cells (issue 16 section 1): LIGGGHTS' principal-axis cell or YADE's sheared cell
         # (multiscale.coupling.sheared_law); the key is read by multiscale.coupling.config
-        self.cells = CellEngine(c.cell_engine)
+        self.cells = CellEngine(c.cell_engine, c.yade_cell)
         self._frame_warned = False
         from ..dem import engine as dem_engine
         self.engine = c.engine   # run-level (multiscale.dem.engine): the last region read sets it

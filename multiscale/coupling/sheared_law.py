@@ -205,12 +205,14 @@ class CellEngine:
     """Which cells a DEM region runs (``cell_engine`` of ``[material.REGION.dem]``): ``"liggghts"`` (the
     default, principal-axis :class:`multiscale.dem.cell.DEMCell`, exact for coaxial loading) or ``"yade"``
     (:class:`multiscale.yade.YadeCell` with :class:`ShearedCellLaw`). ``params`` are DEMParams; a YADE
-    cell gets every shared field (:meth:`multiscale.yade.YadeParams.from_dem`)."""
+    cell gets every shared field (:meth:`multiscale.yade.YadeParams.from_dem`), then ``yade_cell``, the
+    fields of its own that the ``[cell]`` table set."""
 
-    def __init__(self, name: str = "liggghts"):
+    def __init__(self, name: str = "liggghts", yade_cell: dict | None = None):
         if name not in CELL_ENGINES:
             raise ParameterError(f"cell_engine must be one of {CELL_ENGINES}, got {name!r}")
         self.name = name
+        self.yade_cell = dict(yade_cell or {})    # YADE cells: YadeParams fields of their own ([cell] keys)
 
     @property
     def law(self):
@@ -228,7 +230,7 @@ class CellEngine:
         engine's cell) if given, else prepared with ``params`` (DEMParams) and ``seed``."""
         if self.name == "yade":
             from ..yade import YadeCell, YadeParams
-            return YadeCell.open(workdir, YadeParams.from_dem(params), seed=seed, clone_of=clone_of)
+            return YadeCell.open(workdir, YadeParams.from_dem(params, **self.yade_cell), seed=seed, clone_of=clone_of)
         from ..dem.cell import DEMCell
         return DEMCell.open(workdir, params, seed=seed, clone_of=clone_of)
 

@@ -277,7 +277,7 @@ def base_cell(src: DEMSource, folder: Path, sigma_axial: float, sigma_lateral: f
     strains, for :func:`cell_elasticity`; ``workdir``, the folder the regions clone); ``info`` has the
     preparation and consolidation costs and the path."""
     from ..coupling.sheared_law import CellEngine
-    engine = CellEngine(src.cell_engine)
+    engine = CellEngine(src.cell_engine, src.coupling.yade_cell)
     folder = Path(folder)
     info = {"folder": str(folder)}
     w0, c0 = time.perf_counter(), children_cpu_s()
