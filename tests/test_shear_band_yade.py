@@ -12,6 +12,13 @@ strain (the shear component eps_xy included, which a principal-axis cell does no
 plane-strain components zz, xz, yz zero, and its probe held xx at the committed stress. The run is
 rerun with ``--resume`` (this kind reruns from the start, reusing the consolidated base cell): the
 history is the same bit for bit.
+
+The same reduced run with ``cell_kinematics = "principal"`` (the YADE cells driven as LIGGGHTS cells, for
+the frame error alone; about 90 s wall more): every cell's committed displacement gradient is diagonal
+and its log strains are the principal values of its points' mean strain increment in the matched axes
+(``principal_frame``), while the default run's cells got the shear; the frame angle is recorded per
+region and step as for LIGGGHTS cells. ``cell_kinematics`` is refused by name with LIGGGHTS cells,
+before any work.
 """
 import json
 import re
@@ -39,12 +46,43 @@ def _source(data, base=Path(".")):
 
 def test_cell_engine_is_read_for_both_regions(tmp_path):
     assert _source({}).cell_engine == "liggghts"               # the default
+    assert _source({}).cell_kinematics is None                 # LIGGGHTS cells: principal values, no key
     src = _source({"cell_engine": "yade"})
-    assert src.cell_engine == "yade"
+    assert src.cell_engine == "yade" and src.cell_kinematics == "full"   # the default for YADE cells
     for tag in (1, 0):
         cfg = src.region_config(tag, tmp_path)
         assert cfg.cell_engine == "yade" and cfg.stress_axes == ("x",)
         assert cfg.mapping == ("element" if tag == 1 else "region")
+    for kin in ("full", "principal"):
+        src = _source({"cell_engine": "yade", "cell_kinematics": kin})
+        assert all(src.region_config(tag, tmp_path).cell_kinematics == kin for tag in (1, 0))
+
+
+def test_the_kinematics_choose_the_law():
+    from multiscale.coupling.law import DEMCellLaw
+    from multiscale.coupling.sheared_law import CellEngine, PrincipalShearedCellLaw, ShearedCellLaw
+    assert CellEngine("liggghts").law is DEMCellLaw and CellEngine("liggghts").kinematics == "principal"
+    assert CellEngine("yade").law is ShearedCellLaw and not ShearedCellLaw.principal_only
+    assert CellEngine("yade", "principal").law is PrincipalShearedCellLaw and PrincipalShearedCellLaw.principal_only
+    assert CellEngine("yade", "principal").label == "yade, principal-only" and CellEngine("yade").label == "yade"
+
+
+def test_principal_kinematics_is_the_liggghts_cells_increment():
+    """No DEM: the increment a principal-only YADE cell is given, against a LIGGGHTS cell's (the same
+    values, principal_frame quantized) and an independent eigen-decomposition of a sheared increment."""
+    from multiscale.constitutive.tensors import to_mandel
+    from multiscale.coupling.law import DEMCellLaw
+    from multiscale.coupling.sheared_law import PrincipalShearedCellLaw
+    e = np.array([[-0.4e-3, 0.3e-3, 0.0], [0.3e-3, -1.0e-3, 0.0], [0.0, 0.0, 0.0]])
+    d6 = to_mandel(e)
+    H = PrincipalShearedCellLaw._cell_increment(None, d6, [0])
+    v = DEMCellLaw._cell_increment(None, d6, [0])
+    assert np.array_equal(H, np.diag(np.expm1(v)))            # diagonal: no shear, in the cell's fixed axes
+    # closed form of the x-y block: mean -0.7e-3, radius sqrt(0.3^2 + 0.3^2) e-3; y (the shortened
+    # axis) takes the smaller value; 5e-15 = half the quantization step (12 significant digits of the
+    # largest value, 1.1e-3: a step of 1e-14); expm1/log1p add ~1e-19
+    r = np.hypot(0.3e-3, 0.3e-3)
+    assert np.allclose(np.log1p(np.diag(H)), [-0.7e-3 + r, -0.7e-3 - r, 0.0], rtol=0, atol=5e-15)
 
 
 @pytest.mark.parametrize("keys, match", [
@@ -58,6 +96,33 @@ def test_cell_engine_is_read_for_both_regions(tmp_path):
 def test_what_yade_cells_refuse_is_named(keys, match):
     with pytest.raises(ScenarioError, match=match):
         _source(keys)
+
+
+@pytest.mark.parametrize("keys, match", [
+    ({"cell_kinematics": "principal"}, r"s\.toml: \[dem\] cell_kinematics: only used with cell_engine = \"yade\""),
+    ({"cell_engine": "liggghts", "cell_kinematics": "full"}, r"\[dem\] cell_kinematics: only used with"),
+    ({"cell_engine": "yade", "cell_kinematics": "rotating"}, r"\[dem\] cell_kinematics"),
+])
+def test_cell_kinematics_is_refused_by_name(keys, match):
+    with pytest.raises(ScenarioError, match=match):
+        _source(keys)
+
+
+def test_cell_kinematics_is_refused_for_liggghts_in_the_fem_kind():
+    from multiscale.coupling.config import read_coupling
+    t = Table({"cell_kinematics": "principal"}, "material.band.dem", "f.toml")
+    with pytest.raises(ScenarioError, match=r"f\.toml: \[material\.band\.dem\] cell_kinematics: only used"):
+        read_coupling(t, "fem")
+
+
+def test_cell_kinematics_with_liggghts_is_refused_before_any_work(tmp_path):
+    from multiscale.scenario import load
+    from multiscale.scenarios.shear_band import run_scenario
+    f = reduced("shear_band_dem", tmp_path)
+    f.write_text(f.read_text().replace("[dem]\n", '[dem]\ncell_kinematics = "principal"\n', 1))
+    with pytest.raises(ScenarioError, match=r"\[dem\] cell_kinematics: only used with cell_engine"):
+        run_scenario(load(f), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_liggghts_folder_is_no_prepared_yade_cell(tmp_path):
@@ -81,27 +146,26 @@ def test_refused_before_any_work(tmp_path):
 
 # -- one reduced run with YADE cells -------------------------------------------------------------------------
 
-def _scenario(folder: Path) -> Path:
+def _scenario(folder: Path, extra: str = "") -> Path:
     f = reduced("shear_band_dem", folder)
     t = f.read_text()
     t, n1 = re.subn(r"(?m)^\[dem\.grains\].*\n^cells = .*\n", "", t)          # refused with YADE cells
     t, n2 = re.subn(r"(?ms)^\[tables\].*?(?=^\[loading\])", "[output]\nxdmf = false\npng = false\n\n", t)
-    t, n3 = re.subn(r"(?m)^nu = \"cell\"\n", 'nu = "cell"\ncell_engine = "yade"\n', t)
+    t, n3 = re.subn(r"(?m)^nu = \"cell\"\n", 'nu = "cell"\ncell_engine = "yade"\n' + extra, t)
     t, n4 = re.subn(r"(?m)^n_particles = 150", "n_particles = 100", t)
     assert (n1, n2, n3, n4) == (1, 1, 1, 1), "the demo changed: update _scenario"
     f.write_text(t)
     return f
 
 
-@pytest.fixture(scope="module")
-def band(tmp_path_factory):
+def _run_band(tmp_path_factory, name: str, extra: str = "") -> dict:
     if shutil.which("yade") is None:
         pytest.skip("yade not installed (tools/setup.sh installs yade python3-yade)")
     import multiscale.scenarios.shear_band_dem as sbd
     from multiscale.scenario import load
     from multiscale.scenarios.shear_band import run_scenario
-    d = tmp_path_factory.mktemp("band_yade")
-    f = _scenario(d)
+    d = tmp_path_factory.mktemp(name)
+    f = _scenario(d, extra)
     kept = {}
 
     def run_meshes(*a, **kw):   # the real one; its region laws are kept for the checks below
@@ -114,6 +178,15 @@ def band(tmp_path_factory):
         summary = run_scenario(load(f), d / "out")
     return {"dir": d, "toml": f, "out": d / "out", "summary": summary, "laws": kept["laws"]}
 
+
+@pytest.fixture(scope="module")
+def band(tmp_path_factory):
+    return _run_band(tmp_path_factory, "band_yade")
+
+
+@pytest.fixture(scope="module")
+def band_principal(tmp_path_factory):
+    return _run_band(tmp_path_factory, "band_yade_principal", 'cell_kinematics = "principal"\n')
 
 
 @pytest.mark.dem
@@ -207,3 +280,86 @@ def test_resume_reruns_from_the_consolidated_base_cell_bit_for_bit(band):
     for k in before:
         if k not in ("dem_wall_s", "dem_cpu_s"):
             assert np.array_equal(np.asarray(after[k]), np.asarray(before[k])), k
+
+
+# -- the same reduced run with principal-only YADE cells ------------------------------------------------------
+
+def _first_step_cells(b):
+    """(law, [(cell, mean strain Mandel 6 of its points, committed H of its first step)]) per region."""
+    from multiscale.yade import YadeCell
+    out = {}
+    for tag in (1, 0):
+        law = b["laws"][tag]
+        first = law.steps[1]["strain_mean"]
+        assert len(first) == len(law.inner.cells)
+        rows = []
+        for cell, e6 in zip(law.inner.cells, first):
+            cell = YadeCell.load(cell.workdir)
+            rows.append((e6, np.asarray(cell.state_json(cell.meta["state"] - 1)["H"], float)))
+        out[tag] = (law, rows)
+    return out
+
+
+@pytest.mark.dem
+def test_principal_cells_get_a_diagonal_gradient_of_the_principal_values(band_principal):
+    """Cell state k0 + 1 (the first step, whose strain is its increment): H measured from the committed
+    cell matrices is diagonal and ``log1p(diag H)`` are the principal values of the points' mean
+    converged strain in the matched axes (principal_frame, the LIGGGHTS cell's). 1e-12 absolute: the
+    values are quantized to 12 significant digits of the largest (~1e-3: within 5e-15) and the cell matrix's round-off over
+    the motion is 5e-14 (measured in test_yade_sheared), both well below it; the shear a full cell gets
+    here is >= 1e-4 x 1e-3 = 1e-7 (test_first_step_cells_get_the_continuums_whole_increment), far above."""
+    from multiscale.coupling.law import principal_frame
+    from multiscale.coupling.sheared_law import PrincipalShearedCellLaw
+    s = band_principal["summary"]
+    assert s["cell_engine"] == "yade" and s["cell_kinematics"] == "principal"
+    assert not s["runs"]["20_elements"]["stopped"]
+    for tag, (law, rows) in _first_step_cells(band_principal).items():
+        assert type(law.inner) is PrincipalShearedCellLaw
+        for e6, H in rows:
+            vals, _ = principal_frame(np.asarray(e6, float))
+            assert np.abs(H - np.diag(np.diag(H))).max() < 1e-12      # no shear, no spin
+            assert np.abs(np.log1p(np.diag(H)) - vals).max() < 1e-12
+            assert abs(vals[2]) < 1e-15                                # plane strain: z stays principal, 0
+
+
+@pytest.mark.dem
+def test_principal_and_full_cells_differ_by_the_shear_only(band, band_principal):
+    """Same packing (the consolidated base cells are equal), same first continuum increment (the initial
+    parameters are the same probe of the same cell); the full cells get the shear eps_xy, the
+    principal-only ones the principal values of the same increment."""
+    from multiscale.constitutive.tensors import from_mandel
+    from multiscale.coupling.law import principal_frame
+    from multiscale.yade import YadeCell
+    b_full = YadeCell.load(band["out"] / "cells" / "base")
+    b_prin = YadeCell.load(band_principal["out"] / "cells" / "base")
+    assert np.array_equal(np.asarray(b_full.state["h"]), np.asarray(b_prin.state["h"]))
+    assert np.array_equal(np.asarray(b_full.state["stress"]), np.asarray(b_prin.state["stress"]))
+    full, prin = _first_step_cells(band), _first_step_cells(band_principal)
+    for tag in (1, 0):
+        for (e6_f, H_f), (e6_p, H_p) in zip(full[tag][1], prin[tag][1]):
+            assert np.array_equal(e6_f, e6_p)                   # step 1 starts from the same parameters
+            e = from_mandel(np.asarray(e6_f, float))
+            assert abs(H_f[0, 1]) > 1e-4 * np.abs(e).max() and H_p[0, 1] == pytest.approx(0.0, abs=1e-12)
+            # the two increments share their invariants: the principal values (1e-12, as above)
+            assert np.allclose(np.sort(np.linalg.eigvalsh(0.5 * (H_f + H_f.T))),
+                               np.sort(np.expm1(principal_frame(np.asarray(e6_f, float))[0])), rtol=0, atol=1e-12)
+
+
+@pytest.mark.dem
+def test_principal_cells_record_the_frame_angle_as_liggghts_cells(band_principal):
+    """cells.csv holds per region and update the largest and mean frame angle of the cells' increments
+    (the LIGGGHTS path's columns), recomputed here from the laws' per-cell mean strains."""
+    from multiscale.coupling.frame import frame_angles
+    out = band_principal["out"] / "20_elements" / "cells"
+    for tag, region in ((1, "band"), (0, "outside")):
+        law = band_principal["laws"][tag]
+        cc = read_csv(out / region / "cells.csv")
+        assert cc["update"].size == 2
+        prev = np.zeros_like(np.asarray(law.steps[1]["strain_mean"], float))
+        for k in (1, 2):
+            now = np.asarray(law.steps[k]["strain_mean"], float)
+            ang = frame_angles(now - prev)
+            prev = now
+            assert cc["frame_angle_max_deg"][k - 1] == pytest.approx(ang.max(), abs=1e-9)
+            assert cc["frame_angle_mean_deg"][k - 1] == pytest.approx(ang.mean(), abs=1e-9)
+        assert "cells: yade, principal-only" in (out / region / "cells.csv").read_text()

@@ -39,7 +39,9 @@ The collapse policy (``on_collapse``: ``"stop"``, the default, or ``"hold"``; wi
 ``cell_engine`` (``"liggghts"``, the default: principal-axis cells; or ``"yade"``: sheared cells given the
 whole increment, :mod:`multiscale.coupling.sheared_law`) is a key of ``fem`` and ``shear_band``. With
 ``"yade"`` a ``[grains]`` table and ``moduli = "unloading"`` are refused at reading, and ``prepared`` must
-be a YADE cell folder.
+be a YADE cell folder. ``cell_kinematics`` (YADE cells only: ``"full"``, the default, the whole increment;
+or ``"principal"``: its principal values in the cell's fixed axes, as a LIGGGHTS cell gets them,
+:class:`multiscale.coupling.sheared_law.PrincipalShearedCellLaw`) is refused by name with ``"liggghts"``.
 
 Common to all: ``mode`` (``fem``, ``shear_band``; the triaxial kind runs ``modes``), ``probe_scale``
 (1.0) and the dilatancy estimator's keys (:func:`multiscale.coupling.law.estimator_options`).
@@ -101,6 +103,7 @@ class DEMCoupling:
     workers: int = 1                         # cells run concurrently per MPI rank
     frame_warning_deg: float = 10.0          # warn once per region above this cell-frame angle (coupling.frame)
     cell_engine: str = "liggghts"            # "liggghts" (principal axes) or "yade" (sheared; fem, shear_band)
+    cell_kinematics: str | None = None       # yade only: "full" (default) or "principal"; None: LIGGGHTS cells
     engine: str | None = None                # multiscale.dem.engine ("library" or "process"); None: not here
     params: object = None                    # multiscale.dem.params.DEMParams of the prepared cell
     grains: object = None                    # multiscale.dem.vtk.GrainOutput or None
@@ -176,6 +179,18 @@ def _refuse_for_yade(t) -> None:
                                 "cell_engine = \"yade\" (use \"fixed\" or \"hertz\")")
 
 
+def _kinematics(t, cell_engine: str) -> dict:
+    """``cell_kinematics`` of YADE cells (``"full"`` or ``"principal"``); refused by name for LIGGGHTS cells."""
+    from .sheared_law import CELL_KINEMATICS
+    if cell_engine == "yade":
+        return {"cell_kinematics": t.string("cell_kinematics", "full", choices=CELL_KINEMATICS)}
+    if t.has("cell_kinematics"):
+        raise t.error("cell_kinematics", f"only used with cell_engine = \"yade\" (cell_engine = {cell_engine!r}: a "
+                                         "LIGGGHTS cell always takes the principal values of its increment); remove "
+                                         "the key or set cell_engine = \"yade\"")
+    return {}
+
+
 def _stress_axes(t, default: tuple, driven: str | None) -> tuple:
     axes = t.raw("stress_axes", list(default), list)
     for a in axes:
@@ -249,6 +264,7 @@ def read_coupling(t, kind: str, base: Path = Path("."), *, regions=(), cell_defa
     if spec["cell_engine"]:
         from .sheared_law import CELL_ENGINES
         kw["cell_engine"] = t.string("cell_engine", "liggghts", choices=CELL_ENGINES)
+        kw.update(_kinematics(t, kw["cell_engine"]))
     if kw.get("cell_engine") == "yade":
         _refuse_for_yade(t)   # before any reading that would accept them, and before any cell runs
     if spec["cells"]:

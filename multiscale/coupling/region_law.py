@@ -22,6 +22,8 @@
     workers = 2                  # cells run concurrently on each MPI rank (threads; default 1)
     engine = "library"           # or "process": how the decks run (multiscale.dem.engine), run-level
     cell_engine = "liggghts"     # or "yade": sheared cells given the whole increment (multiscale.coupling.sheared_law)
+    cell_kinematics = "full"     # yade only: "full" (the whole increment) or "principal" (its principal values in
+                                 # the cell's fixed axes, as a LIGGGHTS cell; refused with "liggghts")
     frame_warning_deg = 10.0     # warn once when a principal-axis cell's frame angle exceeds this (degrees)
     on_collapse = "stop"         # or "hold": a cell that loses a wall (or whose servo fails) under the
                                  # continuum's increment keeps its committed state and its points their
@@ -129,7 +131,7 @@ class DEMRegionLaw:
                                  elastic=(el.K, el.G), **c.cell_law_options())
         # which cells (issue 16 section 1): LIGGGHTS' principal-axis cell or YADE's sheared cell
         # (multiscale.coupling.sheared_law); the key is read by multiscale.coupling.config
-        self.cells = CellEngine(c.cell_engine)
+        self.cells = CellEngine(c.cell_engine, c.cell_kinematics)
         self._frame_warned = False
         from ..dem import engine as dem_engine
         self.engine = c.engine   # run-level (multiscale.dem.engine): the last region read sets it
@@ -294,6 +296,19 @@ class DEMRegionLaw:
         out[self.order] = a
         return out
 
+    def _warn_frame(self, k: int, fmax: float, root: Path):
+        """Once per region and run: a principal-only cell's frame angle above ``frame_warning_deg``."""
+        lim = self.cfg.frame_warning_deg
+        if not (self.cells.law.principal_only and not self._frame_warned and fmax > lim):
+            return
+        self._frame_warned = True
+        which, advice = (("LIGGGHTS", "cell_engine = \"yade\"") if self.cells.name == "liggghts"
+                         else (self.cells.label, "cell_kinematics = \"full\""))
+        print(f"[dem {self.name}] WARNING update {k}: a cell's frame is {fmax:.1f} degrees from the principal "
+              f"frame of its strain increment (frame_warning_deg = {lim:g}); principal-axis ({which}) cells do not"
+              f" see the rotation: consider {advice} for this region (frame_angle_max_deg in"
+              f" {root / 'cells.csv'})", flush=True)
+
     def _log_step(self):
         """One row of OUT/cells/REGION/cells.csv and one progress line (rank 0), counts summed over ranks."""
         log = self.log
@@ -342,19 +357,13 @@ class DEMRegionLaw:
                    " slot's summed cell seconds / mean slot's (measured; planned: from the estimates),"
                    " dem_makespan_s = largest slot's seconds, dem_farm_wall_s = wall time of the cell runs;"
                    " frame_angle_*_deg = largest and mean angle over the cells between a cell's frame and the"
-                   f" principal frame of its increment (multiscale.coupling.frame; cells: {self.cells.name})"
+                   f" principal frame of its increment (multiscale.coupling.frame; cells: {self.cells.label})"
                    + ("; cells_held = cells held this update (on_collapse = \"hold\": nothing committed, not counted"
                       " in cells_run; see held.csv)" if hold else "")])
         self._append_costs(root / "costs.csv", cost_rows(st, k))
         if hold:
             self._report_held(root, k, held)
-        lim = self.cfg.frame_warning_deg
-        if self.cells.law.principal_only and not self._frame_warned and fmax > lim:
-            self._frame_warned = True   # once per region and run
-            print(f"[dem {self.name}] WARNING update {k}: a cell's frame is {fmax:.1f} degrees from the principal "
-                  f"frame of its strain increment (frame_warning_deg = {lim:g}); principal-axis (LIGGGHTS) cells do not"
-                  " see the rotation: consider cell_engine = \"yade\" for this region (frame_angle_max_deg in"
-                  f" {root / 'cells.csv'})", flush=True)
+        self._warn_frame(k, fmax, root)
         print(f"[dem {self.name}] update {k}: cells {row['cells']} (+{row['new_cells']} new), ran {row['cells_run']}"
               f" ({row['cells_probed']} probed), dem {tot[4] + tot[5]:.2f} s, farm {st.wall_s:.2f} s on"
               f" {st.n_slots} slot{'s' if st.n_slots > 1 else ''} (imbalance {st.imbalance:.2f})"

@@ -29,6 +29,14 @@ after its advance *and* its probe succeeded; one retry from the committed state;
 The frame angle (:mod:`multiscale.coupling.frame`) is recorded for these cells as well, but never warned
 about: a sheared cell takes the increment's principal frame whatever it is.
 
+**Principal-only YADE cells** (``cell_kinematics = "principal"``, :class:`PrincipalShearedCellLaw`): the
+same periodic cells driven as a LIGGGHTS cell is, by the principal values of the increment in the cell's
+fixed axes x, y, z (:func:`multiscale.coupling.law.principal_frame`, quantized as for a LIGGGHTS cell),
+``H = diag(expm1(values))``: no shear component, no turning of the frame. Everything else (probe,
+upscaling in full tensors, records) is this law's, so the difference between the two kinematics on the
+same packing is the frame error of a principal-axis cell alone. Such cells are principal-only: their
+frame angle is warned about above ``frame_warning_deg``, as a LIGGGHTS cell's.
+
 Units SI, tension positive, strains are logarithmic (a cell increment) / small (the continuum's).
 """
 from __future__ import annotations
@@ -41,6 +49,9 @@ from .dilatancy_estimate import Estimate, path_moduli  # noqa: F401  (path_modul
 from .law import DEMCellLaw, quantize
 
 CELL_ENGINES = ("liggghts", "yade")
+#: how a YADE cell is driven (``cell_kinematics``): the whole symmetric increment, or its principal values
+#: in the cell's fixed axes as a LIGGGHTS cell (:class:`PrincipalShearedCellLaw`)
+CELL_KINEMATICS = ("full", "principal")
 SQ23 = np.sqrt(2.0 / 3.0)
 
 
@@ -191,6 +202,20 @@ class ShearedCellLaw(DEMCellLaw):
         return self._last_probes
 
 
+class PrincipalShearedCellLaw(ShearedCellLaw):
+    """:class:`ShearedCellLaw` whose YADE cells take only the principal values of their points' mean
+    increment, in the cell's fixed axes, exactly as a LIGGGHTS cell (``cell_kinematics = "principal"``,
+    module docstring): ``H = diag(expm1(v))``, ``v`` the values :meth:`DEMCellLaw._cell_increment` gives a
+    LIGGGHTS cell (:func:`multiscale.coupling.law.principal_frame`, quantized), so ``log1p(diag H) = v``.
+    The probe is ``probe_scale`` times that ``H`` with the normals of ``stress_axes`` held (cell axes, which
+    here are the global ones); the shear components of the cell stay at zero strain."""
+
+    principal_only = True
+
+    def _cell_increment(self, d6, points):
+        return np.diag(np.expm1(DEMCellLaw._cell_increment(self, d6, points)))
+
+
 def elastic_moduli(cell, de: float = 1e-5) -> tuple[float, float]:
     """Bulk and shear moduli [Pa] of a YADE cell from two uncommitted all-strain-controlled probes: an
     isotropic compression ``-de`` (K = dp / d eps_v) and a pure shear ``eps_xy = de`` (G = dsig_xy / (2 de))."""
@@ -207,14 +232,30 @@ class CellEngine:
     (:class:`multiscale.yade.YadeCell` with :class:`ShearedCellLaw`). ``params`` are DEMParams; a YADE
     cell gets every shared field (:meth:`multiscale.yade.YadeParams.from_dem`)."""
 
-    def __init__(self, name: str = "liggghts"):
+    def __init__(self, name: str = "liggghts", kinematics: str | None = None):
+        """``kinematics`` (``cell_kinematics``): None for the engine's own (LIGGGHTS: principal values,
+        YADE: ``"full"``); ``"principal"`` drives YADE cells principal-only (:class:`PrincipalShearedCellLaw`).
+        A LIGGGHTS cell takes principal values only: any other value is refused."""
         if name not in CELL_ENGINES:
             raise ParameterError(f"cell_engine must be one of {CELL_ENGINES}, got {name!r}")
+        if kinematics is not None and kinematics not in CELL_KINEMATICS:
+            raise ParameterError(f"cell_kinematics must be one of {CELL_KINEMATICS}, got {kinematics!r}")
+        if name == "liggghts" and kinematics is not None:
+            raise ParameterError("cell_kinematics is for YADE cells (cell_engine = \"yade\"): a LIGGGHTS cell "
+                                 "always takes the principal values of its increment")
         self.name = name
+        self.kinematics = kinematics if kinematics is not None else ("full" if name == "yade" else "principal")
+
+    @property
+    def label(self) -> str:
+        """The engine's name, with ``principal-only`` for YADE cells driven so (for the logs' headers)."""
+        return "yade, principal-only" if (self.name == "yade" and self.kinematics == "principal") else self.name
 
     @property
     def law(self):
-        return ShearedCellLaw if self.name == "yade" else DEMCellLaw
+        if self.name == "yade":
+            return PrincipalShearedCellLaw if self.kinematics == "principal" else ShearedCellLaw
+        return DEMCellLaw
 
     def load(self, workdir):
         if self.name == "yade":

@@ -24,6 +24,8 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
                                 # multiscale.coupling.farm; default 1)
       engine = "library"        # or "process": how the decks run (multiscale.dem.engine)
       cell_engine = "liggghts"  # or "yade": sheared YADE cells given the whole increment (below)
+      cell_kinematics = "full"  # yade only: "full" (default) or "principal": the YADE cells take the principal
+                                # values of the increment in their fixed axes, as LIGGGHTS cells (below)
       min_plastic_fraction = 0.1   # with acceptance = "fraction"; the dilatancy estimator's keys
                                    # dilatancy, moduli, acceptance, modulus_uncertainty, beta_tolerance,
                                    # elastic_pressure: multiscale.coupling.law (defaults: hertz, bound)
@@ -63,6 +65,12 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
   ``H`` with the normal xx held (``stress_axes = ["x"]``, global axes) and zz, xz, yz strain controlled
   at the continuum's zero increments. Refused at reading: ``[dem.grains]``, ``moduli = "unloading"``,
   a LIGGGHTS ``prepared`` folder; ``on_collapse`` is no key of this kind;
+* with ``cell_kinematics = "principal"`` (YADE cells only; refused by name with LIGGGHTS cells) the same
+  YADE cells are driven principal-only, exactly as the LIGGGHTS cells: ``H = diag(expm1(v))`` with ``v``
+  the principal values of the points' mean increment in the cell's fixed axes
+  (:class:`multiscale.coupling.sheared_law.PrincipalShearedCellLaw`). Set against ``"full"`` on the same
+  packing, that isolates the frame error of principal-axis cells (docs/yade.md). Their frame angle is
+  recorded as every cell's (``cells/REGION/cells.csv``) and warned about above ``frame_warning_deg``;
 * records per step what the cells cost (:class:`TimedRegionLaw`: cells advanced and probed, wall time of
   the update, CPU time of the LIGGGHTS children) and the parameters each cell gave, and keeps every
   point's dilatancy at most its friction (Drucker-Prager): a point whose cell reports more keeps its
@@ -134,6 +142,7 @@ class DEMSource:
     stress_axes = property(lambda self: self.coupling.stress_axes)
     grains = property(lambda self: self.coupling.grains)
     cell_engine = property(lambda self: self.coupling.cell_engine)
+    cell_kinematics = property(lambda self: self.coupling.cell_kinematics)
 
     def params(self):
         """The DEMParams of the base cell (``[dem.cell]``, confining defaulting to -sigma_lateral)."""
