@@ -105,7 +105,21 @@ def test_no_warning_at_or_below_threshold_nor_for_sheared_cells(tmp_path, capsys
     assert "WARNING" not in capsys.readouterr().out
 
 
+def test_principal_only_yade_cells_warn_and_name_the_kinematics(tmp_path, capsys):
+    """cell_kinematics = "principal": YADE cells driven as LIGGGHTS cells do not see the rotation either, so
+    they warn above the threshold (once), advising the full kinematics; the log header says so."""
+    law = _region(tmp_path, cell_engine="yade", cell_kinematics="principal", frame_warning_deg=10.0)
+    for angles in ([5.0], [12.0], [20.0]):
+        law.inner = _Inner(angles)
+        law._log_step()
+    warn = [ln for ln in capsys.readouterr().out.splitlines() if "WARNING" in ln]
+    assert len(warn) == 1 and "update 2" in warn[0] and "12.0 degrees" in warn[0]
+    assert "principal-axis (yade, principal-only) cells" in warn[0] and 'cell_kinematics = "full"' in warn[0]
+    assert "cells: yade, principal-only" in (tmp_path / "cells" / "band" / "cells.csv").read_text()
+
+
 @pytest.mark.parametrize("keys, match", [
+    ({"cell_kinematics": "principal"}, r"\[material\.band\.dem\] cell_kinematics: only used with cell_engine"),
     ({"frame_warning_deg": -1.0}, r"\[material\.band\.dem\] frame_warning_deg"),
     ({"frame_warning_deg": 91.0}, r"\[material\.band\.dem\] frame_warning_deg"),
     ({"frame_warning_deg": "ten"}, r"frame_warning_deg"),
