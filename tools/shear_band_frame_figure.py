@@ -74,7 +74,7 @@ def _plot(runs: dict, png: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
+    fig, ax = plt.subplots(1, 4, figsize=(18, 4.2))
     style = {"full": dict(color="C0", label="YADE cells, full increment"),
              "principal": dict(color="C3", ls="--", label="same YADE cells, principal values only")}
     for name, c in runs.items():
@@ -84,9 +84,12 @@ def _plot(runs: dict, png: Path) -> None:
         ax[2].plot(e, c["band_frame_angle_max_deg"], marker=".", **style[name])
         ax[2].plot(e, c["outside_frame_angle_max_deg"], marker="x", lw=0.8, alpha=0.6,
                    **dict(style[name], label=f"{name}: outside cell"))
+        ax[3].plot(e, c["eta_band_mean"], marker=".", **style[name])
+        ax[3].plot(e, c["beta_band_mean"], marker="+", lw=0.8, **dict(style[name], label=f"{name}: beta"))
     ax[0].set_ylabel("stress ratio -I2/I1 (global)")
     ax[1].set_ylabel("eps_v estimate [%] (dilation +)")
-    ax[2].set_ylabel("frame angle [deg]: band cells' largest")
+    ax[2].set_ylabel("frame angle [deg], largest over the cells")
+    ax[3].set_ylabel("band cells' mean DP eta (dots) and beta (+)")
     for a in ax:
         a.set_xlabel("nominal axial strain [%]")
         a.grid(alpha=0.3)
