@@ -32,7 +32,7 @@ def test_yade_keys_reach_the_yade_cell_and_shared_keys_are_copied():
                                                    "prep_shear_servo": True, "mu": 0.4, "n_particles": 150}})
     c = src.coupling
     assert c.yade_cell == {"servo_every": 5, "avoid_ratcheting": False, "prep_shear_servo": True}
-    p = YadeParams.from_dem(src.params(), **CellEngine(c.cell_engine, c.yade_cell).yade_cell)
+    p = YadeParams.from_dem(src.params(), **CellEngine(c.cell_engine, yade_cell=c.yade_cell).yade_cell)
     assert (p.servo_every, p.avoid_ratcheting, p.prep_shear_servo) == (5, False, True)
     assert (p.mu, p.n_particles) == (0.4, 150)               # shared: read as DEMParams, copied
     assert YadeParams.from_dem(src.params()).servo_every == YadeParams().servo_every   # not set: YADE's default
