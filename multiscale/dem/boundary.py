@@ -81,11 +81,28 @@ class WallBoundary(Boundary):
     periodic = False
 
     def prepare(self, workdir, params, x, r, lo, hi, meta):
-        meta["box"] = box = 1.6 * float(hi[0])
+        """Isotropic: all three hi walls servoed to ``confining``. ``params.preparation = "k0"``: stage A
+        begins with stage K, the lateral walls held and z alone servoed to ``confining`` (its wall's velocity
+        cap follows the height, ``5 L_z`` per second, the cube's strain rate), then the lateral walls are
+        servoed to it too (:func:`deck.k0_release`) and stage A converges on all three axes."""
+        meta["box"] = box = 1.6 * float(np.max(hi))
         deck.write_data(workdir / "data.txt", x, r, params.density, -box * np.ones(3), box * np.ones(3))
         c = params.confining
-        plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, c], kp=params.kp, vel_max=self._vel_max(lo, hi, meta))
-        return plan, (lambda tag: deck.converge(tag, params.chunk, params.max_chunks)), "consolidation"
+        conv = lambda tag: deck.converge(tag, params.chunk, params.max_chunks)   # noqa: E731
+        vmax = self._vel_max(lo, hi, meta)
+        if params.preparation != "k0":
+            plan = deck.WallPlan(lo=lo, hi=hi, servo=[c, c, c], kp=params.kp, vel_max=vmax)
+            return plan, conv, "consolidation"
+        vz = min(5.0 * float(hi[2] - lo[2]), 0.4 * meta["skin"] / (2 * meta["dt"]))
+        plan = deck.WallPlan(lo=lo, hi=hi, servo=[None, None, c], kp=params.kp, vel_max=deck.K0_VEL_MAX)
+        release = deck.k0_release(c, params.kp, vmax, stress_tol=params.stress_tol, ufr_tol=params.ufr_tol,
+                                  ke_tol=params.ke_tol)
+
+        def k0_conv(tag):
+            if tag != "A":
+                return conv(tag)
+            return "\n".join([deck.k0_start(vz), conv("K"), release, conv("A")])
+        return plan, k0_conv, "K0 consolidation"
 
     def deck(self, rundir, *, title, start, params, meta, mu, plan, run_block, thermo_every):
         p = params

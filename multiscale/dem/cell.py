@@ -57,6 +57,11 @@ RATE_PRESSURE_FLOOR = 0.01
 #: committed) and a fused advance+probe (from the restart it commits)
 RESTORE = {"probe": "start", "advance_probe": "commit"}
 
+#: ``preparation = "k0"``: the loose lattice's height over its width. One-dimensional compaction from the
+#: lattice's solid fraction (about 0.23) to a dense packing (about 0.6) shortens z by about 2.5, so the
+#: compacted cell is about as high as it is wide (measured: docs/lab.md, "Anisotropic fabric")
+K0_LATTICE_ASPECT = 2.5
+
 
 def _refuse_inertial(rate: float, p: DEMParams, pressure: float, what: str) -> float:
     """Inertial number I = rate d_mean sqrt(rho / p) of a motion; DEMError above QUASI_STATIC_I."""
@@ -69,22 +74,29 @@ def _refuse_inertial(rate: float, p: DEMParams, pressure: float, what: str) -> f
     return I
 
 
-def make_packing(n: int, d_min: float, d_max: float, seed: int):
+def make_packing(n: int, d_min: float, d_max: float, seed: int, aspect: float = 1.0):
     """Seeded loose packing: grains on a jittered cubic lattice of spacing 1.1 d_max.
 
     Returns (positions (n, 3), radii (n,), lo (3,), hi (3,)) with the cell centred at the origin.
-    Diameters are uniform in [d_min, d_max]; lattice sites are picked at random.
+    Diameters are uniform in [d_min, d_max]; lattice sites are picked at random. ``aspect`` > 1: a tall
+    lattice, ``m x m x ceil(n / m^2)`` sites with ``m = round((n / aspect)^(1/3))`` (height about ``aspect``
+    times the width; the one-dimensional compaction of ``DEMParams.preparation = "k0"`` shortens z alone).
     """
     rng = np.random.default_rng(seed)
     d = rng.uniform(d_min, d_max, n)
     a = 1.1 * d_max
-    m = int(math.ceil(n ** (1.0 / 3.0)))
-    sites = np.array([(i, j, k) for i in range(m) for j in range(m) for k in range(m)], float)
+    if aspect == 1.0:
+        m = int(math.ceil(n ** (1.0 / 3.0)))
+        shape = (m, m, m)
+    else:
+        m = max(1, int(round((n / aspect) ** (1.0 / 3.0))))
+        shape = (m, m, int(math.ceil(n / m ** 2)))
+    sites = np.array([(i, j, k) for i in range(shape[0]) for j in range(shape[1]) for k in range(shape[2])], float)
     sites = sites[np.sort(rng.choice(len(sites), n, replace=False))]
-    L = m * a
+    L = np.array(shape, float) * a
     jitter = 0.5 * (a - d[:, None]) * rng.uniform(-0.9, 0.9, (n, 3))
     x = (sites + 0.5) * a - 0.5 * L + jitter
-    return x, 0.5 * d, -0.5 * L * np.ones(3), 0.5 * L * np.ones(3)
+    return x, 0.5 * d, -0.5 * L, 0.5 * L
 
 
 class DEMCell:
@@ -148,7 +160,11 @@ class DEMCell:
     @classmethod
     def prepare(cls, workdir, params: DEMParams | None = None, *, seed: int = 0, check: bool = True) -> "DEMCell":
         """Seeded packing, isotropic servo consolidation to ``params.confining`` with friction
-        ``mu_prep``, then friction restored to ``mu`` and equilibrium again; commits state 0.
+        ``mu_prep``, then friction restored to ``mu`` and equilibrium again; commits state 0. With
+        ``params.preparation = "k0"`` (walls only) the consolidation with ``mu_prep`` starts with a
+        one-dimensional (K0) compaction of a tall lattice: the lateral walls held, z servoed to
+        ``confining``; then all three axes are servoed to it (an anisotropic contact fabric at an
+        isotropic stress, as a deposited and isotropically consolidated lab specimen).
 
         ``check=False`` skips :meth:`DEMParams.check` (the refused rolling laws), to measure a refused
         setting (benchmarks/bench_dem_rolling.py, tests/test_dem_rolling.py); never in a scenario.
@@ -202,7 +218,8 @@ class DEMCell:
         """The seeded loose packing of a new cell (:func:`make_packing`) and its meta data (time step
         [s], neighbour skin [m], radii statistics): ``(x, r, lo, hi, meta)``; the boundary sets
         ``meta["box"]`` (and its name)."""
-        x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed)
+        aspect = K0_LATTICE_ASPECT if params.preparation == "k0" else 1.0
+        x, r, lo, hi = make_packing(params.n_particles, params.d_min, params.d_max, seed, aspect)
         dt = params.dt_factor * M.rayleigh_time(r.min(), params.density, params.E, params.nu)
         meta = {"seed": int(seed), "dt": dt, "skin": 0.3 * params.d_min, "r_mean": float(r.mean()),
                 "r_min": float(r.min()), "radii_sum3": float(np.sum(r ** 3)), "state": None, "box": None,
@@ -225,7 +242,7 @@ class DEMCell:
                          self._commit_restart_cmd()])
         res, rundir = self._run("prepare", plan, deck.read_data_cmd(str((self.workdir / "data.txt").resolve())),
                                 params.mu_prep, run)
-        for tag in ("A", "B"):
+        for tag in sorted(set(res.converged) | {"A", "B"}):       # K: a K0 preparation's first stage
             if res.converged.get(tag) != 1:
                 raise DEMError(f"{label} stage {tag} did not reach equilibrium in "
                                f"{params.max_chunks} x {params.chunk} steps (servo/ufr/ke criteria)\n"

@@ -187,6 +187,27 @@ def walls(plan: WallPlan) -> str:
     return "\n".join(out + ([ctrl] if ctrl else []))
 
 
+#: the servo velocity cap of a K0 preparation (``DEMParams.preparation = "k0"``): a deck variable, set by
+#: :func:`k0_start` for the one-dimensional stage and lowered by :func:`k0_release` for the isotropic one
+K0_VEL_MAX = "v_k0vmax"
+
+
+def k0_start(vel_max: float) -> str:
+    """The first lines of a K0 preparation's run block: the z servo's velocity cap [m/s]."""
+    return f"variable k0vmax equal {g(vel_max)}"
+
+
+def k0_release(confining: float, kp: float, vel_max: float, *, stress_tol: float, ufr_tol: float,
+               ke_tol: float) -> str:
+    """After the one-dimensional stage of a K0 preparation (x and y walls held, z servoed to
+    ``confining`` [Pa, compression magnitude]): the x and y hi walls servoed to ``confining`` too, every
+    servo's velocity cap set to ``vel_max`` [m/s], and the equilibrium flag ``v_conv`` of
+    :func:`measures` checking all three axes."""
+    c = [confining] * 3
+    return "\n".join([k0_start(vel_max), servo_controllers([confining, confining, None], kp, K0_VEL_MAX),
+                      conv_cmd(c, stress_tol=stress_tol, ufr_tol=ufr_tol, ke_tol=ke_tol)])
+
+
 def _num(x) -> str:
     """A deck number: a float literal, or a string taken as a deck expression (e.g. ``v_name``)."""
     return x if isinstance(x, str) else g(x)

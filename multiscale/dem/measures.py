@@ -248,3 +248,20 @@ def servo_chatter(rel_error, length, time, vel_max: float, kp: float) -> dict:
     index = float(kp) * amp
     return {"index": index, "amplitude": amp, "drift": drift,
             "chatter": bool(index > SERVO_CHATTER_LIMIT and drift < 0.5)}
+
+
+def contact_fabric(branch) -> dict:
+    """The contact-normal fabric of contacts with branch vectors ``branch`` (n, 3) [m] (centre to
+    centre; sign and length do not matter): ``F = <n n>`` (3x3, trace 1; ``I/3`` for an isotropic
+    fabric), its deviator ``F - I/3``, and Rothenburg & Bathurst's anisotropy tensor ``a = 15/2 (F - I/3)``,
+    the second-order term of the normal density ``E(n) = (1 + a_ij n_i n_j) / (4 pi)``; ``a_zz > 0``:
+    normals concentrated towards z. ``count``: the number of contacts. ValueError for no contact or a
+    zero branch vector."""
+    b = np.asarray(branch, float).reshape(-1, 3)
+    nrm = np.linalg.norm(b, axis=1)
+    if len(b) == 0 or not np.all(nrm > 0):
+        raise ValueError("contact_fabric needs at least one contact and non-zero branch vectors")
+    n = b / nrm[:, None]
+    F = np.einsum("ci,cj->ij", n, n) / len(n)
+    dev = F - np.eye(3) / 3.0
+    return {"F": F, "deviator": dev, "a": 7.5 * dev, "count": int(len(n))}

@@ -19,6 +19,9 @@ UNSTABLE_ROLLING = {
            "rolling velocity and never lets the grains come to rest)",
 }
 
+#: how a cell is consolidated from its loose lattice (``DEMParams.preparation``)
+PREPARATIONS = ("isotropic", "k0")
+
 
 class CellParams:
     """What the parameter sets of a DEM cell share (:class:`DEMParams` of LIGGGHTS,
@@ -61,6 +64,9 @@ class DEMParams(CellParams):
     target_solid_fraction: float = 0.0  # > 0: bisect mu_prep in [0, mu] until reached (0 = use mu_prep)
     solid_fraction_tol: float = 0.005   # absolute tolerance on the solid fraction
     max_trials: int = 6                 # preparations tried by the bisection
+    # "isotropic" (all three axes servoed from the loose lattice) or "k0" (walls only: a tall lattice
+    # compacted along z with the lateral walls held, then all three axes servoed; an anisotropic fabric)
+    preparation: str = "isotropic"
     # numerics and control
     dt_factor: float = 0.15        # dt = dt_factor * Rayleigh time of the smallest grain
     inertial_target: float = 2.5e-4  # strain rates are chosen for this inertial number (limit 1e-3)
@@ -122,6 +128,12 @@ class DEMParams(CellParams):
                     + (f", rolling_stiffness = {self.rolling_stiffness:g}" if self.rolling_model == "epsd3" else "")
                     + f": the rolling spring (w_r/w_n = {(0.625 * self.rolling_kappa()) ** 0.5:.3g}) would not "
                     f"be resolved. Set dt_factor <= {lim:.4g}, or lower the rolling stiffness")
+        if self.preparation not in PREPARATIONS:
+            raise ParameterError(f"preparation must be one of {PREPARATIONS}, got {self.preparation!r}")
+        if self.preparation == "k0" and self.boundary != "walls":
+            raise ParameterError("preparation = 'k0' (one-dimensional compaction between held lateral walls) "
+                                 f"needs boundary = 'walls', got boundary = {self.boundary!r}; use "
+                                 "preparation = 'isotropic' for a periodic cell")
         if not 0.0 <= self.rolling_damping <= 1.0:
             raise ParameterError(f"rolling_damping must lie in [0, 1] (a damping ratio), got {self.rolling_damping!r}")
         return self
@@ -140,6 +152,8 @@ class DEMParams(CellParams):
                 setattr(p, f.name, t.integer(f.name, lo=1))
             elif f.name == "boundary":
                 setattr(p, f.name, t.string(f.name, choices=("walls", "periodic")))
+            elif f.name == "preparation":
+                setattr(p, f.name, t.string(f.name, choices=PREPARATIONS))
             elif f.name == "rolling_model":
                 setattr(p, f.name, t.string(f.name, choices=("epsd", "epsd2", "epsd3", "cdt")))
             elif f.type in ("str", str):
@@ -162,5 +176,5 @@ class DEMParams(CellParams):
         try:
             p.check()
         except ParameterError as e:
-            raise t.error("rolling_model", str(e)) from None
+            raise t.error("preparation" if "preparation" in str(e) else "rolling_model", str(e)) from None
         return p
