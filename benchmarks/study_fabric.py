@@ -18,6 +18,10 @@ servoed, as a deposited specimen is consolidated), the calibrated grains at ``--
   z shortened or stretched to ``--axial`` at the cell's own rate): peak sigma1/sigma3 of both and TE/TC,
   against the lab's (``--tests``, the peaks of TC and TE at the same confining stress).
 
+``isotropic_phi`` (after ``k0`` in ``--preparations``) is the control of the packing density: an isotropic
+preparation at the solid fraction of the k0 cell of the same seed (``target_solid_fraction``; mu_prep
+bisected over at most 4 preparations, within 0.005), since the K0 compaction also makes a looser packing.
+
 Writes in ``--out``: one folder per (preparation, seed) (``prepared/``, ``fabric.json``, ``TC/history.csv``,
 ``TE/history.csv``; everything finished is reused, so the script resumes), ``fabric_te_tc.csv`` and
 ``fabric_te_tc.png``. SI units, tension positive inside (the histories say so); sigma1/sigma3 as lab
@@ -36,7 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
-PREPS = ("isotropic", "k0")
+PREPS = ("isotropic", "k0", "isotropic_phi")
+#: isotropic_phi: isotropic, at the solid fraction of the k0 cell of the same seed (``target_solid_fraction``:
+#: mu_prep bisected, at most this many preparations, within this tolerance)
+PHI_TRIALS, PHI_TOL = 4, 0.005
 
 
 def k0_ratio(cell) -> float:
@@ -69,8 +76,14 @@ def prepared(base: dict, prep: str, seed: int, confining: float, d: Path):
     from multiscale.dem.cell import DEMCell
     from multiscale.dem.params import DEMParams
     t0 = time.perf_counter()
-    cell = DEMCell.open(d / "prepared", DEMParams.from_dict(dict(base, confining=confining, preparation=prep)),
-                        seed=seed)
+    over = dict(confining=confining, preparation="k0" if prep == "k0" else "isotropic")
+    if prep == "isotropic_phi":
+        k0 = d.parent / f"k0_s{seed}" / "fabric.json"
+        if not k0.exists():
+            raise SystemExit(f"isotropic_phi needs the k0 cell of seed {seed} first ({k0}): list k0 before it")
+        over.update(target_solid_fraction=json.loads(k0.read_text())["solid_fraction"], max_trials=PHI_TRIALS,
+                    solid_fraction_tol=PHI_TOL)
+    cell = DEMCell.open(d / "prepared", DEMParams.from_dict(dict(base, **over)), seed=seed)
     fj = d / "fabric.json"
     if not fj.exists():
         f = dict(fabric_of(cell), prep_wall_s=time.perf_counter() - t0)
@@ -97,11 +110,19 @@ def dns(cell, d: Path, ext: bool, axial: float, confining: float) -> dict:
             "curve": c}
 
 
+def lab_rms(test, run, upto: float | None) -> float:
+    """RMS of sigma1/sigma3 of ``run`` against ``test`` at the test's points within the run's axial range
+    (and up to ``upto``): ``multiscale.lab.dem_calibrate.rms_stress_ratio``, as dem-predict measures a DNS."""
+    from multiscale.lab.dem_calibrate import Curve, rms_stress_ratio
+    m = test.axial <= (np.inf if upto is None else upto + 1e-12)
+    return rms_stress_ratio(Curve(test.axial[m], test.sr[m], test.eps_v[m], test.confining), run)
+
+
 def plot(rows: list, curves: dict, lab: dict, path: Path) -> None:
     from multiscale.output import pyplot
     plt = pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.5))
-    colour = {"isotropic": "tab:blue", "k0": "tab:red"}
+    colour = {"isotropic": "tab:blue", "k0": "tab:red", "isotropic_phi": "tab:green"}
     for (prep, seed, path_), c in curves.items():
         ax[0 if path_ == "TC" else 1].plot(100 * c.axial, c.sr, color=colour[prep], lw=1,
                                            label=f"{prep} s{seed}")
@@ -165,6 +186,10 @@ def main(argv=None):
                        te_peak=res["TE"]["peak"], te_at=res["TE"]["at"], tc_end=res["TC"]["end"],
                        te_end=res["TE"]["end"], te_tc=res["TE"]["peak"] / res["TC"]["peak"],
                        tc_wall_s=res["TC"]["wall_s"], te_wall_s=res["TE"]["wall_s"])
+            for name, key in (("TC", "compression"), ("TE", "extension")):
+                if key in lab:      # the DNS against the lab test over the DNS's range, and up to 8 %
+                    row[f"rms_{name.lower()}"] = lab_rms(lab[key], res[name]["curve"], None)
+                    row[f"rms_{name.lower()}_8pct"] = lab_rms(lab[key], res[name]["curve"], 0.08)
             rows.append(row)
             for name in ("TC", "TE"):
                 curves[(prep, seed, name)] = res[name]["curve"]
@@ -172,7 +197,8 @@ def main(argv=None):
                   f"{fab['F_zz']:.4f}), a_zz {fab['a_zz']:+.3f}, K0 {fab['K0']:.3f}, solid fraction "
                   f"{fab['solid_fraction']:.4f}, Z {fab['coordination']:.2f}; TC peak {row['tc_peak']:.3f} at "
                   f"{100 * row['tc_at']:.1f} %, TE peak {row['te_peak']:.3f} at {100 * row['te_at']:.1f} %, "
-                  f"TE/TC {row['te_tc']:.3f}", flush=True)
+                  f"TE/TC {row['te_tc']:.3f}" + (f"; RMS against the lab TC {row['rms_tc']:.3f}, TE "
+                  f"{row['rms_te']:.3f} (to 8 %: {row['rms_te_8pct']:.3f})" if len(lab) == 2 else ""), flush=True)
     if lab:
         print(f"[fabric] lab: TC peak {lab['compression'].sr.max():.3f}, TE peak {lab['extension'].sr.max():.3f}, "
               f"TE/TC {lab['extension'].sr.max() / lab['compression'].sr.max():.3f}")
@@ -182,7 +208,8 @@ def main(argv=None):
                       "prepared state and peak sigma1/sigma3 of drained TC and TE DNS; benchmarks/study_fabric.py",
                       f"source {what}; confining {a.confining:g} Pa; SI units; F = <n n> over grain-grain contacts, "
                       "a_zz = 7.5 (F_zz - 1/3); K0 = sigma_h/sigma_v at the end of the 1-D stage; *_at: axial "
-                      "strain magnitude at the peak; wall times in s"])
+                      "strain magnitude at the peak; rms_*: RMS of sigma1/sigma3 of the DNS against the lab test over the DNS's "
+                      "axial range (_8pct: up to 8 %); wall times in s"])
     plot(rows, curves, lab, a.out / "fabric_te_tc.png")
     print(f"[fabric] wrote {a.out / 'fabric_te_tc.csv'} and .png")
 

@@ -68,6 +68,8 @@ def test_k0_preparation_refusals():
         DEMParams.from_table(Table({"preparation": "k0", "boundary": "periodic"}, "cell", "s.toml"))
     assert DEMParams.from_table(Table({"preparation": "k0"}, "cell", "s.toml")).preparation == "k0"
     assert DEMParams().preparation == "isotropic"
+    from multiscale.lab.dem_calibrate import parse_cell          # dem-calibrate --cell preparation=k0
+    assert parse_cell("preparation=k0") == {"preparation": "k0"}
 
 
 def test_k0_release_block():
