@@ -20,7 +20,8 @@ servoed, as a deposited specimen is consolidated), the calibrated grains at ``--
 
 ``isotropic_phi`` (after ``k0`` in ``--preparations``) is the control of the packing density: an isotropic
 preparation at the solid fraction of the k0 cell of the same seed (``target_solid_fraction``; mu_prep
-bisected over at most 4 preparations, within 0.005), since the K0 compaction also makes a looser packing.
+bisected over at most 4 preparations, within 0.005, from ``--phi-mu-prep``), since the K0 compaction also
+makes a looser packing.
 
 Writes in ``--out``: one folder per (preparation, seed) (``prepared/``, ``fabric.json``, ``TC/history.csv``,
 ``TE/history.csv``; everything finished is reused, so the script resumes), ``fabric_te_tc.csv`` and
@@ -28,7 +29,7 @@ Writes in ``--out``: one folder per (preparation, seed) (``prepared/``, ``fabric
 magnitudes (>= 1; sigma1 radial in extension).
 
     python benchmarks/study_fabric.py /work/runs/dem_tc100_1000_kp2.5/calibration.json --confining 2e5 \\
-        --seeds 1,2,3 --preparations isotropic,k0 --out /work/runs/fabric/study \\
+        --seeds 1,2,3 --preparations isotropic,k0,isotropic_phi --phi-mu-prep 0.9 --out /work/runs/fabric/study \\
         --tests demos/data/ottawa_f65/TC_e604_s200.csv,demos/data/ottawa_f65/TE_e604_s200.csv
 """
 from __future__ import annotations
@@ -72,7 +73,7 @@ def fabric_of(cell) -> dict:
             "aspect_z_over_x": float(L[2] / L[0]), "p_prepared": rec["p"]}
 
 
-def prepared(base: dict, prep: str, seed: int, confining: float, d: Path):
+def prepared(base: dict, prep: str, seed: int, confining: float, d: Path, phi_mu_prep: float | None = None):
     from multiscale.dem.cell import DEMCell
     from multiscale.dem.params import DEMParams
     t0 = time.perf_counter()
@@ -83,6 +84,8 @@ def prepared(base: dict, prep: str, seed: int, confining: float, d: Path):
             raise SystemExit(f"isotropic_phi needs the k0 cell of seed {seed} first ({k0}): list k0 before it")
         over.update(target_solid_fraction=json.loads(k0.read_text())["solid_fraction"], max_trials=PHI_TRIALS,
                     solid_fraction_tol=PHI_TOL)
+        if phi_mu_prep is not None:
+            over["mu_prep"] = phi_mu_prep      # where the bisection starts
     cell = DEMCell.open(d / "prepared", DEMParams.from_dict(dict(base, **over)), seed=seed)
     fj = d / "fabric.json"
     if not fj.exists():
@@ -155,6 +158,8 @@ def main(argv=None):
     ap.add_argument("--axial", type=float, default=0.1, help="axial strain magnitude of the DNS (default 0.1)")
     ap.add_argument("--seeds", default="1", help="packing seeds, e.g. 1,2,3")
     ap.add_argument("--preparations", default="isotropic,k0", help=f"any of {','.join(PREPS)}")
+    ap.add_argument("--phi-mu-prep", type=float, default=None, help="isotropic_phi: the compaction friction the "
+                    "bisection starts at (default the calibration's mu_prep; 0.9 gave the k0 cells' density)")
     ap.add_argument("--tests", default=None, help="TC.csv,TE.csv lab tests at --confining")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
@@ -180,7 +185,7 @@ def main(argv=None):
     for seed in seeds:
         for prep in preps:
             d = a.out / f"{prep}_s{seed}"
-            cell, fab = prepared(base, prep, seed, a.confining, d)
+            cell, fab = prepared(base, prep, seed, a.confining, d, a.phi_mu_prep)
             res = {name: dns(cell, d / name, name == "TE", a.axial, a.confining) for name in ("TC", "TE")}
             row = dict(preparation=prep, seed=seed, **fab, tc_peak=res["TC"]["peak"], tc_at=res["TC"]["at"],
                        te_peak=res["TE"]["peak"], te_at=res["TE"]["at"], tc_end=res["TC"]["end"],
