@@ -162,6 +162,8 @@ def main(argv=None):
                     "bisection starts at (default the calibration's mu_prep; 0.9 gave the k0 cells' density)")
     ap.add_argument("--tests", default=None, help="TC.csv,TE.csv lab tests at --confining")
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--report-only", action="store_true", help="no DEM run: tabulate the finished (preparation, "
+                    "seed) folders of --out only")
     a = ap.parse_args(argv)
     preps = [s.strip() for s in a.preparations.split(",") if s.strip()]
     if not preps or any(p not in PREPS for p in preps):
@@ -185,6 +187,8 @@ def main(argv=None):
     for seed in seeds:
         for prep in preps:
             d = a.out / f"{prep}_s{seed}"
+            if a.report_only and not (d / "TE" / "history.csv").exists():
+                continue
             cell, fab = prepared(base, prep, seed, a.confining, d, a.phi_mu_prep)
             res = {name: dns(cell, d / name, name == "TE", a.axial, a.confining) for name in ("TC", "TE")}
             row = dict(preparation=prep, seed=seed, **fab, tc_peak=res["TC"]["peak"], tc_at=res["TC"]["at"],
