@@ -21,7 +21,8 @@ servoed, as a deposited specimen is consolidated), the calibrated grains at ``--
 ``isotropic_phi`` (after ``k0`` in ``--preparations``) is the control of the packing density: an isotropic
 preparation at the solid fraction of the k0 cell of the same seed (``target_solid_fraction``; mu_prep
 bisected over at most 4 preparations, within 0.005, from ``--phi-mu-prep``), since the K0 compaction also
-makes a looser packing.
+makes a looser packing. ``k0_dense`` is the other side of that control: the K0 preparation at a compaction
+friction mu_prep of 0.05 (the calibration's is 0.3), a denser K0 packing.
 
 Writes in ``--out``: one folder per (preparation, seed) (``prepared/``, ``fabric.json``, ``TC/history.csv``,
 ``TE/history.csv``; everything finished is reused, so the script resumes), ``fabric_te_tc.csv`` and
@@ -41,10 +42,13 @@ from pathlib import Path
 
 import numpy as np
 
-PREPS = ("isotropic", "k0", "isotropic_phi")
+PREPS = ("isotropic", "k0", "isotropic_phi", "k0_dense")
 #: isotropic_phi: isotropic, at the solid fraction of the k0 cell of the same seed (``target_solid_fraction``:
 #: mu_prep bisected, at most this many preparations, within this tolerance)
 PHI_TRIALS, PHI_TOL = 4, 0.005
+#: k0_dense: the K0 preparation with a lower compaction friction (a denser K0 packing, towards the isotropic
+#: cells' solid fraction)
+K0_DENSE_MU_PREP = 0.05
 
 
 def k0_ratio(cell) -> float:
@@ -77,7 +81,9 @@ def prepared(base: dict, prep: str, seed: int, confining: float, d: Path, phi_mu
     from multiscale.dem.cell import DEMCell
     from multiscale.dem.params import DEMParams
     t0 = time.perf_counter()
-    over = dict(confining=confining, preparation="k0" if prep == "k0" else "isotropic")
+    over = dict(confining=confining, preparation="k0" if prep.startswith("k0") else "isotropic")
+    if prep == "k0_dense":
+        over["mu_prep"] = K0_DENSE_MU_PREP
     if prep == "isotropic_phi":
         k0 = d.parent / f"k0_s{seed}" / "fabric.json"
         if not k0.exists():
@@ -125,7 +131,7 @@ def plot(rows: list, curves: dict, lab: dict, path: Path) -> None:
     from multiscale.output import pyplot
     plt = pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.5))
-    colour = {"isotropic": "tab:blue", "k0": "tab:red", "isotropic_phi": "tab:green"}
+    colour = {"isotropic": "tab:blue", "k0": "tab:red", "isotropic_phi": "tab:green", "k0_dense": "tab:orange"}
     for (prep, seed, path_), c in curves.items():
         ax[0 if path_ == "TC" else 1].plot(100 * c.axial, c.sr, color=colour[prep], lw=1,
                                            label=f"{prep} s{seed}")

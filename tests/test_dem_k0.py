@@ -86,7 +86,8 @@ def test_k0_release_block():
 def test_k0_preparation_runs(tmp_path):
     """A 200-grain K0 preparation (default grains, 100 kPa, about 30 s): during the one-dimensional stage the
     lateral walls stay at the lattice's width and the lateral wall stress ends below the vertical one
-    (measured K0 = sigma_h/sigma_v 0.75 at mu_prep 0.1 here, a packing's K0 is below 1), then the committed
+    (a packing's K0 is below 1: 0.44-0.51 measured on the 1000-grain calibrated cells, docs/lab.md; the bounds
+    0.3-0.95 only say "one-dimensional compaction", not a value), then the committed
     state is isotropic at the confining stress within stress_tol, like an isotropic preparation's."""
     p = DEMParams(n_particles=200, preparation="k0", confining=1e5)
     cell = DEMCell.prepare(tmp_path / "k0", p, seed=1)
