@@ -9,8 +9,12 @@ update keeps the last ``depth`` differences of the corrections ``f`` and iterate
 
 the combination of the last iterates whose linearised correction is smallest. For a linear map it is a
 Krylov method (equivalent to GMRES on ``(I - M) x = b`` with ``depth`` >= the iteration count, Walker & Ni
-2011, section 2): exact where the residual is linear, and it keeps the fixed point of the plain iteration
-(the same equations are solved; only the iterates change).
+2011, section 2): exact where the residual is linear. The same equations are solved; only the iterates
+change. Where the equations have one solution (the tests' softening bar and column) both iterations reach
+it; where they have several (past a limit point of a softening, non-associated material: which points load
+plastically and which unload is then not unique) the accelerated and the plain iterations can converge to
+different ones: measured on the biaxial DEM scene's step past its peak, 187 against 1380 iterations, top
+reactions 15.23 and 12.02 kN/m (docs/biaxial.md).
 
 The vectors are the flat local arrays of a rank (owned entries first, then ghosts, then any extra entries
 such as a load factor); the least-squares products run over the first ``n_norm`` entries (the owned ones)
