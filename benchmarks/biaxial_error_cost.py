@@ -6,7 +6,9 @@
         [--mapping NAME=DIR ...] --out docs/figures/biaxial_error_cost
 
 Every argument is a run folder of ``multiscale run`` on ``demos/biaxial_dem.toml`` or a variant of it
-(``benchmarks/biaxial_ensemble.py`` writes them); a run that stopped early (its ``summary.json`` says
+(``benchmarks/biaxial_ensemble.py`` writes them), or a digest of one (``tools/run_digest.py``: the run's
+records without its cells and checkpoints, e.g. ``docs/data/biaxial_ensemble/adaptive``; checked: a digest
+and its run folder are 0 apart on both curves with the same costs); a run that stopped early (its ``summary.json`` says
 ``completed: false``) or is still running (only its checkpoint) is read up to its last committed step.
 
 Two curves per run, each compared with ``multiscale.curves.compare_curves`` (every record of both
