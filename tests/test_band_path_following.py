@@ -155,18 +155,14 @@ def test_resume_across_the_switch_repeats_the_run(tmp_path):
         assert np.array_equal(np.asarray(a[k]), np.asarray(b[k]), equal_nan=True), k
 
 
-@pytest.mark.mpi
-def test_two_ranks_give_the_serial_band_slip_path(tmp_path):
-    """mpirun -n 2: the column is cut between ranks (rank 0 owns the weak element's lower nodes or not:
-    the functional's weights sit on owned dofs, the side counts are global), so the switch, the band and
-    the controlled path must be the serial ones: every history column to 1e-8 relative to its largest
-    magnitude (the reductions' summation order and the distributed factorisation differ: ~1e-12
-    measured on the fem kind, tests/test_fem_mpi.py), the same band and side nodes."""
+def _serial_and_two_ranks(tmp_path, text: str) -> dict:
+    """Run the scenario ``text`` serially and under ``mpirun -n 2`` (12 controlled steps, then the budget
+    stops it); ``{1: out, 2: out}``."""
     import subprocess
     import sys
     from conftest import ROOT, mpirun_cmd, mpirun_env
     f = tmp_path / "pf.toml"
-    f.write_text(COLUMN + PF.format(max_steps=12))       # 12 controlled steps, then the budget stops it
+    f.write_text(text)
     outs = {}
     for n in (1, 2):
         out = tmp_path / f"n{n}"
@@ -174,10 +170,14 @@ def test_two_ranks_give_the_serial_band_slip_path(tmp_path):
         p = subprocess.run(cmd, cwd=ROOT, env=mpirun_env(), capture_output=True, text=True, timeout=600)
         assert "budget of 12 controlled steps" in p.stderr, p.stdout[-2000:] + p.stderr[-2000:]
         outs[n] = out
-    a, b = _history(outs[1]), _history(outs[2])
+    return outs
+
+
+def _same_histories(a: dict, b: dict) -> None:
+    """Every history column of two runs (18 records) to 1e-8 of its largest magnitude; boundary forces
+    against the largest force (a roller's shear resultant is ~0, its values round-off of the largest,
+    measured 1e-10 N/m apart against 1.7e4 N/m)."""
     assert len(a["t"]) == len(b["t"]) == 18
-    # boundary forces: against the largest one (a roller's shear resultant is ~0, its values round-off
-    # of the largest, measured 1e-10 N/m apart against 1.7e4 N/m)
     fmax = max(np.abs(np.asarray(a[k], float)).max() for k in a if k.startswith("F"))
     for k in a:
         x, y = np.asarray(a[k], float), np.asarray(b[k], float)
@@ -185,6 +185,17 @@ def test_two_ranks_give_the_serial_band_slip_path(tmp_path):
         m = np.isfinite(x)
         scale = fmax if k.startswith("F") else max(np.abs(x[m]).max(initial=0.0), 1e-300)
         assert np.abs(x[m] - y[m]).max(initial=0.0) <= 1e-8 * scale, k
+
+
+@pytest.mark.mpi
+def test_two_ranks_give_the_serial_band_slip_path(tmp_path):
+    """mpirun -n 2: the column is cut between ranks (rank 0 owns the weak element's lower nodes or not:
+    the functional's weights sit on owned dofs, the side counts are global), so the switch, the band and
+    the controlled path must be the serial ones: every history column to 1e-8 relative to its largest
+    magnitude (the reductions' summation order and the distributed factorisation differ: ~1e-12
+    measured on the fem kind, tests/test_fem_mpi.py), the same band and side nodes."""
+    outs = _serial_and_two_ranks(tmp_path, COLUMN + PF.format(max_steps=12))   # 12 controlled steps, then the budget
+    _same_histories(_history(outs[1]), _history(outs[2]))
     sa, sb = (json.loads((o / "band_control.json").read_text()) for o in (outs[1], outs[2]))
     assert sa["switched_at_step"] == sb["switched_at_step"]
     assert sa["band"]["elements"] == sb["band"]["elements"] and sa["functional"]["side_nodes"] == sb["functional"]["side_nodes"]
@@ -420,26 +431,8 @@ def test_anderson_needs_the_elastic_fallback(tmp_path):
 def test_two_ranks_give_the_serial_accelerated_path(tmp_path):
     """mpirun -n 2 with the accelerated elastic iterations: the least-squares sums run over owned dofs and
     are summed over ranks, so the path is the serial one to 1e-8 of each column's largest magnitude (the
-    tolerance of the plain test above); the iteration counts are equal."""
-    import subprocess
-    import sys
-    from conftest import ROOT, mpirun_cmd, mpirun_env
-    f = tmp_path / "pf.toml"
-    f.write_text(COLUMN + PF.format(max_steps=12) + ELASTIC + "anderson = 5\n")
-    outs = {}
-    for n in (1, 2):
-        out = tmp_path / f"n{n}"
-        cmd = ([] if n == 1 else mpirun_cmd(2)) + [sys.executable, "-m", "multiscale", "run", str(f), "--out", str(out)]
-        p = subprocess.run(cmd, cwd=ROOT, env=mpirun_env(), capture_output=True, text=True, timeout=600)
-        assert "budget of 12 controlled steps" in p.stderr, p.stdout[-2000:] + p.stderr[-2000:]
-        outs[n] = out
-    a, b = _history(outs[1]), _history(outs[2])
-    assert len(a["t"]) == len(b["t"]) == 18
-    fmax = max(np.abs(np.asarray(a[k], float)).max() for k in a if k.startswith("F"))
-    for k in ("t", "Fy_ymax", "eps_yy", "band_slip", "sig_yy"):
-        x, y = np.asarray(a[k], float), np.asarray(b[k], float)
-        m = np.isfinite(x)
-        scale = fmax if k.startswith("F") else max(np.abs(x[m]).max(initial=0.0), 1e-300)
-        assert np.array_equal(np.isnan(x), np.isnan(y)) and np.abs(x[m] - y[m]).max() <= 1e-8 * scale, k
+    tolerance of the plain test above), every column; the iteration counts are equal."""
+    outs = _serial_and_two_ranks(tmp_path, COLUMN + PF.format(max_steps=12) + ELASTIC + "anderson = 5\n")
+    _same_histories(_history(outs[1]), _history(outs[2]))
     sa, sb = (json.loads((o / "summary.json").read_text()) for o in (outs[1], outs[2]))
     assert sa["newton_iterations"] == sb["newton_iterations"]
