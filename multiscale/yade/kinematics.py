@@ -5,9 +5,12 @@ A periodic cell is the matrix ``h`` (3x3, m) whose columns are the cell's base v
 step ``h <- (I + dt L) h`` per time step (checked against YADE in ``tests/test_yade_cell.py``). To
 impose the displacement gradient increment ``H`` (the cell goes from ``h0`` to ``(I + H) h0``) in
 ``n`` equal steps we need ``(I + dt L)^n = I + H``, i.e. ``L = ((I + H)^(1/n) - I) / dt`` with the
-principal matrix n-th root, computed here from the series of ``log(I + H)`` and ``exp`` (valid for
-``|H| < 1``, which any strain increment of a unit cell is). Round-off: the product of ``n`` steps
-reproduces ``I + H`` to about ``n`` machine epsilons.
+principal matrix n-th root, computed here from ``log(I + H)`` and ``exp``: for ``|H|_2 < 0.5`` the series
+of ``log(I + H)``, above that square roots of ``I + H`` first (inverse scaling and squaring), up to
+``|H|_2 < 1`` (``MAX_INCREMENT_NORM``: the principal root exists and the cell cannot collapse). One run with
+this constant ``L`` is the same as ``m`` sub-runs of ``(I + H)^(1/m)`` each: the increment needs no split
+into sub-advances. Round-off: the product of ``n`` steps reproduces ``I + H`` to about ``n`` machine
+epsilons.
 
 Conventions: tension positive, small strain ``eps = sym(H)``, rotation ``omega = skew(H)`` of the
 increment ``H = F - I`` with ``F = h1 h0^-1``.
@@ -19,13 +22,30 @@ import numpy as np
 from ..errors import DEMError
 
 
-def _logm_near_identity(F: np.ndarray, tol: float = 1e-17, kmax: int = 400) -> np.ndarray:
-    """log(F) for |F - I| < 1 (series of log(I + H)); via square roots first for speed of convergence."""
-    H = F - np.eye(3)
-    nrm = np.linalg.norm(H, 2)
-    if nrm >= 0.5:
-        raise DEMError(f"displacement gradient increment too large for one cell increment: |H|_2 = {nrm:.3g} "
-                       "(must be < 0.5); split it into smaller increments")
+#: the largest |H|_2 of one increment: below 1 every eigenvalue of F = I + H lies in the disc |z - 1| < 1
+#: (Re z > 0: the principal logarithm and n-th root exist) and the smallest singular value of F is at least
+#: 1 - |H|_2 > 0 (the cell keeps its orientation and cannot collapse). At |H|_2 >= 1 neither holds in general
+#: (H = -I collapses the cell; H = -2 e1 e1 - 2 e2 e2 is a rotation by pi, whose real logarithm is not unique).
+MAX_INCREMENT_NORM = 1.0
+
+#: |F - I|_2 below which the series of log(I + H) is summed (it converges as |H|^k / k; 400 terms at 0.5
+#: reach 1e-17); larger F are brought there by square roots first (inverse scaling and squaring)
+_SERIES_NORM = 0.5
+
+
+def _sqrtm(F: np.ndarray, tol: float = 1e-15, kmax: int = 60) -> np.ndarray:
+    """Principal square root of F (no eigenvalue on the closed negative real axis): Denman-Beavers iteration,
+    quadratically convergent; checked against Y @ Y = F in tests/test_yade_kinematics.py."""
+    Y, Z = F.copy(), np.eye(3)
+    for _ in range(kmax):
+        Y, Z = 0.5 * (Y + np.linalg.inv(Z)), 0.5 * (Z + np.linalg.inv(Y))
+        if np.abs(Y @ Y - F).max() <= tol * max(np.abs(F).max(), 1.0):
+            return Y
+    raise DEMError("matrix square root did not converge (cell increment with an eigenvalue near the negative "
+                   "real axis?)")
+
+
+def _log_series(H: np.ndarray, tol: float = 1e-17, kmax: int = 400) -> np.ndarray:
     out = np.zeros((3, 3))
     term = np.eye(3)
     for k in range(1, kmax):
@@ -35,6 +55,21 @@ def _logm_near_identity(F: np.ndarray, tol: float = 1e-17, kmax: int = 400) -> n
         if np.abs(add).max() < tol:
             break
     return out
+
+
+def _logm_near_identity(F: np.ndarray) -> np.ndarray:
+    """log(F) for |F - I|_2 < MAX_INCREMENT_NORM: k square roots until |F^(1/2^k) - I|_2 < 0.5, the series of
+    log(I + H) there, times 2^k (k = 0 for every increment up to 0.5, so their L is unchanged)."""
+    H = F - np.eye(3)
+    nrm = np.linalg.norm(H, 2)
+    if not nrm < MAX_INCREMENT_NORM:
+        raise DEMError(f"displacement gradient increment too large for one cell increment: |H|_2 = {nrm:.3g} "
+                       f"(must be < {MAX_INCREMENT_NORM:g}, else the cell may collapse or turn over); split it "
+                       "into smaller increments (more load steps)")
+    k = 0
+    while np.linalg.norm(F - np.eye(3), 2) >= _SERIES_NORM:
+        F, k = _sqrtm(F), k + 1
+    return (2.0 ** k) * _log_series(F - np.eye(3))
 
 
 def _expm_small(A: np.ndarray, tol: float = 1e-18, kmax: int = 60) -> np.ndarray:
