@@ -12,6 +12,7 @@ import pytest
 
 from multiscale.errors import DEMError
 from multiscale.yade import YadeCell, YadeParams
+from multiscale.yade import kinematics as K
 from multiscale.yade.kinematics import step_velocity_gradient
 from multiscale.yade.runner import YadeRunner
 
@@ -41,6 +42,48 @@ def test_step_velocity_gradient_reproduces_increment():
     L = step_velocity_gradient(H_FULL, 1000, 1.0e-6)
     A = np.eye(3) + 1.0e-6 * L
     assert np.abs(np.linalg.matrix_power(A, 1000) - np.eye(3) - H_FULL).max() < 1e-13
+
+
+#: an isochoric simple shear of amount 0.54 on a tilted plane (u = (1,1,1), v = (1,-1,0), u.v = 0): |H|_2 =
+#: 0.22 sqrt(6) = 0.539, above the log series' 0.5 (one square root first), with max |H_ij| = 0.22 only
+H_LARGE = 0.22 * np.outer([1.0, 1.0, 1.0], [1.0, -1.0, 0.0])
+
+
+@pytest.mark.parametrize("n", [1, 7, 20000])
+def test_large_increments_reproduce_increment(n):
+    # |H|_2 = 0.683 (the band cell's refused increment in docs/yade.md), a general 0.95 and a rotation of
+    # 50 degrees plus stretch: (I + dt L)^n = I + H. Round-off of the n-fold product: measured 3.5e-12 at
+    # n = 20000 (about n eps |F|^2 = 20000 * 2.2e-16 * 1.9^2 = 1.6e-11); bound 5e-11
+    rng = np.random.default_rng(3)
+    G = rng.normal(size=(3, 3))
+    c, s = np.cos(np.radians(50)), np.sin(np.radians(50))
+    for H in (np.diag([0.683, -0.405, 0.0]), 0.95 * G / np.linalg.norm(G, 2),
+              np.array([[c * 1.1, -s, 0], [s, c, 0], [0, 0, 1.0]]) - np.eye(3), H_LARGE):
+        assert 0.5 < np.linalg.norm(H, 2) < 1.0
+        dt = 1.0e-6
+        A = np.eye(3) + dt * step_velocity_gradient(H, n, dt)
+        assert np.abs(np.linalg.matrix_power(A, n) - np.eye(3) - H).max() < 5e-11
+    # a pure stretch has the closed form L_ii = expm1(log1p(H_ii) / n) / dt (its log is diagonal): to 1e-15
+    # (measured 4.4e-16 absolute in dt L at n = 1, 4e-17 at n = 7 and 20000)
+    H = np.diag([0.683, -0.405, 0.0])
+    L = step_velocity_gradient(H, n, 1.0e-6)
+    assert np.abs(1.0e-6 * L - np.diag(np.expm1(np.log1p(np.diag(H)) / n))).max() < 1e-15
+    # up to |H|_2 = 0.5 no square root is taken: L is the plain series' (bit for bit the earlier code)
+    Ls = (K._expm_small(K._log_series(H_FULL) / n) - np.eye(3)) / 1.0e-6
+    assert np.array_equal(step_velocity_gradient(H_FULL, n, 1.0e-6), Ls)
+
+
+def test_matrix_square_root_of_a_large_increment():
+    F = np.eye(3) + 0.99 * np.array([[0.2, 1.0, 0.0], [0.0, -0.6, 0.1], [0.3, 0.0, 0.4]]) / 1.2
+    Y = K._sqrtm(F)
+    assert np.abs(Y @ Y - F).max() < 1e-14            # the iteration's stop criterion, 1e-15 |F|
+    assert np.all(np.linalg.eigvals(Y).real > 0)       # the principal root
+
+
+def test_increments_at_or_above_the_bound_are_refused_by_name():
+    for H in (-np.eye(3), np.diag([0.0, 0.0, 1.2]), 2.0 * H_LARGE):
+        with pytest.raises(DEMError, match=r"\|H\|_2 = .*must be < 1.*smaller increments \(more load steps\)"):
+            step_velocity_gradient(H, 100, 1.0e-6)
 
 
 def test_prepared_cell_is_isotropic_and_tension_positive(prepared):
@@ -85,6 +128,17 @@ def test_advance_imposes_all_components_exactly_and_restarts(cell):
     assert [s["index"] for s in again.committed_states()] == [0, 1, 2]
 
 
+def test_advance_of_an_increment_above_the_series_bound_is_exact(cell):
+    # |H|_2 = 0.539 > 0.5: L from one square root, then the series; one run of n constant-L steps, one commit
+    h0 = cell.h
+    rec = cell.advance(H_LARGE)
+    # round-off of n forward-Euler steps: about n eps |F|; measured MEASURED_H after N_MOVE steps; bound 1e-10
+    assert np.abs(rec["H"] - H_LARGE).max() < 1e-10
+    assert np.abs(cell.h - (np.eye(3) + H_LARGE) @ h0).max() < 1e-10 * np.abs(h0).max()
+    assert rec["quasi_static"] and rec["n_move"] > 1000
+    assert cell.meta["state"] == 1 and [s["index"] for s in cell.committed_states()] == [0, 1]
+
+
 def test_mixed_probe_holds_its_stress_components(cell):
     before = cell.digest()
     s0 = cell.stress
@@ -115,8 +169,8 @@ def test_failures_commit_nothing(cell):
     before = cell.digest()
     # refused before any run: a component that would have to hold a tensile stress, a too large increment
     nruns = len(list((cell.workdir / "runs").iterdir()))
-    with pytest.raises(DEMError, match="too large"):
-        cell.advance(np.eye(3) * 0.6)
+    with pytest.raises(DEMError, match=r"too large.*must be < 1"):
+        cell.advance(np.eye(3) * 1.1)
     assert len(list((cell.workdir / "runs").iterdir())) == nruns
     # a relaxation that cannot reach its equilibrium criterion: YADE runs, the script reports, nothing commits
     cell.params.ufr_tol, cell.params.relax_chunks, cell.params.skip_relax = 1e-30, 1, False
