@@ -104,7 +104,8 @@ def test_law_with_the_spin_imposes_the_displacement_gradient(cell):
 def test_failed_probe_commits_nothing_and_retry_from_the_committed_state(cell):
     h0, dig = cell.h, cell.digest()
     with pytest.raises(DEMError, match="too large"):
-        cell.advance_and_probe(stretch_gradient(DEPS), 0.6 * np.eye(3))   # the probe is refused after the advance ran
+        # the probe (|H|_2 = 1.1, above the kinematics' bound of 1) is refused after the advance ran
+        cell.advance_and_probe(stretch_gradient(DEPS), 1.1 * np.eye(3))
     assert cell.digest() == dig and cell.meta["state"] == 0
     a, p = cell.advance_and_probe(stretch_gradient(DEPS), stretch_gradient(DEPS), (False, True, False))
     assert np.abs(np.asarray(a["H"]) - stretch_gradient(DEPS)).max() < 1e-12
