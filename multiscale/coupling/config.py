@@ -228,9 +228,10 @@ def _yade_cell_keys(ct) -> dict:
     from ..yade.params import YadeParams
     from ..yade.principal import PARAM_NAMES
     dem = {f.name for f in fields(DEMParams)}
-    yade = {f.name: f.type for f in fields(YadeParams) if f.name not in dem and f.name != "binary"}
+    both = {f.name: f.type for f in fields(YadeParams)}
+    yade = {k: typ for k, typ in both.items() if k not in dem and k != "binary"}
     for key in sorted(ct.data):
-        if key in dem and key not in {f.name for f in fields(YadeParams)} and key not in PARAM_NAMES:
+        if key in dem and key not in both and key not in PARAM_NAMES:
             raise ct.error(key, f"a key of LIGGGHTS cells only: a YADE cell (cell_engine = \"yade\") does not use it; "
                                 f"remove it (the YADE cell's own keys: {', '.join(sorted(yade))})")
     out = {}

@@ -104,10 +104,13 @@ def backtrack(problem: MechanicsProblem, u0: np.ndarray, du: np.ndarray, r: floa
         alpha *= 0.5
 
 
-def _correct(problem: MechanicsProblem, opts: NewtonOptions, r: float, elastic: bool):
+def _correct(problem: MechanicsProblem, opts: NewtonOptions, r: float, elastic: bool, aa=None):
     """One Newton correction from the current state: assemble (the elastic stiffness if ``elastic``),
-    solve, update (with the line search of ``opts``). Returns ``(|R_free|, |R_all|, err)``; raises
+    solve, update (with the line search of ``opts``; an elastic one Anderson-accelerated instead when ``aa``
+    is given, :func:`_correct_accelerated`). Returns ``(|R_free|, |R_all|, err)``; raises
     LinearSolveFailure."""
+    if elastic and aa is not None:
+        return _correct_accelerated(problem, aa)
     problem.assemble_jacobian(elastic=elastic)
     if not opts.line_search:
         problem.solve_increment()
@@ -199,10 +202,7 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
             return NewtonResult(False, it, res, "diverging")
         elastic = elastic_from is not None and it >= elastic_from
         try:
-            if elastic and aa is not None:
-                r, full, err = _correct_accelerated(problem, aa)
-            else:
-                r, full, err = _correct(problem, opts, r, elastic=elastic)
+            r, full, err = _correct(problem, opts, r, elastic=elastic, aa=aa)
         except LinearSolveFailure as e:
             if elastic or fb is None or not fb.on_singular:
                 return NewtonResult(False, it, res, str(e))
@@ -211,8 +211,7 @@ def newton_step(problem: MechanicsProblem, opts: NewtonOptions = NewtonOptions()
             elastic_from = it
             try:
                 problem.assemble_residual()   # the failed solve consumed the residual vector (ksp_solve)
-                r, full, err = (_correct_accelerated(problem, aa) if aa is not None
-                                else _correct(problem, opts, r, elastic=True))
+                r, full, err = _correct(problem, opts, r, elastic=True, aa=aa)
             except LinearSolveFailure as e2:
                 return NewtonResult(False, it, res, str(e2))
         if err:

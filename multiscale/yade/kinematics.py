@@ -35,7 +35,7 @@ _SERIES_NORM = 0.5
 
 def _sqrtm(F: np.ndarray, tol: float = 1e-15, kmax: int = 60) -> np.ndarray:
     """Principal square root of F (no eigenvalue on the closed negative real axis): Denman-Beavers iteration,
-    quadratically convergent; checked against Y @ Y = F in tests/test_yade_kinematics.py."""
+    quadratically convergent; checked against Y @ Y = F in tests/test_yade_cell.py."""
     Y, Z = F.copy(), np.eye(3)
     for _ in range(kmax):
         Y, Z = 0.5 * (Y + np.linalg.inv(Z)), 0.5 * (Z + np.linalg.inv(Y))
