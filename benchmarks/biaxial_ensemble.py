@@ -12,6 +12,8 @@ it is resumable like any run (``--resume`` continues a run folder that holds a c
     .venv/bin/python benchmarks/biaxial_ensemble.py adaptive --tolerance 0.05 --max-cells 32 --out ...
     .venv/bin/python benchmarks/biaxial_ensemble.py adaptive --tolerance 0.05 --max-cells 64 --split-growth 0.25 \
         --mesh 16 32 --out ...                     # the second mesh (mesh dependence): 2048 Gauss points
+    .venv/bin/python benchmarks/biaxial_ensemble.py adaptive --tolerance 0.05 --max-cells 64 --split-growth 0.25 \
+        --cell-engine yade --out ...               # sheared YADE cells (issue 16) instead of LIGGGHTS' principal ones
     mpirun -n 2 .venv/bin/python benchmarks/biaxial_ensemble.py reference --member 1 --out ...   # any run, MPI
 
 ``--print`` writes the TOML and prints the ``multiscale run`` command instead of running it.
@@ -30,9 +32,12 @@ PERTURBATION = 1e-6   # member k: every increment x (1 + k * PERTURBATION)
 
 
 def scene(kind: str, member: int = 0, tolerance: float = 0.05, max_cells: int | None = None,
-          split_growth: float | None = None, steps: int | None = None, mesh: tuple | None = None) -> str:
+          split_growth: float | None = None, steps: int | None = None, mesh: tuple | None = None,
+          cell_engine: str = "liggghts") -> str:
     """The TOML text of one run (``mesh``: the element counts (nx, ny) instead of the demo's 8 x 16; the
-    loose region keeps its box, so its imperfection is the same patch of the specimen)."""
+    loose region keeps its box, so its imperfection is the same patch of the specimen; ``cell_engine =
+    "yade"``: both regions' cells are YADE periodic cells given the whole strain increment, the same grain
+    counts and preparation keys, without the grain VTK tables, which are written for LIGGGHTS cells only)."""
     text = DEMO.read_text()
 
     def sub(pat, rep):
@@ -58,18 +63,24 @@ def scene(kind: str, member: int = 0, tolerance: float = 0.05, max_cells: int | 
     if steps is not None:
         sub(r"steps = 24 ", f"steps = {int(steps)} ")
         sub(r"initial_probe = \[0\.0, -3\.333e-3, 0\.0\]", f"initial_probe = [0.0, {-0.08 / steps!r}, 0.0]")
+    if cell_engine == "yade":
+        for region in ("sand", "loose"):
+            sub(rf"\[material\.{region}\.dem\]\n", f'[material.{region}.dem]\ncell_engine = "yade"\n')
+            sub(rf"\[material\.{region}\.dem\.grains\]\ncells = [^\n]*\n", "")
     return f"# written by benchmarks/biaxial_ensemble.py ({kind}, member {member})\n" + text
 
 
 def name_of(a) -> str:
     if a.kind == "reference":
-        return f"reference_k{a.member}" + (f"_mesh{a.mesh[0]}x{a.mesh[1]}" if a.mesh else "")
+        return (f"reference_k{a.member}" + (f"_mesh{a.mesh[0]}x{a.mesh[1]}" if a.mesh else "")
+                + ("_yade" if a.cell_engine == "yade" else ""))
     n = f"adaptive_tol{a.tolerance:g}"
     if a.max_cells is not None:
         n += f"_max{a.max_cells}"
     if a.split_growth is not None:
         n += f"_growth{a.split_growth:g}"
     n += f"_mesh{a.mesh[0]}x{a.mesh[1]}" if a.mesh else ""
+    n += "_yade" if a.cell_engine == "yade" else ""
     return n + (f"_k{a.member}" if a.member else "")
 
 
@@ -83,6 +94,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--mesh", type=int, nargs=2, metavar=("NX", "NY"), default=None,
                     help="element counts instead of the demo's 8 x 16 (e.g. 16 32: the mesh-dependence run)")
+    ap.add_argument("--cell-engine", choices=("liggghts", "yade"), default="liggghts",
+                    help="the cells' DEM engine: LIGGGHTS' principal-axis cells (the demo's) or YADE's sheared cells")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "biaxial_ensemble")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--print", action="store_true", help="write the TOML, print the command, run nothing")
@@ -90,7 +103,7 @@ def main(argv=None) -> int:
     run_dir = a.out / name_of(a)
     run_dir.mkdir(parents=True, exist_ok=True)
     toml = a.out / f"{name_of(a)}.toml"
-    toml.write_text(scene(a.kind, a.member, a.tolerance, a.max_cells, a.split_growth, a.steps, a.mesh))
+    toml.write_text(scene(a.kind, a.member, a.tolerance, a.max_cells, a.split_growth, a.steps, a.mesh, a.cell_engine))
     has_ck = any(run_dir.glob("checkpoint_*ranks_rank*.npz"))
     cmd = [sys.executable, "-m", "multiscale", "run", str(toml)] + (
         ["--resume", str(run_dir)] if (a.resume and has_ck) or (run_dir / "run.json").exists() else ["--out", str(run_dir)])
