@@ -506,6 +506,16 @@ atexit.register(pool.shutdown)
 register_live_children(pool.live_cpu_s)
 
 
+#: callables giving more engines' pool statistics for :func:`memory_summary` (the YADE workers,
+#: multiscale.yade.engine, which this package does not import)
+_EXTRA_STATS: list = []
+
+
+def register_stats(fn) -> None:
+    """Add ``fn()`` (a dict) to :func:`memory_summary`."""
+    _EXTRA_STATS.append(fn)
+
+
 def memory_summary() -> dict:
     """Peak memory of this run so far, for the scenario summaries: the engine, this Python process's
     peak resident size, the largest waited-for child (``liggghts`` processes of the process engine,
@@ -515,6 +525,8 @@ def memory_summary() -> dict:
     out = {"engine": settings.engine, "memory_budget_mb": settings.memory_budget_mb,
            "python_peak_rss_mb": me, "children_peak_rss_mb": ch}
     out.update(pool.stats())
+    for fn in _EXTRA_STATS:
+        out.update(fn())
     return out
 
 

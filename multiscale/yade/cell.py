@@ -43,7 +43,8 @@ from ..dem.cell import QUASI_STATIC_I, make_packing
 from . import kinematics as K
 from . import script
 from .params import YadeParams
-from .runner import YadeResult, YadeRunner
+from .engine import make_runner
+from .runner import YadeResult
 
 
 def _write_json(path: Path, obj) -> None:
@@ -64,7 +65,8 @@ class YadeCell:
         self.workdir = Path(workdir)
         self.params = params
         self.meta = meta
-        self.runner = YadeRunner(params.binary, params.timeout)
+        #: the run-level engine's runner (multiscale.yade.engine: a worker, or a process per run)
+        self.runner = make_runner(params.binary, params.timeout)
         #: CPU seconds of the YADE processes this object ran
         self.cpu_time = 0.0
 

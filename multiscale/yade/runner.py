@@ -42,12 +42,33 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def failure(log: Path, returncode: int, wrote_result: bool) -> str | None:
+    """What failed in a YADE run, from its log (``log.txt``), exit code and whether it wrote
+    ``result.json``; None if it succeeded. The same test for both engines (this runner and the worker,
+    :mod:`multiscale.yade.engine`): a Python traceback (its last line; a ``MultiscaleFailure:`` line's
+    message if the script printed one), a non-zero exit code, or no ``result.json``."""
+    text = log.read_text(errors="replace") if log.exists() else ""
+    if "Traceback (most recent call last)" in text:
+        err = [ln for ln in text.splitlines() if ln and not ln.startswith(" ")]
+        what = "Python error in the script: " + (err[-1] if err else "traceback")
+        for ln in text.splitlines():
+            if ln.startswith("MultiscaleFailure:"):
+                what = ln[len("MultiscaleFailure:"):].strip()
+        return what
+    if returncode != 0:
+        return f"exit code {returncode}"
+    if not wrote_result:
+        return "the script wrote no result.json"
+    return None
+
+
 class YadeRunner(BinaryRunner):
     """Runs one YADE script in its directory: ``script.py`` -> ``log.txt`` + ``result.json``."""
 
     program = "YADE"
     install_hint = INSTALL_HINT
     input_name = "script.py"
+    engine = "process"        # one yade process per run (multiscale.yade.engine: "library", the worker)
 
     def __init__(self, binary: str | os.PathLike = "yade", timeout: float = 3600.0, threads: int = 1):
         self.binary, self.timeout, self.threads = str(binary), float(timeout), int(threads)
@@ -88,18 +109,7 @@ class YadeRunner(BinaryRunner):
         if interrupt.stopping():
             raise interrupt.Interrupted(f"run interrupted: {script} killed")
         wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
-        text = log.read_text(errors="replace") if log.exists() else ""
-        what = None
-        if "Traceback (most recent call last)" in text:
-            err = [ln for ln in text.splitlines() if ln and not ln.startswith(" ")]
-            what = "Python error in the script: " + (err[-1] if err else "traceback")
-            for ln in text.splitlines():
-                if ln.startswith("MultiscaleFailure:"):
-                    what = ln[len("MultiscaleFailure:"):].strip()
-        elif proc.returncode != 0:
-            what = f"exit code {proc.returncode}"
-        elif not res.exists():
-            what = "the script wrote no result.json"
+        what = failure(log, proc.returncode, res.exists())
         if what:
             raise DEMError(f"YADE failed: {what}\nscript: {script}\nlog tail:\n{log_tail(log)}")
         return log, wall, cpu

@@ -314,3 +314,46 @@ def render_two_spheres(E: float, nu: float, r: float, overlap1: float, shear: fl
     P = {"E": E, "nu": nu, "r": r, "overlap1": overlap1, "shear": shear, "overlap2": overlap2}
     return ("# multiscale YADE contact-law check: two Hertz-Mindlin spheres (SI units)\n"
             "P = " + pprint.pformat(P) + "\n" + TWO_SPHERES)
+
+
+STATE_DUMP = r'''
+import json
+def v(x, n):
+    return [float(x[i]) for i in range(n)]
+def m3(M):
+    return [[float(M[i, j]) for j in range(3)] for i in range(3)]
+out = {}
+for path in P["states"]:
+    O.load(path)
+    c = O.cell
+    d = {"iter": int(O.iter), "time": float(O.time), "dt": float(O.dt), "periodic": bool(O.periodic),
+         "hSize": m3(c.hSize), "trsf": m3(c.trsf), "velGrad": m3(c.velGrad), "refHSize": m3(c.refHSize),
+         "materials": [[type(mt).__name__, float(mt.young), float(mt.poisson), float(mt.density),
+                        float(mt.frictionAngle)] for mt in O.materials],
+         "engines": [[type(e).__name__, bool(e.dead)] + ([e.command, int(e.iterPeriod), int(e.iterLast)]
+                     if type(e).__name__ == "PyRunner" else []) for e in O.engines],
+         "bodies": [[b.id, float(b.shape.radius), float(b.state.mass), v(b.state.inertia, 3), v(b.state.pos, 3),
+                     v(b.state.ori, 4),
+                     v(b.state.vel, 3), v(b.state.angVel, 3), v(b.state.refPos, 3)] for b in O.bodies],
+         "interactions": [[i.id1, i.id2, [int(k) for k in i.cellDist], bool(i.isReal)]
+                          + ([float(i.geom.penetrationDepth), v(i.geom.normal, 3), v(i.geom.contactPoint, 3),
+                              v(i.phys.normalForce, 3), v(i.phys.shearForce, 3), float(i.phys.kn),
+                              float(i.phys.ks), float(i.phys.tangensOfFrictionAngle)] if i.isReal else [])
+                          for i in O.interactions]}
+    out[path] = d
+with open("result.json", "w") as f:
+    json.dump(out, f)
+'''
+
+
+def render_state_dump(states) -> str:
+    """A script that loads each saved state (``O.save``'d ``.yade.gz`` paths) and writes to
+    ``result.json`` ``{path: {...}}``: the scene's iteration, time, step, cell matrices and velocity
+    gradient, materials, engines (PyRunner command, period, last iteration), every body's radius, mass,
+    inertia, position, orientation, velocities and reference position, and every interaction's cell
+    shift, overlap, normal, contact point, forces and stiffnesses (SI), the floats as JSON's exact
+    round-trip decimals. What two engines' committed states are compared by (the saved files also hold
+    wall-clock fields: creation time and pid tags, iterations per second, engines' timings)."""
+    P = {"states": [str(s) for s in states]}
+    return ("# multiscale YADE saved-state dump (SI units, tension positive)\n"
+            "P = " + pprint.pformat(P, width=110) + "\n" + STATE_DUMP)
