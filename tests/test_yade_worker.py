@@ -231,7 +231,7 @@ def test_threads_take_one_worker_each_and_equal_the_process_runs(histories, tmp_
         assert (c.workdir / "runs" / "0000_probe" / "result.json").read_bytes() == ref
 
 
-def test_engine_selection_and_memory_summary():
+def test_engine_selection_and_memory_summary(histories):
     assert yengine.make_runner(engine="process").engine == "process"
     assert isinstance(yengine.make_runner(engine="library"), yengine.WorkerRunner)
     assert isinstance(yengine.make_runner(), yengine.WorkerRunner)     # the default ("library")
@@ -239,3 +239,18 @@ def test_engine_selection_and_memory_summary():
         yengine.make_runner(engine="threads")
     m = engine.memory_summary()
     assert m["yade_worker_runs"] >= 1 and m["yade_worker_peak_rss_mb"] > 50
+
+
+def test_a_worker_started_inside_an_mpi_job_is_not_a_rank_of_it(monkeypatch, tmp_path):
+    # as a rank of `mpirun -n 2 multiscale run ...`: YADE's launcher would run in its MPI mode (and wait
+    # for a master after the script) if the job's variables reached it
+    monkeypatch.setenv("OMPI_COMM_WORLD_RANK", "1")
+    monkeypatch.setenv("OMPI_COMM_WORLD_SIZE", "2")
+    yengine.pool.shutdown()
+    text = ("import json, os, yade.runtime\njson.dump({'mpi_mode': yade.runtime.opts.mpi_mode, "
+            "'rank': os.environ.get('OMPI_COMM_WORLD_RANK')}, open('result.json', 'w'))\n")
+    try:
+        res = yengine.make_runner(engine="library").calculate(tmp_path / "mpi", text)
+    finally:
+        yengine.pool.shutdown()      # no worker with this environment for the other tests
+    assert res.result == {"mpi_mode": False, "rank": None}

@@ -197,6 +197,12 @@ class _Spawner:
 _spawner = _Spawner()
 
 
+def spawn(*args, **kw) -> subprocess.Popen:
+    """``subprocess.Popen(*args, **kw)`` from the spawner thread (its parent-death signal fires only with
+    this process): for other engines' long-lived workers (multiscale.yade.engine)."""
+    return _spawner.popen(*args, **kw)
+
+
 class Worker:
     """Parent side of one worker process."""
 

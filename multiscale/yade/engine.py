@@ -44,7 +44,7 @@ from pathlib import Path
 from .. import interrupt
 from ..clock import process_cpu_s, register_live_children
 from ..dem import engine as dem_engine
-from ..dem.runner import die_with_parent, log_tail
+from ..dem.runner import child_env, die_with_parent, log_tail
 from ..errors import DEMError
 from .runner import YadeRunner, failure
 
@@ -64,12 +64,14 @@ class Worker:
 
     def __init__(self, exe: str, threads: int = 1, start_timeout: float = START_TIMEOUT):
         r, w = os.pipe()
-        env = dict(os.environ, OMP_NUM_THREADS=str(threads), MPLBACKEND="Agg")
+        # without the variables of an MPI job this process may be a rank of (YADE's launcher would run in
+        # its MPI mode), one OpenMP thread, no display
+        env = dict(child_env(os.environ), OMP_NUM_THREADS=str(threads), MPLBACKEND="Agg")
         env.pop("DISPLAY", None)
         # the launcher's banner and anything printed before the worker redirects its output
         self.start_log = tempfile.NamedTemporaryFile(prefix="multiscale_yade_worker_", suffix=".log", delete=False)
         try:
-            self.proc = dem_engine._spawner.popen(
+            self.proc = dem_engine.spawn(
                 [exe, "-n", "-x", f"-j{threads}", str(WORKER_SCRIPT), str(w)], stdin=subprocess.PIPE,
                 stdout=self.start_log, stderr=subprocess.STDOUT, pass_fds=(w,), env=env, cwd=tempfile.gettempdir(),
                 start_new_session=True, preexec_fn=die_with_parent())
