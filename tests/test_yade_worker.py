@@ -51,6 +51,7 @@ def _history(root, name: str):
 @pytest.fixture(scope="module")
 def histories(tmp_path_factory):
     root = tmp_path_factory.mktemp("yadeworker")
+    yengine.pool.shutdown()                  # no idle worker left by an earlier test module
     started = yengine.pool.stats()["yade_workers_started"]
     out = {name: _history(root, name) for name in ("process", "library")}
     return root, out, yengine.pool.stats()["yade_workers_started"] - started
