@@ -58,6 +58,26 @@ def test_cell_engine_is_read_for_both_regions(tmp_path):
         assert all(src.region_config(tag, tmp_path).cell_kinematics == kin for tag in (1, 0))
 
 
+@pytest.mark.parametrize("cell_engine", ["yade", "liggghts"])
+def test_the_base_cell_is_made_on_the_dem_engine(cell_engine, tmp_path, monkeypatch):
+    # [dem] engine = "process" held only from the region laws on: the base cell (prepare, consolidation)
+    # ran on the default engine before (found by benchmarks/bench_yade_worker.py band); no DEM run here
+    from multiscale.coupling.sheared_law import CellEngine
+    from multiscale.dem import engine
+    from multiscale.shear_band.dem_source import base_cell
+    seen = []
+
+    def stop(self, *a, **kw):
+        seen.append(engine.settings.engine)
+        raise RuntimeError("stop before any DEM run")
+    monkeypatch.setattr(CellEngine, "open", stop)
+    for name in ("process", "library"):
+        with engine.using("library" if name == "process" else "process"):
+            with pytest.raises(RuntimeError, match="stop before"):
+                base_cell(_source({"cell_engine": cell_engine, "engine": name}), tmp_path / "base", SA, SL)
+    assert seen == ["process", "library"]
+
+
 def test_the_kinematics_choose_the_law():
     from multiscale.coupling.law import DEMCellLaw
     from multiscale.coupling.sheared_law import CellEngine, PrincipalShearedCellLaw, ShearedCellLaw

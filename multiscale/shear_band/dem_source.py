@@ -286,6 +286,9 @@ def base_cell(src: DEMSource, folder: Path, sigma_axial: float, sigma_lateral: f
     strains, for :func:`cell_elasticity`; ``workdir``, the folder the regions clone); ``info`` has the
     preparation and consolidation costs and the path."""
     from ..coupling.sheared_law import CellEngine
+    from ..dem import engine as dem_engine
+    # the run-level [dem] engine, before the base cell is made (the region laws set it again later)
+    dem_engine.configure(src.coupling.engine)
     engine = CellEngine(src.cell_engine, yade_cell=src.coupling.yade_cell)
     folder = Path(folder)
     info = {"folder": str(folder)}
