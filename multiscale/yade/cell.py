@@ -67,7 +67,8 @@ class YadeCell:
         self.meta = meta
         #: the run-level engine's runner (multiscale.yade.engine: a worker, or a process per run)
         self.runner = make_runner(params.binary, params.timeout)
-        #: CPU seconds of the YADE processes this object ran
+        #: CPU seconds of this object's YADE runs (the processes', or the worker's for each script: a
+        #: worker's start, ~1.6 s once, is in no run's)
         self.cpu_time = 0.0
 
     # -- construction --------------------------------------------------------------------------------

@@ -2,6 +2,9 @@
 input, run, read the results. Only the command line of YADE is known here (the script syntax lives in
 :mod:`multiscale.yade.script`).
 
+This is the ``"process"`` engine; :mod:`multiscale.yade.engine` runs the same scripts in long-lived YADE
+workers (``"library"``, the default), with the same failure test (:func:`failure`).
+
 A run is ``yade -n -x -j1 script.py`` in its own directory (``-n``: no GUI, ``-x``: exit when the
 script ends, ``-j1``: one thread; headless, no display needed), its stdout and stderr kept in
 ``log.txt``. The script writes ``result.json`` as its very last action, so a run succeeded exactly when
