@@ -43,7 +43,8 @@ from ..dem.cell import QUASI_STATIC_I, make_packing
 from . import kinematics as K
 from . import script
 from .params import YadeParams
-from .runner import YadeResult, YadeRunner
+from .engine import make_runner
+from .runner import YadeResult
 
 
 def _write_json(path: Path, obj) -> None:
@@ -64,8 +65,10 @@ class YadeCell:
         self.workdir = Path(workdir)
         self.params = params
         self.meta = meta
-        self.runner = YadeRunner(params.binary, params.timeout)
-        #: CPU seconds of the YADE processes this object ran
+        #: the run-level engine's runner (multiscale.yade.engine: a worker, or a process per run)
+        self.runner = make_runner(params.binary, params.timeout)
+        #: CPU seconds of this object's YADE runs (the processes', or the worker's for each script: a
+        #: worker's start, ~1.6 s once, is in no run's)
         self.cpu_time = 0.0
 
     # -- construction --------------------------------------------------------------------------------

@@ -2,6 +2,9 @@
 input, run, read the results. Only the command line of YADE is known here (the script syntax lives in
 :mod:`multiscale.yade.script`).
 
+This is the ``"process"`` engine; :mod:`multiscale.yade.engine` runs the same scripts in long-lived YADE
+workers (``"library"``, the default), with the same failure test (:func:`failure`).
+
 A run is ``yade -n -x -j1 script.py`` in its own directory (``-n``: no GUI, ``-x``: exit when the
 script ends, ``-j1``: one thread; headless, no display needed), its stdout and stderr kept in
 ``log.txt``. The script writes ``result.json`` as its very last action, so a run succeeded exactly when
@@ -42,12 +45,33 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def failure(log: Path, returncode: int, wrote_result: bool) -> str | None:
+    """What failed in a YADE run, from its log (``log.txt``), exit code and whether it wrote
+    ``result.json``; None if it succeeded. The same test for both engines (this runner and the worker,
+    :mod:`multiscale.yade.engine`): a Python traceback (its last line; a ``MultiscaleFailure:`` line's
+    message if the script printed one), a non-zero exit code, or no ``result.json``."""
+    text = log.read_text(errors="replace") if log.exists() else ""
+    if "Traceback (most recent call last)" in text:
+        err = [ln for ln in text.splitlines() if ln and not ln.startswith(" ")]
+        what = "Python error in the script: " + (err[-1] if err else "traceback")
+        for ln in text.splitlines():
+            if ln.startswith("MultiscaleFailure:"):
+                what = ln[len("MultiscaleFailure:"):].strip()
+        return what
+    if returncode != 0:
+        return f"exit code {returncode}"
+    if not wrote_result:
+        return "the script wrote no result.json"
+    return None
+
+
 class YadeRunner(BinaryRunner):
     """Runs one YADE script in its directory: ``script.py`` -> ``log.txt`` + ``result.json``."""
 
     program = "YADE"
     install_hint = INSTALL_HINT
     input_name = "script.py"
+    engine = "process"        # one yade process per run (multiscale.yade.engine: "library", the worker)
 
     def __init__(self, binary: str | os.PathLike = "yade", timeout: float = 3600.0, threads: int = 1):
         self.binary, self.timeout, self.threads = str(binary), float(timeout), int(threads)
@@ -88,18 +112,7 @@ class YadeRunner(BinaryRunner):
         if interrupt.stopping():
             raise interrupt.Interrupted(f"run interrupted: {script} killed")
         wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
-        text = log.read_text(errors="replace") if log.exists() else ""
-        what = None
-        if "Traceback (most recent call last)" in text:
-            err = [ln for ln in text.splitlines() if ln and not ln.startswith(" ")]
-            what = "Python error in the script: " + (err[-1] if err else "traceback")
-            for ln in text.splitlines():
-                if ln.startswith("MultiscaleFailure:"):
-                    what = ln[len("MultiscaleFailure:"):].strip()
-        elif proc.returncode != 0:
-            what = f"exit code {proc.returncode}"
-        elif not res.exists():
-            what = "the script wrote no result.json"
+        what = failure(log, proc.returncode, res.exists())
         if what:
             raise DEMError(f"YADE failed: {what}\nscript: {script}\nlog tail:\n{log_tail(log)}")
         return log, wall, cpu
