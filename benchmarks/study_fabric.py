@@ -22,7 +22,7 @@ servoed, as a deposited specimen is consolidated), the calibrated grains at ``--
 preparation at the solid fraction of the k0 cell of the same seed (``target_solid_fraction``; mu_prep
 bisected over at most 4 preparations, within 0.005, from ``--phi-mu-prep``), since the K0 compaction also
 makes a looser packing. ``k0_dense`` is the other side of that control: the K0 preparation at a compaction
-friction mu_prep of 0.05 (the calibration's is 0.3), a denser K0 packing.
+friction mu_prep of 0.05 (``--k0-dense-mu-prep``; the calibration's is 0.3), a denser K0 packing.
 
 Writes in ``--out``: one folder per (preparation, seed) (``prepared/``, ``fabric.json``, ``TC/history.csv``,
 ``TE/history.csv``; everything finished is reused, so the script resumes), ``fabric_te_tc.csv`` and
@@ -77,13 +77,14 @@ def fabric_of(cell) -> dict:
             "aspect_z_over_x": float(L[2] / L[0]), "p_prepared": rec["p"]}
 
 
-def prepared(base: dict, prep: str, seed: int, confining: float, d: Path, phi_mu_prep: float | None = None):
+def prepared(base: dict, prep: str, seed: int, confining: float, d: Path, phi_mu_prep: float | None = None,
+             k0_dense_mu_prep: float = K0_DENSE_MU_PREP):
     from multiscale.dem.cell import DEMCell
     from multiscale.dem.params import DEMParams
     t0 = time.perf_counter()
     over = dict(confining=confining, preparation="k0" if prep.startswith("k0") else "isotropic")
     if prep == "k0_dense":
-        over["mu_prep"] = K0_DENSE_MU_PREP
+        over["mu_prep"] = k0_dense_mu_prep
     if prep == "isotropic_phi":
         k0 = d.parent / f"k0_s{seed}" / "fabric.json"
         if not k0.exists():
@@ -166,6 +167,8 @@ def main(argv=None):
     ap.add_argument("--preparations", default="isotropic,k0", help=f"any of {','.join(PREPS)}")
     ap.add_argument("--phi-mu-prep", type=float, default=None, help="isotropic_phi: the compaction friction the "
                     "bisection starts at (default the calibration's mu_prep; 0.9 gave the k0 cells' density)")
+    ap.add_argument("--k0-dense-mu-prep", type=float, default=K0_DENSE_MU_PREP, help="k0_dense: its compaction "
+                    f"friction (default {K0_DENSE_MU_PREP}; the calibrations' mu_prep is 0.3)")
     ap.add_argument("--tests", default=None, help="TC.csv,TE.csv lab tests at --confining")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--report-only", action="store_true", help="no DEM run: tabulate the finished (preparation, "
@@ -195,7 +198,7 @@ def main(argv=None):
             d = a.out / f"{prep}_s{seed}"
             if a.report_only and not (d / "TE" / "history.csv").exists():
                 continue
-            cell, fab = prepared(base, prep, seed, a.confining, d, a.phi_mu_prep)
+            cell, fab = prepared(base, prep, seed, a.confining, d, a.phi_mu_prep, a.k0_dense_mu_prep)
             res = {name: dns(cell, d / name, name == "TE", a.axial, a.confining) for name in ("TC", "TE")}
             row = dict(preparation=prep, seed=seed, **fab, tc_peak=res["TC"]["peak"], tc_at=res["TC"]["at"],
                        te_peak=res["TE"]["peak"], te_at=res["TE"]["at"], tc_end=res["TC"]["end"],
