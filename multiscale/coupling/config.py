@@ -42,6 +42,9 @@ whole increment, :mod:`multiscale.coupling.sheared_law`) is a key of ``fem`` and
 be a YADE cell folder. ``cell_kinematics`` (YADE cells only: ``"full"``, the default, the whole increment;
 or ``"principal"``: its principal values in the cell's fixed axes, as a LIGGGHTS cell gets them,
 :class:`multiscale.coupling.sheared_law.PrincipalShearedCellLaw`) is refused by name with ``"liggghts"``.
+``cell_spin`` (``false``, the default, or ``true``: YADE cells with ``cell_kinematics = "full"`` also get
+their points' spin ``skew(grad du)`` from the FE displacement increment, so their fabric turns with the
+material) is refused by name with ``"liggghts"`` and with ``cell_kinematics = "principal"``.
 
 Common to all: ``mode`` (``fem``, ``shear_band``; the triaxial kind runs ``modes``), ``probe_scale``
 (1.0) and the dilatancy estimator's keys (:func:`multiscale.coupling.law.estimator_options`).
@@ -104,6 +107,7 @@ class DEMCoupling:
     frame_warning_deg: float = 10.0          # warn once per region above this cell-frame angle (coupling.frame)
     cell_engine: str = "liggghts"            # "liggghts" (principal axes) or "yade" (sheared; fem, shear_band)
     cell_kinematics: str | None = None       # yade only: "full" (default) or "principal"; None: LIGGGHTS cells
+    cell_spin: bool = False                  # yade, full kinematics only: the cells also get the points' spin
     yade_cell: dict | None = None            # yade only: the [cell] keys of YADE's cell alone (YadeParams)
     engine: str | None = None                # multiscale.dem.engine ("library" or "process"); None: not here
     params: object = None                    # multiscale.dem.params.DEMParams of the prepared cell
@@ -190,6 +194,24 @@ def _kinematics(t, cell_engine: str) -> dict:
                                          "LIGGGHTS cell always takes the principal values of its increment); remove "
                                          "the key or set cell_engine = \"yade\"")
     return {}
+
+
+def _spin(t, cell_engine: str, kinematics: str | None) -> dict:
+    """``cell_spin`` (boolean, default false): YADE cells with ``cell_kinematics = "full"`` also get their
+    points' spin ``skew(grad du)`` (:class:`multiscale.coupling.sheared_law.ShearedCellLaw`); refused by name
+    with LIGGGHTS cells and with principal-only YADE cells (neither can turn)."""
+    if not t.has("cell_spin"):
+        return {}
+    spin = t.boolean("cell_spin", False)
+    if cell_engine != "yade":
+        raise t.error("cell_spin", f"only used with cell_engine = \"yade\" (cell_engine = {cell_engine!r}: a "
+                                   "LIGGGHTS cell takes principal values in fixed axes and cannot turn); remove the "
+                                   "key or set cell_engine = \"yade\"")
+    if kinematics == "principal":
+        raise t.error("cell_spin", "only used with cell_kinematics = \"full\" (principal-only cells take "
+                                   "principal values in fixed axes and cannot turn); remove the key or set "
+                                   "cell_kinematics = \"full\"")
+    return {"cell_spin": spin}
 
 
 def _stress_axes(t, default: tuple, driven: str | None) -> tuple:
@@ -299,6 +321,7 @@ def read_coupling(t, kind: str, base: Path = Path("."), *, regions=(), cell_defa
         from .sheared_law import CELL_ENGINES
         kw["cell_engine"] = t.string("cell_engine", "liggghts", choices=CELL_ENGINES)
         kw.update(_kinematics(t, kw["cell_engine"]))
+        kw.update(_spin(t, kw["cell_engine"], kw.get("cell_kinematics")))
     if kw.get("cell_engine") == "yade":
         _refuse_for_yade(t)   # before any reading that would accept them, and before any cell runs
     if spec["cells"]:

@@ -24,6 +24,8 @@
     cell_engine = "liggghts"     # or "yade": sheared cells given the whole increment (multiscale.coupling.sheared_law)
     cell_kinematics = "full"     # yade only: "full" (the whole increment) or "principal" (its principal values in
                                  # the cell's fixed axes, as a LIGGGHTS cell; refused with "liggghts")
+    cell_spin = false            # yade, "full" only: true gives the cells their points' spin skew(grad du) as well
+                                 # (refused with "liggghts" and "principal")
     frame_warning_deg = 10.0     # warn once when a principal-axis cell's frame angle exceeds this (degrees)
     on_collapse = "stop"         # or "hold": a cell that loses a wall (or whose servo fails) under the
                                  # continuum's increment keeps its committed state and its points their
@@ -131,7 +133,10 @@ class DEMRegionLaw:
                                  elastic=(el.K, el.G), **c.cell_law_options())
         # which cells (issue 16 section 1): LIGGGHTS' principal-axis cell or YADE's sheared cell
         # (multiscale.coupling.sheared_law); the key is read by multiscale.coupling.config
-        self.cells = CellEngine(c.cell_engine, c.cell_kinematics, yade_cell=c.yade_cell)
+        self.cells = CellEngine(c.cell_engine, c.cell_kinematics, yade_cell=c.yade_cell, spin=c.cell_spin)
+        # cell_spin: the FE problem binds the points' spin source (bind_spin; multiscale.fem.problem)
+        self.wants_spin = self.cells.spin
+        self._spin_source = self._spin_now = None
         self._frame_warned = False
         from ..dem import engine as dem_engine
         self.engine = c.engine   # run-level (multiscale.dem.engine): the last region read sets it
@@ -224,7 +229,7 @@ class DEMRegionLaw:
                 cells = [base.clone(root / "rank0" / "g00000")] if ntot else []
                 self._attach_grains(cells)
                 self.inner = DEMCellLaw(self.cfg, cells, make_groups(np.arange(ntot), nq, "adaptive"), ntot,
-                                        initial=(fr0, di0), grouping=grouping, new_cell=self._new_cell,
+                                        initial=(fr0, di0), **self._spin_kw(), grouping=grouping, new_cell=self._new_cell,
                                         farm=self.farm)
             else:
                 self.inner = None
@@ -234,14 +239,14 @@ class DEMRegionLaw:
             cells = [base.clone(root / "shared")] if comm.rank == 0 else []
             self._attach_grains(cells)
             grp = [np.arange(1)] if comm.rank == 0 else []
-            self.inner = (DEMCellLaw(self.cfg, cells, grp, 1, initial=(fr0, di0), farm=self.farm)
+            self.inner = (DEMCellLaw(self.cfg, cells, grp, 1, initial=(fr0, di0), **self._spin_kw(), farm=self.farm)
                           if comm.rank == 0 else None)
         else:
             self.shared = False
             grp = make_groups(np.arange(n), nq, self.mapping)
             cells = [base.clone(root / f"rank{comm.rank}" / f"g{i:05d}") for i in range(len(grp))]
             self._attach_grains(cells)
-            self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0), farm=self.farm)
+            self.inner = DEMCellLaw(self.cfg, cells, grp, n, initial=(fr0, di0), **self._spin_kw(), farm=self.farm)
         self.n = n
         self._shared_params = (np.array([fr0]), np.array([di0]))   # the shared cell's current parameters
         return np.full(n, fr0), np.full(n, di0)
@@ -258,7 +263,37 @@ class DEMRegionLaw:
         self._attach_grains([cell], index)
         return cell
 
+    def bind_spin(self, source):
+        """``source()``: this rank's points' spin increments ``skew(grad du)`` (n, 3, 3) of the last committed
+        step, in the order of the strains :meth:`update` gets (the FE problem binds it, ``wants_spin``)."""
+        self._spin_source = source
+
+    def _spin_kw(self) -> dict:
+        """The inner law's ``spin=`` (the spins :meth:`_take_spin` arranged for its points), if wanted."""
+        return {"spin": lambda: self._spin_now} if self.wants_spin else {}
+
+    def _take_spin(self, n: int):
+        """This update's spins for the inner law, arranged as its strains are: this rank's points, the
+        region mean (a shared cell on rank 0) or every point gathered on rank 0 (adaptive, in its order)."""
+        if self._spin_source is None:
+            raise ScenarioError(f"region {self.name}: cell_spin = true but the driver gives no spin (its FE problem "
+                                "did not bind one); remove cell_spin")
+        W = np.asarray(self._spin_source(), float).reshape(-1, 3, 3)
+        if W.shape[0] != n:
+            raise ScenarioError(f"region {self.name}: {W.shape[0]} spins for {n} points")
+        if self.shared:
+            parts = self.comm.gather((W.sum(axis=0), n), root=0)
+            W = (sum(p[0] for p in parts) / sum(p[1] for p in parts))[None] if self.comm.rank == 0 else None
+        elif self.gathered:
+            parts = self.comm.gather(W, root=0)
+            W = np.concatenate(parts) if self.comm.rank == 0 else None
+            if W is not None and self.order is not None:
+                W = W[self.order]
+        self._spin_now = W
+
     def update(self, strain, stress, gamma_p, friction, dilatancy):
+        if self.wants_spin:
+            self._take_spin(len(strain))
         if self.inner is not None:
             self.inner.defer_stop = True   # a max_holds stop is raised on every rank, in _log_step
         if self.gathered:

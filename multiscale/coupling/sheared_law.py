@@ -29,6 +29,12 @@ after its advance *and* its probe succeeded; one retry from the committed state;
 The frame angle (:mod:`multiscale.coupling.frame`) is recorded for these cells as well, but never warned
 about: a sheared cell takes the increment's principal frame whatever it is.
 
+**The spin** (``spin=``, ``cell_spin = true`` in the fem kind's and the shear band's ``[dem]`` tables): the
+FE driver evaluates ``skew(grad du)`` of each converged step at the quadrature points
+(:meth:`multiscale.fem.quadrature.QuadratureMap.track_spin`) and the region law
+(:class:`multiscale.coupling.region_law.DEMRegionLaw`) hands it on; a cell then gets
+``H = deps + W``, its points' mean displacement-gradient increment, so its fabric turns with the material.
+
 **Principal-only YADE cells** (``cell_kinematics = "principal"``, :class:`PrincipalShearedCellLaw`): the
 same periodic cells driven as a LIGGGHTS cell is, by the principal values of the increment in the cell's
 fixed axes x, y, z (:func:`multiscale.coupling.law.principal_frame`, quantized as for a LIGGGHTS cell),
@@ -233,11 +239,14 @@ class CellEngine:
     cell gets every shared field (:meth:`multiscale.yade.YadeParams.from_dem`), then ``yade_cell``, the
     fields of its own that the ``[cell]`` table set."""
 
-    def __init__(self, name: str = "liggghts", kinematics: str | None = None, yade_cell: dict | None = None):
+    def __init__(self, name: str = "liggghts", kinematics: str | None = None, yade_cell: dict | None = None,
+                 spin: bool = False):
         """``kinematics`` (``cell_kinematics``): None for the engine's own (LIGGGHTS: principal values,
         YADE: ``"full"``); ``"principal"`` drives YADE cells principal-only (:class:`PrincipalShearedCellLaw`).
         A LIGGGHTS cell takes principal values only: any other value is refused. ``yade_cell``: the
-        YadeParams fields of YADE cells' own that the ``[cell]`` table set."""
+        YadeParams fields of YADE cells' own that the ``[cell]`` table set. ``spin`` (``cell_spin``): full YADE
+        cells also get their points' spin (``ShearedCellLaw(spin=...)``); refused with LIGGGHTS and
+        principal-only cells, which cannot turn."""
         if name not in CELL_ENGINES:
             raise ParameterError(f"cell_engine must be one of {CELL_ENGINES}, got {name!r}")
         if kinematics is not None and kinematics not in CELL_KINEMATICS:
@@ -245,14 +254,21 @@ class CellEngine:
         if name == "liggghts" and kinematics is not None:
             raise ParameterError("cell_kinematics is for YADE cells (cell_engine = \"yade\"): a LIGGGHTS cell "
                                  "always takes the principal values of its increment")
+        if spin and (name != "yade" or kinematics == "principal"):
+            raise ParameterError("cell_spin is for YADE cells with cell_kinematics = \"full\": LIGGGHTS and "
+                                 "principal-only cells take principal values in fixed axes and cannot turn")
         self.name = name
+        self.spin = bool(spin)
         self.yade_cell = dict(yade_cell or {})    # YADE cells: YadeParams fields of their own ([cell] keys)
         self.kinematics = kinematics if kinematics is not None else ("full" if name == "yade" else "principal")
 
     @property
     def label(self) -> str:
-        """The engine's name, with ``principal-only`` for YADE cells driven so (for the logs' headers)."""
-        return "yade, principal-only" if (self.name == "yade" and self.kinematics == "principal") else self.name
+        """The engine's name, with ``principal-only`` or ``with spin`` for YADE cells driven so (for the logs'
+        headers)."""
+        if self.name == "yade" and self.kinematics == "principal":
+            return "yade, principal-only"
+        return "yade, with spin" if self.spin else self.name
 
     @property
     def law(self):

@@ -113,6 +113,7 @@ class MechanicsProblem:
         self.du = fem.Function(self.V, name="increment")
         self.qmap = QuadratureMap(mesh, self.qdeg, regions)
         self.qmap.compile_strain(self.u)
+        self._bind_spin(regions)
         self.facet_tags = facet_tags
         self.t = 0.0
 
@@ -254,6 +255,17 @@ class MechanicsProblem:
         return f_ext
 
     # -- loads -------------------------------------------------------------------------------------
+    def _bind_spin(self, regions):
+        """Laws that want the spin (``wants_spin``, e.g. sheared YADE cells with ``cell_spin``) get
+        ``bind_spin(source)``: ``source()`` returns their points' ``skew(grad du)`` (k, 3, 3) of the last
+        committed step (:meth:`multiscale.fem.quadrature.QuadratureMap.track_spin`)."""
+        wanting = [r for r in regions if getattr(r.law, "wants_spin", False)]
+        if not wanting:
+            return
+        self.qmap.track_spin(self.u)
+        for r in wanting:
+            r.law.bind_spin(lambda p=r.points: self.qmap.spin_increment[p])
+
     def set_time(self, t: float):
         self.t = float(t)
         for c, d in zip(self._bc_consts, self.dirichlet):

@@ -19,6 +19,11 @@ parameter law. :meth:`update` evaluates the strain of a displacement field at al
 compiled ``fem.Expression`` and calls each region's return map **once** on all its points;
 :meth:`advance` commits the trial state and calls the per-point parameter hook. Stress and tangent are
 copied into quadrature-space functions (``sigma``, ``tangent_q``) used by the residual and Jacobian.
+
+The spin (:meth:`track_spin`, asked for by a law with ``wants_spin``, e.g. sheared YADE cells given
+``cell_spin = true``): at every commit the same points get ``spin_increment`` (n, 3, 3), the skew part
+``W = (grad du - grad du^T)/2`` of the converged step's displacement increment, evaluated where the strain
+is (one more compiled expression, evaluated once per commit). Plane strain: only ``W_xy = -W_yx``.
 """
 from __future__ import annotations
 
@@ -44,6 +49,26 @@ def mandel_strain(u, gdim: int):
     if gdim == 3:
         return ufl.as_vector([e[0, 0], e[1, 1], e[2, 2], SQ2 * e[1, 2], SQ2 * e[0, 2], SQ2 * e[0, 1]])
     return ufl.as_vector([e[0, 0], e[1, 1], 0.0, 0.0, 0.0, SQ2 * e[0, 1]])
+
+
+def skew_vector(u, gdim: int):
+    """UFL ``(W_yz, W_xz, W_xy)`` of the skew part ``W = (grad u - grad u^T)/2`` of ``u``'s gradient (the
+    small-strain rotation); plane strain: ``(0, 0, W_xy)``."""
+    g = ufl.grad(u)
+    w = 0.5 * (g - ufl.transpose(g))
+    if gdim == 3:
+        return ufl.as_vector([w[1, 2], w[0, 2], w[0, 1]])
+    return ufl.as_vector([0.0, 0.0, w[0, 1]])
+
+
+def skew_matrices(w) -> np.ndarray:
+    """The skew 3x3 matrices (n, 3, 3) of ``(W_yz, W_xz, W_xy)`` rows (n, 3): ``W[i, j] = -W[j, i]``."""
+    w = np.asarray(w, float).reshape(-1, 3)
+    W = np.zeros((w.shape[0], 3, 3))
+    for k, (i, j) in enumerate(((1, 2), (0, 2), (0, 1))):
+        W[:, i, j] = w[:, k]
+        W[:, j, i] = -w[:, k]
+    return W
 
 
 @dataclass
@@ -113,6 +138,8 @@ class QuadratureMap:
         self.trial = {k: v.copy() for k, v in self.committed.items()}
         self.plastic = np.zeros(n, bool)
         self._strain_expr = None
+        self._spin_expr = self._rotation = None   # track_spin
+        self.spin_increment = None
         self.timers = {"strain": 0.0, "return_map": 0.0, "copy": 0.0}
         self._push(self.committed)
 
@@ -148,6 +175,16 @@ class QuadratureMap:
 
     def compile_strain(self, u):
         self._strain_expr = compat.expression(mandel_strain(u, self.gdim), self.X)
+
+    def track_spin(self, u):
+        """From now on, every commit sets ``spin_increment`` (n, 3, 3): ``skew(grad du)`` of the step at
+        the points (module docstring), ``du`` = ``u`` now minus ``u`` at the previous commit (or now)."""
+        self._spin_expr = compat.expression(skew_vector(u, self.gdim), self.X)
+        self._rotation = self._eval_rotation()
+        self.spin_increment = np.zeros((self.n, 3, 3))
+
+    def _eval_rotation(self) -> np.ndarray:
+        return compat.eval_expression(self._spin_expr, self.mesh, self.cells).reshape(self.n, 3)
 
     def eval_strain(self) -> np.ndarray:
         return compat.eval_expression(self._strain_expr, self.mesh, self.cells).reshape(self.n, 6)
@@ -206,6 +243,10 @@ class QuadratureMap:
         """Commit the trial state of a converged step, then update friction and dilatancy per region."""
         for k in STATE:
             self.committed[k][:] = self.trial[k]
+        if self._spin_expr is not None:   # the step's spin, from the converged u (the trial state's)
+            rot = self._eval_rotation()
+            self.spin_increment = skew_matrices(rot - self._rotation)
+            self._rotation = rot
         if hook:
             c = self.committed
             for r in self.regions:
@@ -223,9 +264,14 @@ class QuadratureMap:
         return {k: v.copy() for k, v in self.committed.items()}
 
     def restore(self, ck: dict):
+        """Put back a :meth:`checkpoint`. With :meth:`track_spin` the displacement the spin expression reads
+        must already hold the checkpoint's (as :meth:`multiscale.fem.problem.MechanicsProblem.restore`
+        does): the next step's spin is measured from it."""
         for k in STATE:
             self.committed[k][:] = ck[k]
             self.trial[k][:] = ck[k]
+        if self._spin_expr is not None:
+            self._rotation = self._eval_rotation()
         self._push(self.committed)
 
     # -- reductions (global, deterministic order within a rank) -----------------------------------

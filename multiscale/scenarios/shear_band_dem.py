@@ -122,7 +122,7 @@ def _write_csvs(out, runs, ref_runs, laws_of, elements_of):
 def _summary(runs, ref_runs, laws_of, src, base_info, elastic, E_tab, nu_tab, tables_map) -> dict:
     """summary.json without the plots and the run's wall and CPU times (module docstring)."""
     summary = {"kind": "shear_band", "mode": "band", "material_source": "dem", "dem_mode": src.mode,
-               "cell_engine": src.cell_engine, **({"cell_kinematics": src.cell_kinematics} if src.cell_kinematics else {}),
+               "cell_engine": src.cell_engine, **({"cell_kinematics": src.cell_kinematics, "cell_spin": src.cell_spin} if src.cell_kinematics else {}),
                "mappings": {"band": src.inside, "outside": src.outside}, "stress_axes": src.stress_axes,
                "base_cell": base_info, "elasticity": elastic,
                "tables_elasticity": {"E": E_tab, "nu": nu_tab}, "runs": {}}

@@ -26,6 +26,7 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
       cell_engine = "liggghts"  # or "yade": sheared YADE cells given the whole increment (below)
       cell_kinematics = "full"  # yade only: "full" (default) or "principal": the YADE cells take the principal
                                 # values of the increment in their fixed axes, as LIGGGHTS cells (below)
+      cell_spin = false         # yade, "full" only: true gives the cells their points' spin skew(grad du) too
       min_plastic_fraction = 0.1   # with acceptance = "fraction"; the dilatancy estimator's keys
                                    # dilatancy, moduli, acceptance, modulus_uncertainty, beta_tolerance,
                                    # elastic_pressure: multiscale.coupling.law (defaults: hertz, bound)
@@ -63,7 +64,7 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
   axes (the stretch, with the shear component eps_xy the principal-axis cells drop; **no spin**: the
   band driver hands the parameter law the converged strains only). The plane-strain probe is the same
   ``H`` with the normal xx held (``stress_axes = ["x"]``, global axes) and zz, xz, yz strain controlled
-  at the continuum's zero increments. Refused at reading: ``[dem.grains]``, ``moduli = "unloading"``,
+  at the continuum's zero increments (``cell_spin = true``: plus the spin, below). Refused at reading: ``[dem.grains]``, ``moduli = "unloading"``,
   a LIGGGHTS ``prepared`` folder; ``on_collapse`` is no key of this kind;
 * with ``cell_kinematics = "principal"`` (YADE cells only; refused by name with LIGGGHTS cells) the same
   YADE cells are driven principal-only, exactly as the LIGGGHTS cells: ``H = diag(expm1(v))`` with ``v``
@@ -71,6 +72,11 @@ computationally" of the paper). The coupling itself is :class:`multiscale.coupli
   (:class:`multiscale.coupling.sheared_law.PrincipalShearedCellLaw`). Set against ``"full"`` on the same
   packing, that isolates the frame error of principal-axis cells (docs/yade.md). Their frame angle is
   recorded as every cell's (``cells/REGION/cells.csv``) and warned about above ``frame_warning_deg``;
+* with ``cell_spin = true`` (YADE cells with ``cell_kinematics = "full"`` only; refused by name otherwise)
+  each cell gets ``H = deps + W``: its points' mean strain increment plus their mean spin
+  ``W = skew(grad du)`` of the converged step, evaluated at the Gauss points by the FE problem
+  (:meth:`multiscale.fem.quadrature.QuadratureMap.track_spin`). In the band the material turns (half the
+  shear, in simple shear), and the cells' fabric turns with it;
 * records per step what the cells cost (:class:`TimedRegionLaw`: cells advanced and probed, wall time of
   the update, CPU time of the LIGGGHTS children) and the parameters each cell gave, and keeps every
   point's dilatancy at most its friction (Drucker-Prager): a point whose cell reports more keeps its
@@ -143,6 +149,7 @@ class DEMSource:
     grains = property(lambda self: self.coupling.grains)
     cell_engine = property(lambda self: self.coupling.cell_engine)
     cell_kinematics = property(lambda self: self.coupling.cell_kinematics)
+    cell_spin = property(lambda self: self.coupling.cell_spin)
 
     def params(self):
         """The DEMParams of the base cell (``[dem.cell]``, confining defaulting to -sigma_lateral)."""
