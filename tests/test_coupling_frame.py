@@ -125,6 +125,11 @@ def test_principal_only_yade_cells_warn_and_name_the_kinematics(tmp_path, capsys
     ({"frame_warning_deg": "ten"}, r"frame_warning_deg"),
     ({"cell_engine": "lammps"}, r"\[material\.band\.dem\] cell_engine"),
     ({"cell_engine": "yade", "grains": {"cells": ["band:0"]}}, r"grains.*LIGGGHTS cells only"),
+    ({"cell_spin": True}, r"\[material\.band\.dem\] cell_spin: only used with cell_engine = \"yade\""),
+    ({"cell_engine": "liggghts", "cell_spin": False}, r"\[material\.band\.dem\] cell_spin: only used with cell_engine"),
+    ({"cell_engine": "yade", "cell_kinematics": "principal", "cell_spin": True},
+     r"\[material\.band\.dem\] cell_spin: only used with cell_kinematics = \"full\""),
+    ({"cell_engine": "yade", "cell_spin": "yes"}, r"\[material\.band\.dem\] cell_spin"),
 ])
 def test_bad_keys_are_refused_with_their_name(tmp_path, keys, match):
     from multiscale.errors import ScenarioError
@@ -191,3 +196,37 @@ def test_simple_shear_point_elastic_closed_form():
     assert c["tau"][0] == pytest.approx(G * 0.002, rel=1e-10)
     assert c["sigma_n"][0] == pytest.approx(1e5, rel=1e-12)
     assert abs(c["eps_v"][0]) < 1e-15 and np.allclose(pt.sig[0, [0, 2]], -1e5, rtol=1e-12)
+
+
+def test_cell_spin_is_read_and_labelled(tmp_path):
+    """``cell_spin`` (default false): YADE full cells ask the FE problem for the spin (``wants_spin``); the
+    cells.csv header says "cells: yade, with spin"; the engine refuses the spin for cells that cannot turn."""
+    from multiscale.coupling.sheared_law import CellEngine
+    from multiscale.errors import ParameterError
+    assert not _region(tmp_path / "a").wants_spin and not _region(tmp_path / "b", cell_engine="yade").wants_spin
+    law = _region(tmp_path / "c", cell_engine="yade", cell_spin=True)
+    assert law.wants_spin and law.cells.label == "yade, with spin"
+    law.inner = _Inner([3.0])
+    law._log_step()
+    assert "cells: yade, with spin" in (tmp_path / "c" / "cells" / "band" / "cells.csv").read_text()
+    for name, kin in (("liggghts", None), ("yade", "principal")):
+        with pytest.raises(ParameterError, match="cell_spin is for YADE cells"):
+            CellEngine(name, kin, spin=True)
+
+
+def test_cell_spin_without_a_bound_spin_source_is_refused(tmp_path):
+    """A driver whose FE problem did not bind the spin (no ``bind_spin``): a clear error naming the key."""
+    from multiscale.errors import ScenarioError
+    law = _region(tmp_path, cell_engine="yade", cell_spin=True)
+    with pytest.raises(ScenarioError, match="cell_spin = true but the driver gives no spin"):
+        law.update(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.ones(1), np.zeros(1))
+
+
+def test_the_region_hands_its_points_spins_to_the_cell_law(tmp_path):
+    """Serial element mapping: the inner law's ``spin()`` returns the bound source's spins of this update."""
+    law = _region(tmp_path, cell_engine="yade", cell_spin=True)
+    W = np.zeros((2, 3, 3))
+    W[:, 0, 1], W[:, 1, 0] = [1e-3, 2e-3], [-1e-3, -2e-3]
+    law.bind_spin(lambda: W)
+    law._take_spin(2)
+    assert np.array_equal(law._spin_kw()["spin"](), W)

@@ -108,6 +108,34 @@ def test_cell_kinematics_is_refused_by_name(keys, match):
         _source(keys)
 
 
+@pytest.mark.parametrize("keys, match", [
+    ({"cell_spin": True}, r"s\.toml: \[dem\] cell_spin: only used with cell_engine = \"yade\""),
+    ({"cell_engine": "liggghts", "cell_spin": False}, r"\[dem\] cell_spin: only used with cell_engine"),
+    ({"cell_engine": "yade", "cell_kinematics": "principal", "cell_spin": True},
+     r"\[dem\] cell_spin: only used with cell_kinematics = \"full\""),
+    ({"cell_engine": "yade", "cell_spin": 1}, r"\[dem\] cell_spin"),
+])
+def test_cell_spin_is_refused_by_name(keys, match):
+    with pytest.raises(ScenarioError, match=match):
+        _source(keys)
+
+
+def test_cell_spin_is_read_for_both_regions(tmp_path):
+    assert not _source({}).cell_spin and not _source({"cell_engine": "yade"}).cell_spin   # the default
+    src = _source({"cell_engine": "yade", "cell_spin": True})
+    assert src.cell_spin and all(src.region_config(tag, tmp_path).cell_spin for tag in (1, 0))
+
+
+def test_cell_spin_with_liggghts_is_refused_before_any_work(tmp_path):
+    from multiscale.scenario import load
+    from multiscale.scenarios.shear_band import run_scenario
+    f = reduced("shear_band_dem", tmp_path)
+    f.write_text(f.read_text().replace("[dem]\n", "[dem]\ncell_spin = true\n", 1))
+    with pytest.raises(ScenarioError, match=r"\[dem\] cell_spin: only used with cell_engine"):
+        run_scenario(load(f), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
 def test_cell_kinematics_is_refused_for_liggghts_in_the_fem_kind():
     from multiscale.coupling.config import read_coupling
     t = Table({"cell_kinematics": "principal"}, "material.band.dem", "f.toml")
@@ -187,6 +215,11 @@ def band(tmp_path_factory):
 @pytest.fixture(scope="module")
 def band_principal(tmp_path_factory):
     return _run_band(tmp_path_factory, "band_yade_principal", 'cell_kinematics = "principal"\n')
+
+
+@pytest.fixture(scope="module")
+def band_spin(tmp_path_factory):
+    return _run_band(tmp_path_factory, "band_yade_spin", "cell_spin = true\n")
 
 
 @pytest.mark.dem
@@ -363,3 +396,39 @@ def test_principal_cells_record_the_frame_angle_as_liggghts_cells(band_principal
             assert cc["frame_angle_max_deg"][k - 1] == pytest.approx(ang.max(), abs=1e-9)
             assert cc["frame_angle_mean_deg"][k - 1] == pytest.approx(ang.mean(), abs=1e-9)
         assert "cells: yade, principal-only" in (out / region / "cells.csv").read_text()
+
+
+# -- the same reduced run with the spin -----------------------------------------------------------------------
+
+@pytest.mark.dem
+def test_spin_cells_get_their_points_mean_displacement_gradient(band, band_spin):
+    """``cell_spin = true``: cell state k0 + 1 (the first step, whose strain is its increment) has, from its
+    committed cell matrices, ``H = e + W``: its points' mean converged strain ``e`` plus their mean spin
+    ``W = skew(grad du)`` from the FE problem (the small-strain displacement gradient, as
+    ShearedCellLaw(spin=) gives the simple-shear element), to 1e-12 (quantization 1e-12 relative of ~1e-3,
+    cell-matrix round-off 5e-14 measured in test_yade_sheared). Plane strain: W has W_xy = -W_yx only. The
+    spin is no round-off: |W_xy| > 1e-7, 1e5 times the tolerance (measured 7.7e-7 to 8.6e-6 in the band,
+    3.5e-6 outside: 0.1-0.9 % of the largest strain in this first step of the reduced run), so dropping it
+    would fail the 1e-12 check. Same packing and same first continuum increment as the default run (bit for
+    bit): only what the cells get differs."""
+    from multiscale.constitutive.tensors import from_mandel
+    s = band_spin["summary"]
+    assert s["cell_engine"] == "yade" and s["cell_kinematics"] == "full" and s["cell_spin"] is True
+    assert band["summary"]["cell_spin"] is False
+    assert not s["runs"]["20_elements"]["stopped"]
+    full, spin = _first_step_cells(band), _first_step_cells(band_spin)
+    rel = []
+    for tag, (law, rows) in spin.items():
+        assert law.inner.spin is not None
+        Wm = np.asarray(law.steps[1]["spin_mean"], float)
+        assert Wm.shape == (len(rows), 3, 3)
+        for (e6, H), W, (e6_f, _) in zip(rows, Wm, full[tag][1]):
+            assert np.array_equal(e6, e6_f)                      # the same first continuum increment
+            e = from_mandel(np.asarray(e6, float))
+            assert np.abs(W + W.T).max() == 0.0 and np.count_nonzero(W) == 2 and W[0, 1] != 0.0
+            assert np.abs(H - (e + W)).max() < 1e-12
+            assert np.abs(0.5 * (H - H.T) - W).max() < 1e-12     # the cell turned by the points' spin
+            rel.append(abs(W[0, 1]))
+    assert min(rel) > 1e-7, rel
+    for region in ("band", "outside"):
+        assert "cells: yade, with spin" in (band_spin["out"] / "20_elements" / "cells" / region / "cells.csv").read_text()

@@ -329,7 +329,8 @@ class TimedRegionLaw(DEMRegionLaw):
     ``steps[k]`` describes call k (0 = :meth:`initial`, then one per committed load step, the rows of the
     run's history): cells, cells probed, wall time of the call, CPU time of the LIGGGHTS children it
     waited for, the summed per-cell times of :class:`multiscale.coupling.law.CellLog`, and per cell the
-    (friction, dilatancy) given to its points."""
+    (friction, dilatancy) given to its points; with ``cell_spin`` also per cell the mean spin (3x3) of its
+    points (``spin_mean``)."""
 
     def __init__(self, *args, **kw):
         super().__init__(*args, **kw)
@@ -363,6 +364,9 @@ class TimedRegionLaw(DEMRegionLaw):
                            "imbalance": log.imbalance, "makespan_s": log.makespan_s,
                            "ranks_used": log.ranks_used, "cell_costs": [float(c) for c in self.inner.cost],
                            "inadmissible_kept": kept})
+        if self.wants_spin:   # per cell, the mean spin skew(grad du) of its points (the FE problem's)
+            W = np.asarray(self._spin_source(), float)
+            self.steps[-1]["spin_mean"] = [W[np.asarray(g)].mean(axis=0).tolist() for g in self.inner.groups]
         return f, d
 
     def _admissible(self, f, d, f_prev, d_prev):
