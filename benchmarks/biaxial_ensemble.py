@@ -33,11 +33,13 @@ PERTURBATION = 1e-6   # member k: every increment x (1 + k * PERTURBATION)
 
 def scene(kind: str, member: int = 0, tolerance: float = 0.05, max_cells: int | None = None,
           split_growth: float | None = None, steps: int | None = None, mesh: tuple | None = None,
-          cell_engine: str = "liggghts") -> str:
+          cell_engine: str = "liggghts", cell_kinematics: str | None = None) -> str:
     """The TOML text of one run (``mesh``: the element counts (nx, ny) instead of the demo's 8 x 16; the
     loose region keeps its box, so its imperfection is the same patch of the specimen; ``cell_engine =
     "yade"``: both regions' cells are YADE periodic cells given the whole strain increment, the same grain
-    counts and preparation keys, without the grain VTK tables, which are written for LIGGGHTS cells only)."""
+    counts and preparation keys, without the grain VTK tables, which are written for LIGGGHTS cells only;
+    ``cell_kinematics = "principal"`` with them: the same YADE cells given only the principal values of their
+    increment in fixed axes, as LIGGGHTS cells get them, so that the frame error alone is measured)."""
     text = DEMO.read_text()
 
     def sub(pat, rep):
@@ -63,9 +65,12 @@ def scene(kind: str, member: int = 0, tolerance: float = 0.05, max_cells: int | 
     if steps is not None:
         sub(r"steps = 24 ", f"steps = {int(steps)} ")
         sub(r"initial_probe = \[0\.0, -3\.333e-3, 0\.0\]", f"initial_probe = [0.0, {-0.08 / steps!r}, 0.0]")
+    if cell_kinematics is not None and cell_engine != "yade":
+        raise SystemExit("--cell-kinematics is for YADE cells only (give --cell-engine yade)")
     if cell_engine == "yade":
         for region in ("sand", "loose"):
-            sub(rf"\[material\.{region}\.dem\]\n", f'[material.{region}.dem]\ncell_engine = "yade"\n')
+            kin = f'cell_kinematics = "{cell_kinematics}"\n' if cell_kinematics else ""
+            sub(rf"\[material\.{region}\.dem\]\n", f'[material.{region}.dem]\ncell_engine = "yade"\n{kin}')
             sub(rf"\[material\.{region}\.dem\.grains\]\ncells = [^\n]*\n", "")
     return f"# written by benchmarks/biaxial_ensemble.py ({kind}, member {member})\n" + text
 
@@ -81,6 +86,7 @@ def name_of(a) -> str:
         n += f"_growth{a.split_growth:g}"
     n += f"_mesh{a.mesh[0]}x{a.mesh[1]}" if a.mesh else ""
     n += "_yade" if a.cell_engine == "yade" else ""
+    n += f"_{a.cell_kinematics}" if a.cell_kinematics else ""
     return n + (f"_k{a.member}" if a.member else "")
 
 
@@ -96,6 +102,8 @@ def main(argv=None) -> int:
                     help="element counts instead of the demo's 8 x 16 (e.g. 16 32: the mesh-dependence run)")
     ap.add_argument("--cell-engine", choices=("liggghts", "yade"), default="liggghts",
                     help="the cells' DEM engine: LIGGGHTS' principal-axis cells (the demo's) or YADE's sheared cells")
+    ap.add_argument("--cell-kinematics", choices=("full", "principal"), default=None,
+                    help="YADE cells only: the whole increment (full, the default) or its principal values")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "biaxial_ensemble")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--print", action="store_true", help="write the TOML, print the command, run nothing")
@@ -103,7 +111,8 @@ def main(argv=None) -> int:
     run_dir = a.out / name_of(a)
     run_dir.mkdir(parents=True, exist_ok=True)
     toml = a.out / f"{name_of(a)}.toml"
-    toml.write_text(scene(a.kind, a.member, a.tolerance, a.max_cells, a.split_growth, a.steps, a.mesh, a.cell_engine))
+    toml.write_text(scene(a.kind, a.member, a.tolerance, a.max_cells, a.split_growth, a.steps, a.mesh, a.cell_engine,
+                          a.cell_kinematics))
     has_ck = any(run_dir.glob("checkpoint_*ranks_rank*.npz"))
     cmd = [sys.executable, "-m", "multiscale", "run", str(toml)] + (
         ["--resume", str(run_dir)] if (a.resume and has_ck) or (run_dir / "run.json").exists() else ["--out", str(run_dir)])

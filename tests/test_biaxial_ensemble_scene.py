@@ -56,3 +56,14 @@ def test_yade_cells(ens, tmp_path):
         ref.pop("grains")
         assert dem == ref                      # nothing else differs: same cells, grains counts, rules, probes
     assert {k: v for k, v in t.items() if k != "material"} == {k: v for k, v in base.items() if k != "material"}
+
+
+def test_yade_principal_cells(ens, tmp_path):
+    full = tomllib.loads(ens.scene("adaptive", max_cells=64, split_growth=0.25, cell_engine="yade"))
+    t = _checked(tmp_path, ens.scene("adaptive", max_cells=64, split_growth=0.25, cell_engine="yade",
+                                     cell_kinematics="principal"))
+    for region in ("sand", "loose"):
+        assert t["material"][region]["dem"].pop("cell_kinematics") == "principal"
+    assert t == full                            # the same YADE cells, only their kinematics named
+    with pytest.raises(SystemExit, match="YADE cells only"):
+        ens.scene("adaptive", cell_kinematics="principal")
