@@ -210,6 +210,9 @@ def test_liggghts_error_inside_the_library(lib_cell, tmp_path, monkeypatch):
     text = (bad / "cell.in").read_text().replace("neigh_modify    delay 0", "neigh_modify    delay 0\nbogus_command 1")
     (bad / "cell.in").write_text(text)
     before = cell.digest()
+    # no idle worker left by earlier tests: the run after the failure must start a new one (with an idle
+    # worker in the pool it would take that one instead, and no start would be counted)
+    engine.pool.shutdown()
     w0 = engine.pool.stats()
     monkeypatch.setattr(deckmod, "TEMPLATES", bad)
     with pytest.raises(DEMError) as e:
@@ -218,11 +221,13 @@ def test_liggghts_error_inside_the_library(lib_cell, tmp_path, monkeypatch):
     assert "Unknown command: bogus_command 1" in msg and "exited with code 1" in msg, msg
     assert "): bogus_command 1" in msg and "in.lmp line" in msg
     assert cell.digest() == before
+    w_dead = engine.pool.stats()
+    assert w_dead["workers_replaced"] >= w0["workers_replaced"] + 1
     monkeypatch.undo()
     rec = cell.advance([0.0, 0.0, -1e-3])
     assert rec["converged"] and cell.state["index"] == 1
     w1 = engine.pool.stats()
-    assert w1["workers_replaced"] >= w0["workers_replaced"] + 1 and w1["workers_started"] >= w0["workers_started"] + 1
+    assert w1["workers_started"] >= w_dead["workers_started"] + 1
 
 
 @needs_liggghts
