@@ -108,11 +108,12 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--print", action="store_true", help="write the TOML, print the command, run nothing")
     a = ap.parse_args(argv)
+    text = scene(a.kind, a.member, a.tolerance, a.max_cells, a.split_growth, a.steps, a.mesh, a.cell_engine,
+                 a.cell_kinematics)   # refuses bad combinations before any folder is made
     run_dir = a.out / name_of(a)
     run_dir.mkdir(parents=True, exist_ok=True)
     toml = a.out / f"{name_of(a)}.toml"
-    toml.write_text(scene(a.kind, a.member, a.tolerance, a.max_cells, a.split_growth, a.steps, a.mesh, a.cell_engine,
-                          a.cell_kinematics))
+    toml.write_text(text)
     has_ck = any(run_dir.glob("checkpoint_*ranks_rank*.npz"))
     cmd = [sys.executable, "-m", "multiscale", "run", str(toml)] + (
         ["--resume", str(run_dir)] if (a.resume and has_ck) or (run_dir / "run.json").exists() else ["--out", str(run_dir)])

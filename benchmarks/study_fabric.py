@@ -195,7 +195,9 @@ def main(argv=None):
     rows, curves = [], {}
     for seed in seeds:
         for prep in preps:
-            d = a.out / f"{prep}_s{seed}"
+            # a k0_dense cell of another compaction friction is another folder (never a reused one of the default)
+            tag = f"_mu{a.k0_dense_mu_prep:g}" if prep == "k0_dense" and a.k0_dense_mu_prep != K0_DENSE_MU_PREP else ""
+            d = a.out / f"{prep}{tag}_s{seed}"
             if a.report_only and not (d / "TE" / "history.csv").exists():
                 continue
             cell, fab = prepared(base, prep, seed, a.confining, d, a.phi_mu_prep, a.k0_dense_mu_prep)
